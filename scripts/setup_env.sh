@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Create (or refresh) .venv from environment.txt and install `helpers` editable.
+# Idempotent: does nothing when .venv already matches environment.txt.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+if [ -x .venv/bin/python ] && cmp -s environment.txt .venv/.environment.txt; then
+  exit 0
+fi
+echo "setting up .venv from environment.txt (first run: a few minutes)"
+"$PY" -m venv .venv
+.venv/bin/python -m pip install --quiet --upgrade pip
+.venv/bin/python -m pip install --quiet -r environment.txt
+.venv/bin/python -m pip install --quiet --no-deps -e .
+# A kernelspec that points at this venv's python, found by papermill and nbval.
+.venv/bin/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (book)" >/dev/null
+cp environment.txt .venv/.environment.txt
