@@ -1,0 +1,1 @@
+"""Datasets in one pair format (see CONTRIBUTING.md, "Pair format"): synthetic scenes and real loaders."""
