@@ -1,0 +1,241 @@
+"""Execute the book's chapters, build the HTML book, and check it in a real browser.
+
+    python scripts/run_book.py execute --out build/book [--scale ci] [--only 01 03] [-p NAME VALUE]
+    python scripts/run_book.py html --src build/book --out build/book/html
+    python scripts/run_book.py browser-check build/book/html [--screenshot build/book/chapter.png]
+    python scripts/run_book.py all --out build/book          # the three steps above
+
+Chapters are executed from their py:percent source (``book/NN_name.py``, the source of truth) with
+papermill, in ``book/`` as working directory. A string parameter whose default is a path relative
+to ``book/`` (``"../../shared/data"``) is passed on as an absolute path, so an executed notebook
+re-runs from anywhere (nbval re-runs them from the build folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from html.parser import HTMLParser
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BOOK = ROOT / "book"
+
+
+def chapters(only: list[str] | None = None) -> list[Path]:
+    """The chapter sources ``book/NN_*.py`` in order, optionally only those whose prefix is in ``only``."""
+    found = sorted(BOOK.glob("[0-9][0-9]_*.py"))
+    if only:
+        found = [p for p in found if any(p.name.startswith(o) for o in only)]
+        if not found:
+            raise SystemExit(f"no chapter matches {only}; chapters: {[p.name for p in sorted(BOOK.glob('[0-9][0-9]_*.py'))]}")
+    return found
+
+
+def _absolute_path_parameters(notebook_path: Path) -> dict:
+    import papermill
+
+    params = papermill.inspect_notebook(str(notebook_path))
+    out = {}
+    for name, info in params.items():
+        default = (info.get("default") or "").strip()
+        match = re.fullmatch(r"""(['"])(\.\.?/.*)\1""", default)
+        if match:
+            out[name] = str((BOOK / match.group(2)).resolve())
+    return out, params
+
+
+def execute(out: Path, scale: str | None, only: list[str] | None, extra: list[tuple[str, str]]) -> dict:
+    import jupytext
+    import papermill
+
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    failures = []
+    for source in chapters(only):
+        with tempfile.TemporaryDirectory() as tmp:
+            nb_in = Path(tmp) / (source.stem + ".ipynb")
+            jupytext.write(jupytext.read(source), nb_in)
+            parameters, declared = _absolute_path_parameters(nb_in)
+            if scale is not None and "SCALE" in declared:
+                parameters["SCALE"] = scale
+            for name, value in extra:
+                if name not in declared:
+                    raise SystemExit(f"{source.name} has no parameter {name}; it has {sorted(declared)}")
+                parameters[name] = _parse_value(value)
+            nb_out = out / nb_in.name
+            print(f"[book] {source.name} {parameters}", flush=True)
+            start = time.perf_counter()
+            try:
+                papermill.execute_notebook(str(nb_in), str(nb_out), parameters=parameters,
+                                           kernel_name="python3", cwd=str(BOOK), progress_bar=False)
+            except papermill.PapermillExecutionError as err:
+                failures.append(f"{source.name}: {err.ename}: {err.evalue}")
+            timings[source.stem] = round(time.perf_counter() - start, 1)
+            print(f"[book] {source.name}: {timings[source.stem]} s", flush=True)
+    (out / "timings.json").write_text(json.dumps(timings, indent=1) + "\n")
+    if failures:
+        raise SystemExit("chapters failed (executed notebooks with the traceback are in "
+                         f"{out}):\n  " + "\n  ".join(failures))
+    return timings
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def html(src: Path, out: Path) -> Path:
+    """Build the Jupyter Book (1.x) from executed notebooks in ``src`` into ``out``."""
+    stage = out.parent / (out.name + "_src")
+    shutil.rmtree(stage, ignore_errors=True)
+    (stage / "book").mkdir(parents=True)
+    for name in ("_config.yml", "_toc.yml"):
+        shutil.copy(ROOT / name, stage / name)
+    executed = sorted(src.glob("[0-9][0-9]_*.ipynb"))
+    if not executed:
+        raise SystemExit(f"no executed chapters in {src}: run `execute` first")
+    for nb in executed:
+        shutil.copy(nb, stage / "book" / nb.name)
+    shutil.rmtree(out, ignore_errors=True)
+    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(stage), "--path-output", str(out.parent / (out.name + "_jb"))]
+    subprocess.run(cmd, check=True)
+    built = out.parent / (out.name + "_jb") / "_build" / "html"
+    shutil.move(str(built), str(out))
+    shutil.rmtree(out.parent / (out.name + "_jb"), ignore_errors=True)
+    print(f"[book] HTML book: {out / 'index.html'}")
+    return out
+
+
+class _PageScan(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.images: list[str] = []
+        self.h1 = 0
+        self._classes: list[str] = []
+        self.error_outputs = 0
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "img":
+            self.images.append(attrs.get("src", ""))
+        if tag == "h1":
+            self.h1 += 1
+        cls = attrs.get("class", "") or ""
+        if tag == "div" and ("output error" in cls or "traceback" in cls):
+            self.error_outputs += 1
+
+
+def find_chromium() -> str | None:
+    for name in ("chromium", "chromium-browser", "google-chrome"):
+        path = shutil.which(name)
+        if path:
+            return path
+    return None
+
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--allow-file-access-from-files"]
+
+
+def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None:
+    """Open every chapter page in headless Chromium and check it rendered with its figures."""
+    chromium = find_chromium()
+    if chromium is None:
+        raise SystemExit("the browser check needs Chromium: on Debian/Ubuntu `apt-get install chromium` "
+                         "(scripts/test.sh installs it when run as root)")
+    pages = sorted((site / "book").glob("[0-9][0-9]_*.html"))
+    if not pages:
+        raise SystemExit(f"no chapter pages under {site / 'book'}")
+    problems = []
+    with tempfile.TemporaryDirectory() as profile:
+        for page in pages:
+            url = page.resolve().as_uri()
+            dom = subprocess.run([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                                  "--virtual-time-budget=5000", "--dump-dom", url],
+                                 capture_output=True, text=True, timeout=120).stdout
+            scan = _PageScan()
+            scan.feed(dom)
+            expected = _figure_count(src / (page.stem + ".ipynb")) if src else 1
+            figures = [s for s in scan.images if s.startswith("data:image") or "_images/" in s]
+            missing = [s for s in figures if not s.startswith("data:") and not (page.parent / s).resolve().exists()]
+            status = "ok"
+            if scan.h1 == 0:
+                problems.append(f"{page.name}: no title rendered")
+                status = "no title"
+            if len(figures) < expected:
+                problems.append(f"{page.name}: {len(figures)} figures in the page, {expected} in the notebook")
+                status = "figures missing"
+            if missing:
+                problems.append(f"{page.name}: figure files missing: {missing[:3]}")
+                status = "broken images"
+            if scan.error_outputs or "Traceback (most recent call last)" in dom:
+                problems.append(f"{page.name}: shows a raw error")
+                status = "raw error"
+            print(f"[browser] {page.name}: {len(figures)} figures, {status}")
+        if screenshot is not None:
+            target = pages[min(1, len(pages) - 1)]
+            screenshot.parent.mkdir(parents=True, exist_ok=True)
+            subprocess.run([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--hide-scrollbars",
+                            "--window-size=1280,1600", f"--screenshot={screenshot.resolve()}",
+                            target.resolve().as_uri()], capture_output=True, timeout=120)
+            if not screenshot.exists():
+                problems.append("screenshot was not written")
+            else:
+                print(f"[browser] screenshot of {target.name}: {screenshot}")
+    if problems:
+        raise SystemExit("browser check failed:\n  " + "\n  ".join(problems))
+
+
+def _figure_count(notebook: Path) -> int:
+    if not notebook.exists():
+        return 0
+    nb = json.loads(notebook.read_text())
+    return sum(1 for cell in nb["cells"] if cell["cell_type"] == "code"
+               for output in cell.get("outputs", []) if "image/png" in output.get("data", {}))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    for name in ("execute", "all"):
+        p = sub.add_parser(name)
+        p.add_argument("--out", type=Path, default=ROOT / "build" / "book")
+        p.add_argument("--scale", default=None, help="SCALE for every chapter (default: each chapter's own, 'ci')")
+        p.add_argument("--only", nargs="*", help="chapter prefixes, e.g. 01 03")
+        p.add_argument("-p", "--parameter", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"),
+                       help="papermill parameter for every chapter (JSON value or string)")
+    p = sub.add_parser("html")
+    p.add_argument("--src", type=Path, default=ROOT / "build" / "book")
+    p.add_argument("--out", type=Path, default=None)
+    p = sub.add_parser("browser-check")
+    p.add_argument("site", type=Path)
+    p.add_argument("--src", type=Path, default=None, help="executed notebooks, to count expected figures")
+    p.add_argument("--screenshot", type=Path, default=None)
+    args = parser.parse_args(argv)
+
+    os.environ.setdefault("PYDEVD_DISABLE_FILE_VALIDATION", "1")
+    if args.cmd in ("execute", "all"):
+        timings = execute(args.out, args.scale, args.only, args.parameter)
+        print("[book] seconds per chapter:", json.dumps(timings))
+        if args.cmd == "all":
+            site = html(args.out, args.out / "html")
+            browser_check(site, args.out / "screenshot.png", args.out)
+    elif args.cmd == "html":
+        html(args.src, args.out or args.src / "html")
+    elif args.cmd == "browser-check":
+        browser_check(args.site, args.screenshot, args.src)
+
+
+if __name__ == "__main__":
+    main()
