@@ -1,0 +1,621 @@
+"""Attention as correspondence (chapter 5; the study's section 4.2 and appendix C).
+
+Three ways to ask whether a two-view transformer matches patches across views:
+
+* **QK (attention) matching** -- :func:`qk_hits`, :func:`correspondence_reducer`,
+  :func:`attention_accuracy`. For every source patch of view 1 that has a visible ground-truth
+  match, take the view-2 patch that receives the highest post-softmax attention; it is a *hit* if
+  it is *any* of the view-2 patches containing the match (discretisation can split one patch's
+  points over several target patches; the patch-level map of :func:`helpers.datasets.patch_correspondences`).
+  Forward is view 1 -> view 2 (``"12"``), reverse view 2 -> view 1 (``"21"``). The score is computed
+  inside the attention hook, one layer at a time, so full-size VGGT (a ~0.5 GB pattern per layer for
+  two 518 px views) never holds more than one layer's attention.
+* **Feature-similarity matching** -- :func:`feature_accuracy`: the cosine nearest neighbour of each
+  patch feature (``layers.{i}.hook_features``) among the other view's patches is a hit if it lies
+  within ``radius = 3`` patches of a ground-truth match. Distance on the patch grid is
+  **Chebyshev** (``max(|drow|, |dcol|)``, a 7x7 block around each target) by default;
+  ``metric="euclidean"`` uses ``sqrt(drow^2 + dcol^2) <= radius`` instead.
+* **Semantic matching** -- the same rules on keypoint pairs between two *instances* of a
+  category (:class:`SemanticPair`): SPair-71k through :mod:`helpers.datasets.spair`, or synthetic
+  pairs built here by :func:`synthetic_semantic_pairs`.
+
+Chance levels are exact: a uniformly random target patch hits source ``i`` with probability
+``n_i / P_dst``, where ``n_i`` is the number of valid targets (``1 / P_dst`` for a single target;
+for the feature rule ``n_i`` counts the patches within the radius of any target); the chance level
+of a set of sources is the mean of these. :func:`random_weights_like` gives the random-weights
+control (the same architecture, re-initialised).
+
+Directions, shapes and the "displaced" subset
+---------------------------------------------
+``patch_map`` is bool ``(*, P_src, P_dst)``: ``patch_map[i, j]`` is True when source patch ``i``
+contains a point whose match falls in target patch ``j``. Both views share the patch grid
+``(rows, cols)`` (row-major, as :class:`helpers.models.hooks.AttentionSite`). A source patch is
+*displaced* when every valid target is at least ``displaced_min = 2`` patches (Chebyshev) from the
+source's own grid position: there the trivial "same patch position" guess (also reported, as a
+baseline) cannot hit, so a head that scores there really follows the geometry.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+#: direction name -> (source view, target view)
+DIRECTIONS: dict[str, tuple[int, int]] = {"12": (0, 1), "21": (1, 0)}
+DIRECTION_LABELS = {"12": "F (1→2)", "21": "R (2→1)"}
+
+
+# ----------------------------------------------------------------------------------------------
+# patch-grid geometry
+# ----------------------------------------------------------------------------------------------
+
+def grid_coords(grid: tuple[int, int], device=None) -> Tensor:
+    """``(rows * cols, 2)`` long: (row, col) of every patch, row-major."""
+    rows, cols = grid
+    r, c = torch.meshgrid(torch.arange(rows, device=device), torch.arange(cols, device=device),
+                          indexing="ij")
+    return torch.stack([r.reshape(-1), c.reshape(-1)], dim=-1)
+
+
+def grid_distance(grid: tuple[int, int], metric: str = "chebyshev", device=None) -> Tensor:
+    """``(P, P)`` float distance between patch positions on ``grid`` ("chebyshev" or "euclidean")."""
+    xy = grid_coords(grid, device).float()
+    d = xy[:, None, :] - xy[None, :, :]
+    if metric == "chebyshev":
+        return d.abs().amax(-1)
+    if metric == "euclidean":
+        return d.norm(dim=-1)
+    raise ValueError(f"metric must be 'chebyshev' or 'euclidean'; got {metric!r}")
+
+
+def dilate_patch_map(patch_map: Tensor, grid: tuple[int, int], radius: float,
+                     metric: str = "chebyshev") -> Tensor:
+    """Targets within ``radius`` of any valid target: bool ``(*, P_src, P_dst)``.
+
+    ``radius = 0`` returns the map itself. The feature-matching rule "nearest neighbour within 3
+    patches of the match" is the argmax-hit rule of :func:`qk_hits` on ``dilate_patch_map(m, grid, 3)``.
+    """
+    patch_map = patch_map.bool()
+    if radius <= 0:
+        return patch_map
+    near = (grid_distance(grid, metric, patch_map.device) <= radius + 1e-6).float()  # (P_dst, P_dst)
+    return (patch_map.float() @ near) > 0
+
+
+def displaced_sources(patch_map: Tensor, grid: tuple[int, int], min_distance: int = 2) -> Tensor:
+    """Bool ``(*, P_src)``: sources with a valid target whose every target is ``>= min_distance``
+    patches (Chebyshev) from the source's own position. Needs the same grid in both views."""
+    p_src, p_dst = patch_map.shape[-2:]
+    if p_src != p_dst or p_src != grid[0] * grid[1]:
+        raise ValueError(f"displaced_sources needs one grid {grid} for both views; got a map of "
+                         f"{p_src} x {p_dst} patches")
+    dist = grid_distance(grid, "chebyshev", patch_map.device)
+    masked = torch.where(patch_map.bool(), dist, torch.full_like(dist, math.inf))
+    return (masked.amin(-1) >= min_distance) & patch_map.bool().any(-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# the hit rule, chance, baselines
+# ----------------------------------------------------------------------------------------------
+
+def _align(block: Tensor, patch_map: Tensor) -> Tensor:
+    """Broadcast ``patch_map (*, P_src, P_dst)`` against ``block (*, heads, P_src, P_dst)``."""
+    if block.shape[-2:] != patch_map.shape[-2:]:
+        raise ValueError(f"attention block {tuple(block.shape)} and patch map "
+                         f"{tuple(patch_map.shape)} disagree on (P_src, P_dst)")
+    if patch_map.dim() == block.dim() - 1:
+        patch_map = patch_map.unsqueeze(-3)  # head axis
+    elif patch_map.dim() != block.dim():
+        raise ValueError(f"patch map {tuple(patch_map.shape)} must be (P_src, P_dst) or have the "
+                         f"leading dims of block {tuple(block.shape)} without its head axis")
+    if patch_map.dim() == 3 and block.dim() == 4:
+        patch_map = patch_map.unsqueeze(0)
+    return patch_map.bool()
+
+
+def qk_hits(block: Tensor, patch_map: Tensor, sources: Tensor | None = None) -> Tensor:
+    """Hit counts of the argmax rule per head.
+
+    Args:
+        block: attention (or similarity) ``(B, heads, P_src, P_dst)`` or ``(heads, P_src, P_dst)``:
+            row ``i`` is how source patch ``i`` attends over the target view's patches (e.g.
+            :meth:`AttentionSite.patch_block`).
+        patch_map: bool ``(B, P_src, P_dst)`` or ``(P_src, P_dst)`` (shared by the batch): the
+            valid target patches of each source patch.
+        sources: optional bool ``(B, P_src)`` / ``(P_src,)`` restricting the sources scored
+            (e.g. :func:`displaced_sources`).
+
+    Returns:
+        long ``(B, heads)`` (or ``(heads,)``): over the source patches with >= 1 valid target (and
+        in ``sources``), how many send their highest attention to *any* valid target. Ties go to the
+        lowest target index (``torch.argmax``). Divide by :func:`num_sources` for the accuracy.
+    """
+    m = _align(block, patch_map)
+    best = block.argmax(dim=-1)  # (..., heads, P_src)
+    m = m.expand(*best.shape, m.shape[-1])
+    hit = m.gather(-1, best.unsqueeze(-1)).squeeze(-1)  # (..., heads, P_src)
+    valid = m.any(-1)
+    if sources is not None:
+        s = sources.bool()
+        valid = valid & (s.unsqueeze(-2) if s.dim() == m.dim() - 2 else s)
+    return (hit & valid).sum(-1)
+
+
+def num_sources(patch_map: Tensor, sources: Tensor | None = None) -> Tensor:
+    """Number of source patches with >= 1 valid target: long ``(B,)`` or ``()``."""
+    valid = patch_map.bool().any(-1)
+    if sources is not None:
+        valid = valid & sources.bool()
+    return valid.sum(-1)
+
+
+def expected_random_hits(patch_map: Tensor, sources: Tensor | None = None) -> Tensor:
+    """Expected hits of a uniformly random target patch: ``sum_i n_i / P_dst`` over valid sources.
+
+    ``n_i`` = number of valid targets of source ``i``; with one target each this is
+    ``num_sources / P_dst``. Float ``(B,)`` or ``()``.
+    """
+    m = patch_map.bool()
+    n = m.sum(-1).float()
+    if sources is not None:
+        n = n * sources.bool()
+    return n.sum(-1) / m.shape[-1]
+
+
+def chance_level(patch_map: Tensor, sources: Tensor | None = None) -> float:
+    """Chance accuracy of the argmax rule: mean over valid sources of ``n_i / P_dst``.
+
+    ``1 / P_dst`` when each source has exactly one valid target; pass a dilated map
+    (:func:`dilate_patch_map`) for the feature rule's chance.
+    """
+    total = num_sources(patch_map, sources).sum().item()
+    return float(expected_random_hits(patch_map, sources).sum().item() / total) if total else math.nan
+
+
+def same_position_hits(patch_map: Tensor, sources: Tensor | None = None) -> Tensor:
+    """Hits of the trivial guess "target = the source's own patch index" (same grid): ``(B,)``."""
+    m = patch_map.bool()
+    eye = torch.eye(m.shape[-1], dtype=torch.bool, device=m.device)
+    hit = (m & eye).any(-1)
+    if sources is not None:
+        hit = hit & sources.bool()
+    return hit.sum(-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# reducers: scores computed inside the hooks
+# ----------------------------------------------------------------------------------------------
+
+def correspondence_reducer(sites: Sequence, patch_maps: Mapping[str, Tensor],
+                           displaced_min: int = 2) -> Callable[[Tensor, str], dict]:
+    """A ``reduce`` for :meth:`HookedModel.run_with_trace` that scores attention inside the hook.
+
+    Args:
+        sites: :class:`~helpers.models.hooks.AttentionSite` list (``model.attention_sites(2, hw)``).
+        patch_maps: ``{"12": bool (B, P1, P2), "21": bool (B, P2, P1)}``; a missing direction is skipped.
+        displaced_min: the displaced subset's distance (patches, Chebyshev).
+
+    Returns:
+        ``reduce(pattern, name)`` -> ``{direction: {"hits": long (B, heads), "disp_hits": long (B, heads)}}``
+        for every direction the site ``name`` covers (VGGT's global attention covers both, DUSt3R's
+        decoder-1 cross attention only ``"12"``). Only these counts survive the hook.
+    """
+    by_name = {s.name: s for s in sites}
+    disp = {}
+    for d, m in patch_maps.items():
+        grid = sites[0].grid
+        disp[d] = displaced_sources(m, grid, displaced_min)
+
+    def reduce(pattern: Tensor, name: str) -> dict:
+        site = by_name[name]
+        out = {}
+        for d, (src, dst) in DIRECTIONS.items():
+            if d not in patch_maps or not site.covers(src, dst):
+                continue
+            block = site.patch_block(pattern, src, dst)  # a view: (B, heads, P, P)
+            m = patch_maps[d].to(block.device)
+            out[d] = {"hits": qk_hits(block, m).cpu(),
+                      "disp_hits": qk_hits(block, m, disp[d].to(block.device)).cpu()}
+        return out
+
+    return reduce
+
+
+def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], radius: float = 3,
+                    metric: str = "chebyshev") -> Callable[[Tensor, str], dict]:
+    """A ``reduce`` for ``layers.{i}.hook_features`` ``(B, S, P, C)``: cosine-NN hits per direction.
+
+    Returns ``reduce(features, name)`` -> ``{direction: long (B,)}``: sources whose most similar
+    patch of the other view lies within ``radius`` patches (``metric``) of a valid target.
+    """
+    near = {d: dilate_patch_map(m, grid, radius, metric) for d, m in patch_maps.items()}
+
+    def reduce(features: Tensor, name: str) -> dict:
+        f = torch.nn.functional.normalize(features.float(), dim=-1)
+        out = {}
+        for d, (src, dst) in DIRECTIONS.items():
+            if d not in near:
+                continue
+            sim = f[:, src] @ f[:, dst].transpose(-1, -2)  # (B, P_src, P_dst)
+            out[d] = qk_hits(sim.unsqueeze(1), near[d].to(sim.device)).squeeze(1).cpu()
+        return out
+
+    return reduce
+
+
+# ----------------------------------------------------------------------------------------------
+# data -> model inputs and patch maps
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class SemanticPair:
+    """Two images of *different instances* of one category with matching keypoints.
+
+    images: ``(2, H, W, 3)`` uint8; kps1, kps2: ``(N, 2)`` float32 pixel ``(x, y)`` (OpenCV:
+    the centre of the top-left pixel is (0, 0)), row ``k`` of each is the same semantic part.
+    """
+
+    images: np.ndarray
+    kps1: np.ndarray
+    kps2: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+
+def keypoint_patch_map(kps_src: np.ndarray, kps_dst: np.ndarray, patch_size: int,
+                       grid: tuple[int, int]) -> Tensor:
+    """Bool ``(P, P)``: the patch of each source keypoint -> the patch of its partner.
+
+    Keypoints outside the image are dropped. A pixel centre ``x`` lies in patch column
+    ``floor((x + 0.5) / patch_size)``.
+    """
+    rows, cols = grid
+    out = torch.zeros(rows * cols, rows * cols, dtype=torch.bool)
+
+    def idx(k):
+        c = np.floor((np.asarray(k, np.float64)[:, 0] + 0.5) / patch_size).astype(int)
+        r = np.floor((np.asarray(k, np.float64)[:, 1] + 0.5) / patch_size).astype(int)
+        ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+        return r * cols + c, ok
+
+    i, ok1 = idx(kps_src)
+    j, ok2 = idx(kps_dst)
+    ok = ok1 & ok2
+    out[torch.from_numpy(i[ok]), torch.from_numpy(j[ok])] = True
+    return out
+
+
+def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, Tensor]:
+    """``{"12": (P, P), "21": (P, P)}`` bool for a PairSample (dense GT) or a SemanticPair."""
+    if isinstance(sample, SemanticPair) or hasattr(sample, "kps1"):
+        m = keypoint_patch_map(sample.kps1, sample.kps2, patch_size, grid)
+        return {"12": m, "21": keypoint_patch_map(sample.kps2, sample.kps1, patch_size, grid)}
+    from helpers.datasets import patch_correspondences
+
+    return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
+                               dtype=torch.bool) for d in DIRECTIONS}
+
+
+def views_from_samples(samples: Sequence) -> Tensor:
+    """``(B, 2, 3, H, W)`` float in [0, 1] from samples with ``images (2, H, W, 3) uint8``."""
+    imgs = np.stack([np.asarray(s.images) for s in samples])
+    x = torch.from_numpy(imgs).permute(0, 1, 4, 2, 3).float()
+    return x / 255.0 if imgs.dtype == np.uint8 else x
+
+
+def _batches(samples: Sequence, batch_size: int) -> Iterable[list]:
+    """Consecutive batches of samples with the same image size."""
+    batch: list = []
+    for s in samples:
+        if batch and (len(batch) == batch_size or np.shape(s.images) != np.shape(batch[0].images)):
+            yield batch
+            batch = []
+        batch.append(s)
+    if batch:
+        yield batch
+
+
+def _geometry(model, hw: tuple[int, int], patch_size: int | None):
+    sites = model.attention_sites(2, hw)
+    if not sites:
+        raise ValueError(f"{type(model).__name__} lists no cross-view attention sites")
+    grid = sites[0].grid
+    if patch_size is None:
+        patch_size = getattr(model, "patch_size", None) or hw[0] // grid[0]
+    if (hw[0] // patch_size, hw[1] // patch_size) != tuple(grid):
+        raise ValueError(f"images {hw[0]}x{hw[1]} with patch size {patch_size} give a "
+                         f"{hw[0] // patch_size}x{hw[1] // patch_size} grid, but the model's attention "
+                         f"grid is {grid}: render or resize the pairs to the model's input size")
+    return sites, grid, patch_size
+
+
+# ----------------------------------------------------------------------------------------------
+# results
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class HeadAccuracy:
+    """Argmax-attention correspondence accuracy per layer, head and direction.
+
+    acc, disp_acc: float ``(layers, heads, 2)`` (last axis: ``directions`` = ("12", "21")), all
+        sources / the displaced subset; NaN where no site covers that direction.
+    hits, disp_hits: long, same shape. counts, disp_counts: long ``(2,)``: scored source patches.
+    chance, disp_chance: float ``(2,)``: exact expected accuracy of a uniformly random target.
+    same_position: float ``(2,)``: accuracy of guessing the source's own patch position
+        (0 on the displaced subset by construction).
+    layers: the model's layer index of each row; heads: head indices.
+    """
+
+    acc: Tensor
+    disp_acc: Tensor
+    hits: Tensor
+    disp_hits: Tensor
+    counts: Tensor
+    disp_counts: Tensor
+    chance: Tensor
+    disp_chance: Tensor
+    same_position: Tensor
+    layers: tuple[int, ...]
+    heads: tuple[int, ...]
+    directions: tuple[str, ...] = ("12", "21")
+    label: str = ""
+    num_pairs: int = 0
+
+    def _table(self, subset: str) -> Tensor:
+        if subset not in ("all", "displaced"):
+            raise ValueError(f"subset must be 'all' or 'displaced'; got {subset!r}")
+        return self.acc if subset == "all" else self.disp_acc
+
+    def _scores(self, direction: str, subset: str) -> Tensor:
+        t = self._table(subset)
+        if direction in ("mean", "both"):
+            return t.nanmean(-1)
+        if direction == "min":
+            return torch.nan_to_num(t, nan=-1.0).amin(-1)
+        return t[..., self.directions.index(direction)]
+
+    def top(self, k: int = 5, direction: str = "mean", subset: str = "all") -> list[tuple[int, int]]:
+        """The ``k`` best ``(layer, head)`` pairs (model layer index, head index), best first.
+
+        direction: "12", "21", "mean" (of both directions) or "min" (worst direction).
+        """
+        s = torch.nan_to_num(self._scores(direction, subset), nan=-1.0)
+        order = torch.argsort(s.flatten(), descending=True, stable=True)[:k]
+        return [(self.layers[i // len(self.heads)], self.heads[i % len(self.heads)])
+                for i in order.tolist()]
+
+    def value(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> float:
+        return float(self._scores(direction, subset)[self.layers.index(layer), self.heads.index(head)])
+
+    def per_layer(self, reduce: str = "max", subset: str = "all") -> Tensor:
+        """``(layers, 2)``: the best ("max") or average ("mean") head of each layer."""
+        t = self._table(subset)
+        return t.amax(1) if reduce == "max" else t.nanmean(1)
+
+    def symmetry(self, subset: str = "all") -> float:
+        """Pearson correlation of forward and reverse accuracy over all (layer, head) cells."""
+        t = self._table(subset)
+        a, b = t[..., 0].flatten(), t[..., 1].flatten()
+        ok = torch.isfinite(a) & torch.isfinite(b)
+        if ok.sum() < 2:
+            return math.nan
+        return float(torch.corrcoef(torch.stack([a[ok], b[ok]]))[0, 1])
+
+    def heatmap(self, ax, direction: str = "12", subset: str = "all", vmax: float | None = None,
+                cmap: str = "viridis", colorbar: bool = True):
+        """Draw the layer x head accuracy map (rows: layers, as the study) on ``ax``; returns the image."""
+        t = self._scores(direction, subset).numpy()
+        d = self.directions.index(direction) if direction in self.directions else 0
+        chance = float((self.chance if subset == "all" else self.disp_chance)[d])
+        im = ax.imshow(t, aspect="auto", cmap=cmap, vmin=0.0,
+                       vmax=vmax if vmax is not None else max(float(np.nanmax(t)), 1e-6),
+                       interpolation="nearest")
+        ax.set_xlabel("head")
+        ax.set_ylabel("layer")
+        step = max(1, len(self.layers) // 12)
+        ax.set_yticks(range(0, len(self.layers), step), [str(x) for x in self.layers[::step]])
+        hstep = max(1, len(self.heads) // 16)
+        ax.set_xticks(range(0, len(self.heads), hstep), [str(x) for x in self.heads[::hstep]])
+        name = DIRECTION_LABELS.get(direction, direction)
+        sub = "" if subset == "all" else ", displaced"
+        ax.set_title(f"{self.label + ': ' if self.label else ''}{name}{sub}\nchance {chance:.3f}",
+                     fontsize=9)
+        if colorbar:
+            cb = ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
+            cb.ax.axhline(chance, color="w", lw=1.5)
+            cb.set_label("argmax hit rate")
+        return im
+
+    def summary(self, k: int = 5, direction: str = "mean", subset: str = "all") -> str:
+        """Text table of the top ``k`` heads with both directions and the chance levels."""
+        lines = [f"{self.label or 'model'}: {self.num_pairs} pairs, scored sources "
+                 f"F {int(self.counts[0])} / R {int(self.counts[1])} "
+                 f"(displaced F {int(self.disp_counts[0])} / R {int(self.disp_counts[1])})",
+                 f"chance F {float(self.chance[0]):.4f} R {float(self.chance[1]):.4f}; "
+                 f"displaced chance F {float(self.disp_chance[0]):.4f} R {float(self.disp_chance[1]):.4f}; "
+                 f"same-position guess F {float(self.same_position[0]):.3f} R {float(self.same_position[1]):.3f}",
+                 f"{'layer':>5} {'head':>4} {'acc F':>7} {'acc R':>7} {'disp F':>7} {'disp R':>7} {'x chance':>8}"]
+        for layer, head in self.top(k, direction, subset):
+            i, h = self.layers.index(layer), self.heads.index(head)
+            a, dsp = self.acc[i, h], self.disp_acc[i, h]
+            ratio = float(torch.nanmean(a / self.chance))
+            lines.append(f"{layer:>5} {head:>4} {float(a[0]):7.3f} {float(a[1]):7.3f} "
+                         f"{float(dsp[0]):7.3f} {float(dsp[1]):7.3f} {ratio:8.1f}")
+        return "\n".join(lines)
+
+
+@dataclass
+class FeatureAccuracy:
+    """Cosine nearest-neighbour matching of ``layers.{i}.hook_features`` per layer and direction.
+
+    acc: float ``(layers, 2)``; hits long ``(layers, 2)``; counts long ``(2,)``; chance float
+    ``(2,)`` (exact, for the dilated map); radius and metric of the hit rule.
+    """
+
+    acc: Tensor
+    hits: Tensor
+    counts: Tensor
+    chance: Tensor
+    layers: tuple[int, ...]
+    radius: float
+    metric: str
+    directions: tuple[str, ...] = ("12", "21")
+    label: str = ""
+    num_pairs: int = 0
+
+    def best_layer(self, direction: str = "mean") -> int:
+        s = self.acc.mean(-1) if direction == "mean" else self.acc[:, self.directions.index(direction)]
+        return self.layers[int(torch.nan_to_num(s, nan=-1).argmax())]
+
+
+# ----------------------------------------------------------------------------------------------
+# the measurements
+# ----------------------------------------------------------------------------------------------
+
+def _model_device(model) -> torch.device:
+    try:
+        return next(model.parameters()).device
+    except StopIteration:
+        return torch.device("cpu")
+
+
+def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, batch_size: int = 4,
+                       displaced_min: int = 2, label: str = "", progress: bool = False) -> HeadAccuracy:
+    """Argmax-attention correspondence accuracy of every cross-view head of ``model``.
+
+    Args:
+        model: a :class:`~helpers.models.hooks.HookedModel` (its ``attention_sites`` are scored).
+        samples: PairSamples (dense GT, :func:`helpers.datasets.patch_correspondences`) or
+            :class:`SemanticPair` s, at the model's input resolution.
+        patch_size: pixels per patch; default ``model.patch_size`` or image height / grid rows.
+        batch_size: pairs per forward pass.
+        displaced_min: distance (patches) of the displaced subset.
+
+    Returns:
+        :class:`HeadAccuracy`, pooled over all scored source patches of all pairs (micro average).
+    """
+    samples = list(samples)
+    if not samples:
+        raise ValueError("attention_accuracy needs at least one pair")
+    device = _model_device(model)
+    acc_hits: dict[tuple[int, str], Tensor] = {}
+    acc_disp: dict[tuple[int, str], Tensor] = {}
+    counts = torch.zeros(2, dtype=torch.long)
+    dcounts = torch.zeros(2, dtype=torch.long)
+    exp = torch.zeros(2, dtype=torch.float64)
+    dexp = torch.zeros(2, dtype=torch.float64)
+    same = torch.zeros(2, dtype=torch.long)
+    batches = list(_batches(samples, batch_size))
+    if progress:
+        from tqdm.auto import tqdm
+        batches = tqdm(batches, desc="attention accuracy")
+    for batch in batches:
+        views = views_from_samples(batch).to(device)
+        hw = tuple(views.shape[-2:])
+        sites, grid, ps = _geometry(model, hw, patch_size)
+        maps = [patch_maps_for(s, ps, grid) for s in batch]
+        pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
+        for k, d in enumerate(DIRECTIONS):
+            disp = displaced_sources(pm[d], grid, displaced_min)
+            counts[k] += num_sources(pm[d]).sum()
+            dcounts[k] += num_sources(pm[d], disp).sum()
+            exp[k] += expected_random_hits(pm[d]).sum().double()
+            dexp[k] += expected_random_hits(pm[d], disp).sum().double()
+            same[k] += same_position_hits(pm[d]).sum()
+        reduce = correspondence_reducer(sites, {d: m.to(device) for d, m in pm.items()}, displaced_min)
+        _, trace = model.run_with_trace(views, [s.name for s in sites], reduce=reduce)
+        owner: dict[tuple[int, str], str] = {}
+        for site in sites:
+            for d, r in trace[site.name].items():
+                key = (site.layer, d)
+                if owner.setdefault(key, site.name) != site.name:
+                    raise ValueError(f"two attention sites of layer {site.layer} cover direction {d}: "
+                                     f"{owner[key]} and {site.name}; score them separately")
+                acc_hits[key] = acc_hits.get(key, 0) + r["hits"].sum(0)
+                acc_disp[key] = acc_disp.get(key, 0) + r["disp_hits"].sum(0)
+    layers = tuple(sorted({layer for layer, _ in acc_hits}))
+    num_heads = max(v.numel() for v in acc_hits.values())
+    hits = torch.zeros(len(layers), num_heads, 2, dtype=torch.long)
+    disp_hits = torch.zeros_like(hits)
+    covered = torch.zeros(len(layers), 1, 2, dtype=torch.bool)
+    for (layer, d), v in acc_hits.items():
+        i, k = layers.index(layer), list(DIRECTIONS).index(d)
+        hits[i, : v.numel(), k] = v
+        disp_hits[i, : v.numel(), k] = acc_disp[(layer, d)]
+        covered[i, 0, k] = True
+    nan = torch.tensor(math.nan)
+    acc = torch.where(covered, hits / counts.clamp(min=1), nan)
+    disp_acc = torch.where(covered, disp_hits / dcounts.clamp(min=1), nan)
+    return HeadAccuracy(acc=acc.float(), disp_acc=disp_acc.float(), hits=hits, disp_hits=disp_hits,
+                        counts=counts, disp_counts=dcounts,
+                        chance=(exp / counts.clamp(min=1)).float(),
+                        disp_chance=(dexp / dcounts.clamp(min=1)).float(),
+                        same_position=(same / counts.clamp(min=1)).float(),
+                        layers=layers, heads=tuple(range(num_heads)), label=label,
+                        num_pairs=len(samples))
+
+
+def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = "chebyshev",
+                     patch_size: int | None = None, batch_size: int = 4, label: str = "",
+                     hook: str = "layers.*.hook_features") -> FeatureAccuracy:
+    """Cosine nearest-neighbour matching of patch features per layer (see the module docstring).
+
+    A source patch with a valid target is a hit when the most cosine-similar patch of the other
+    view lies within ``radius`` patches (``metric``: "chebyshev" (default) or "euclidean") of any
+    valid target. Works on PairSamples (geometric) and :class:`SemanticPair` s (semantic).
+    """
+    samples = list(samples)
+    device = _model_device(model)
+    hits: dict[str, Tensor] = {}
+    counts = torch.zeros(2, dtype=torch.long)
+    exp = torch.zeros(2, dtype=torch.float64)
+    for batch in _batches(samples, batch_size):
+        views = views_from_samples(batch).to(device)
+        _, grid, ps = _geometry(model, tuple(views.shape[-2:]), patch_size)
+        maps = [patch_maps_for(s, ps, grid) for s in batch]
+        pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
+        for k, d in enumerate(DIRECTIONS):
+            counts[k] += num_sources(pm[d]).sum()
+            exp[k] += expected_random_hits(dilate_patch_map(pm[d], grid, radius, metric)).sum().double()
+        reduce = feature_reducer({d: m.to(device) for d, m in pm.items()}, grid, radius, metric)
+        _, trace = model.run_with_trace(views, hook, reduce=reduce)
+        for name, r in trace.items():
+            hits[name] = hits.get(name, 0) + torch.stack([r[d].sum() for d in DIRECTIONS])
+    names = sorted(hits, key=lambda n: [int(p) if p.isdigit() else p for p in n.split(".")])
+    layers = tuple(int(next(p for p in n.split(".") if p.isdigit())) for n in names)
+    h = torch.stack([hits[n] for n in names])
+    return FeatureAccuracy(acc=(h / counts.clamp(min=1)).float(), hits=h, counts=counts,
+                           chance=(exp / counts.clamp(min=1)).float(), layers=layers,
+                           radius=radius, metric=metric, label=label, num_pairs=len(samples))
+
+
+def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
+    """The random-weights control: a copy of ``model`` re-initialised with ``seed``.
+
+    Every submodule with ``reset_parameters`` (Linear, Conv, LayerNorm, ...) is reset to its
+    PyTorch default initialisation; parameters owned by no such module (tokens, position
+    embeddings) are drawn from N(0, 0.02^2). Hook points and buffers are unchanged.
+    """
+    rnd = copy.deepcopy(model)
+    g = torch.Generator().manual_seed(seed)
+    state = torch.random.get_rng_state()
+    torch.manual_seed(seed)
+    try:
+        reset: set[int] = set()
+        for m in rnd.modules():
+            if hasattr(m, "reset_parameters") and callable(m.reset_parameters):
+                m.reset_parameters()
+                reset.update(id(p) for p in m.parameters(recurse=False))
+        with torch.no_grad():
+            for p in rnd.parameters():
+                if id(p) not in reset:
+                    p.copy_((torch.randn(p.shape, generator=g) * 0.02).to(p))
+    finally:
+        torch.random.set_rng_state(state)
+    return rnd.eval()

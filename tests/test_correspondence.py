@@ -1,0 +1,201 @@
+"""Correspondence scores (helpers.correspondence) on constructed attention maps with known argmax."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from helpers import correspondence as C
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction
+
+torch.set_num_threads(1)
+
+
+def one_hot_block(targets, p_dst, heads=1):
+    """(heads, P_src, P_dst) attention whose row i peaks at targets[i] (a list per head or shared)."""
+    p_src = len(targets)
+    block = torch.full((heads, p_src, p_dst), 0.1)
+    for h in range(heads):
+        for i, j in enumerate(targets):
+            block[h, i, j] = 0.9
+    return block.softmax(-1)
+
+
+def test_hit_rule_single_and_several_targets_and_excluded_sources():
+    # 4 sources, 5 targets. Source 0: one target (2), argmax 2 -> hit.
+    # Source 1: targets {0, 3}, argmax 3 -> hit (any valid target counts).
+    # Source 2: targets {1, 4}, argmax 2 -> miss.  Source 3: no valid target -> not scored (argmax anything).
+    m = torch.zeros(4, 5, dtype=torch.bool)
+    m[0, 2] = True
+    m[1, [0, 3]] = True
+    m[2, [1, 4]] = True
+    block = one_hot_block([2, 3, 2, 0], 5)
+    assert C.qk_hits(block, m).tolist() == [2]
+    assert C.num_sources(m).item() == 3
+    # excluded source 3 cannot become a hit: its argmax on an unmapped patch changes nothing
+    block2 = one_hot_block([2, 3, 2, 2], 5)
+    assert C.qk_hits(block2, m).tolist() == [2]
+    # several heads and a batch axis
+    b = torch.stack([torch.cat([block, one_hot_block([0, 0, 4, 0], 5)])])  # (1, 2, 4, 5)
+    assert C.qk_hits(b, m[None]).tolist() == [[2, 2]]
+    # a sources mask restricts the scored set
+    assert C.qk_hits(block, m, sources=torch.tensor([False, True, True, True])).tolist() == [1]
+
+
+def test_chance_level_formula():
+    m = torch.zeros(3, 10, dtype=torch.bool)
+    m[0, 1] = True
+    assert C.chance_level(m) == pytest.approx(1 / 10)
+    m[1, [2, 3, 4]] = True  # 3 targets: 3/10
+    assert C.chance_level(m) == pytest.approx((1 / 10 + 3 / 10) / 2)  # source 2 has none: excluded
+    # uniform random argmax matches the formula (Monte Carlo, seeded)
+    g = torch.Generator().manual_seed(0)
+    block = torch.rand(2000, 3, 10, generator=g)
+    assert C.qk_hits(block, m).float().mean().item() / 2 == pytest.approx(C.chance_level(m), abs=0.02)
+
+
+def test_dilate_and_feature_rule_at_the_three_patch_boundary():
+    grid = (8, 8)
+    p = 64
+    m = torch.zeros(1, p, dtype=torch.bool)
+    m[0, 0] = True  # target at (0, 0)
+    near = C.dilate_patch_map(m, grid, 3)
+    at = lambda r, c: bool(near[0, r * 8 + c])
+    assert at(3, 3) and at(0, 3) and not at(0, 4) and not at(4, 0)  # Chebyshev: 7x7 block
+    eu = C.dilate_patch_map(m, grid, 3, metric="euclidean")
+    assert bool(eu[0, 3]) and not bool(eu[0, 3 * 8 + 1])  # (1, 3): sqrt(10) > 3
+    assert C.chance_level(near) == pytest.approx(16 / 64)
+    # nearest neighbour exactly 3 patches away hits, 4 misses
+    for (r, c), expected in [((3, 0), 1), ((3, 3), 1), ((4, 0), 0), ((0, 4), 0)]:
+        sim = torch.zeros(1, 1, p)
+        sim[0, 0, r * 8 + c] = 1.0
+        assert C.qk_hits(sim, near).item() == expected
+
+
+def test_displaced_sources_and_same_position():
+    grid = (1, 5)
+    m = torch.zeros(5, 5, dtype=torch.bool)
+    m[0, 0] = True            # same position: not displaced, same-position guess hits
+    m[1, [2, 4]] = True       # nearest target 1 away: not displaced
+    m[2, 4] = True            # 2 away: displaced
+    assert C.displaced_sources(m, grid).tolist() == [False, False, True, False, False]
+    assert C.same_position_hits(m).item() == 1
+
+
+class ToyModel(HookedModel):
+    """Two layers of fixed global attention over 2 views of (1 camera token + 6 patches), grid 2x3."""
+
+    def __init__(self, logits: torch.Tensor, features: torch.Tensor):
+        super().__init__()
+        self.num_layers = logits.shape[0]
+        self.logits = nn.Parameter(logits)  # (layers, heads, N, N)
+        self.feats = nn.Parameter(features)  # (layers, 2, P, C)
+        self.blocks = nn.ModuleList(nn.Module() for _ in range(self.num_layers))
+        for b in self.blocks:
+            b.attn = nn.Module()
+            b.attn.hook_pattern = HookPoint()
+        self.layers = nn.ModuleList(LayerHooks() for _ in range(self.num_layers))
+        self.patch_size = 4
+        self.setup_hooks()
+
+    def attention_sites(self, num_views, image_hw):
+        grid = (image_hw[0] // 4, image_hw[1] // 4)
+        return [AttentionSite(f"blocks.{i}.attn.hook_pattern", i, tuple(range(num_views)),
+                              tuple(range(num_views)), 1 + grid[0] * grid[1], 1, grid)
+                for i in range(self.num_layers)]
+
+    def forward(self, views):
+        b = views.shape[0]
+        for i in range(self.num_layers):
+            self.blocks[i].attn.hook_pattern(self.logits[i].softmax(-1).expand(b, -1, -1, -1))
+            self.layers[i].hook_features(self.feats[i].expand(b, -1, -1, -1))
+        eye = torch.eye(3, 4).expand(b, 2, 3, 4)
+        return Prediction(eye, torch.eye(3).expand(b, 2, 3, 3), torch.ones(b, dtype=torch.bool),
+                          tuple(views.shape[-2:]))
+
+
+def toy(seed=0, layers=2, heads=3):
+    g = torch.Generator().manual_seed(seed)
+    n = 2 * 7
+    return ToyModel(torch.randn(layers, heads, n, n, generator=g) * 3,
+                    torch.randn(layers, 2, 6, 5, generator=g)).eval()
+
+
+def semantic_pairs(n=3, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        k1 = rng.uniform(0, 11.5, (5, 2)).astype(np.float32)  # 12 x 8 px image: grid 2 x 3
+        k1[:, 1] = k1[:, 1] % 7.5
+        k2 = rng.uniform(0, 7.5, (5, 2)).astype(np.float32)
+        out.append(C.SemanticPair(rng.integers(0, 255, (2, 8, 12, 3), dtype=np.uint8), k1, k2))
+    return out
+
+
+def test_reducer_equals_full_pattern_forward_and_reverse():
+    model = toy()
+    pairs = semantic_pairs()
+    views = C.views_from_samples(pairs)
+    sites = model.attention_sites(2, (8, 12))
+    maps = [C.patch_maps_for(s, 4, (2, 3)) for s in pairs]
+    pm = {d: torch.stack([m[d] for m in maps]) for d in C.DIRECTIONS}
+    _, full = model.run_with_trace(views, [s.name for s in sites])
+    _, red = model.run_with_trace(views, [s.name for s in sites],
+                                  reduce=C.correspondence_reducer(sites, pm))
+    for site in sites:
+        pattern = full[site.name]
+        fwd = C.qk_hits(pattern[:, :, 1:7, 8:14], pm["12"])   # view-1 patches -> view-2 patches
+        rev = C.qk_hits(pattern[:, :, 8:14, 1:7], pm["21"])
+        assert torch.equal(red[site.name]["12"]["hits"], fwd)
+        assert torch.equal(red[site.name]["21"]["hits"], rev)
+    acc = C.attention_accuracy(model, pairs, batch_size=2)
+    assert acc.acc.shape == (2, 3, 2) and acc.layers == (0, 1)
+    total = sum(red[s.name]["12"]["hits"].sum(0) for s in sites[:1])
+    assert torch.equal(acc.hits[0, :, 0], total)
+    assert acc.counts[0] == pm["12"].any(-1).sum()
+    assert acc.chance[0].item() == pytest.approx(C.chance_level(pm["12"]))
+    (layer, head), = acc.top(1, direction="12")
+    assert acc.value(layer, head, "12") == pytest.approx(float(acc.acc[..., 0].max()))
+
+
+def test_attention_accuracy_finds_a_planted_head():
+    model = toy(heads=2)
+    pairs = semantic_pairs(2)
+    maps = C.patch_maps_for(pairs[0], 4, (2, 3))
+    # plant layer 1 head 0: each view-1 patch attends to its first keypoint partner (pairs share maps)
+    pairs[1] = C.SemanticPair(pairs[1].images, pairs[0].kps1, pairs[0].kps2)
+    with torch.no_grad():
+        lg = model.logits[1, 0]
+        lg.fill_(0.0)
+        for d, (src, dst) in C.DIRECTIONS.items():
+            for i in range(6):
+                js = torch.nonzero(maps[d][i]).flatten()
+                if len(js):
+                    lg[1 + 7 * src + i, 1 + 7 * dst + js[0]] = 10.0
+    acc = C.attention_accuracy(model, pairs)
+    assert acc.top(1) == [(1, 0)]
+    assert acc.value(1, 0, "12") == 1.0 and acc.value(1, 0, "21") == 1.0
+
+
+def test_feature_accuracy_runs_and_random_weights_differ():
+    model = toy()
+    pairs = semantic_pairs()
+    fa = C.feature_accuracy(model, pairs)
+    assert fa.acc.shape == (2, 2) and fa.layers == (0, 1) and fa.metric == "chebyshev"
+    assert torch.all((fa.acc >= 0) & (fa.acc <= 1))
+    # radius covering the whole 2x3 grid: every source is a hit, chance is 1
+    full = C.feature_accuracy(model, pairs, radius=3)
+    assert torch.allclose(full.acc, torch.ones(2, 2)) and torch.allclose(full.chance, torch.ones(2))
+    rnd = C.random_weights_like(model, seed=1)
+    assert not torch.equal(rnd.logits, model.logits)
+    assert torch.equal(C.random_weights_like(model, seed=1).logits, rnd.logits)
+
+
+def test_keypoint_patch_map_pixel_convention():
+    m = C.keypoint_patch_map(np.array([[3.4, 0.0], [3.6, 0.0]]), np.array([[0.0, 4.0], [-1.0, 0]]),
+                             4, (2, 3))
+    assert m[0, 3] and m.sum() == 1  # x = 3.4 -> column 0; x = 3.6 -> column 1 (dropped: partner outside)
