@@ -1,0 +1,647 @@
+"""Attention knockout and activation patching on cross-view attention (chapter 6; study sec. 4.3, app. D).
+
+Knockout zeroes post-softmax attention probabilities of chosen layer-head pairs (no renormalisation,
+:class:`~helpers.models.hooks.Knockout`) at one of four localities, from least to most local:
+
+===============  ===============================================================================
+``whole_head``   the whole pattern of the head at the cross-view site (mask ``None``): VGGT's and
+                 the organism's global attention, DUSt3R's cross-attention
+``image_map``    for every source-view patch **that has a ground-truth correspondence**, all of its
+                 attention to the target view's patch tokens (appendix D: "for a given layer-head
+                 combination and correspondence mapping ... for a patch x in image 1 (source), we
+                 set all patches in image 2 (target) to 0"). Source patches without a match, the
+                 camera/register tokens and attention within the source view are left alone: for
+                 the matched patches global attention becomes frame attention.
+``block``        for each source patch, its corresponding target patch(es) dilated to a 5x5 block
+                 on the target patch grid (appendix D says "its 5 neighbouring patches ... forming
+                 a 5x5 block"; we follow the 5x5 block, i.e. a Chebyshev radius of 2)
+``patch``        only the direct correspondences (the patch-level map of chapter 2)
+===============  ===============================================================================
+
+Each locality has two directions: ``"12"`` edits view-1 queries attending to view-2 keys, ``"21"``
+the reverse. ``whole_head`` edits every site of the layer that covers the direction (for the
+organism, VGGT and DA3 one global site, so both directions are the same edit; for DUSt3R,
+decoder 1's cross-attention for "12" and decoder 2's for "21").
+
+Patch-level masks are built from :func:`helpers.datasets.patch_correspondences` maps ``(P_src,
+P_dst)`` (source = query view) and lifted to token space with
+:meth:`~helpers.models.hooks.AttentionSite.token_mask`.
+
+Public API
+----------
+``LOCALITIES``, ``DIRECTIONS``, ``HEAD_SET_ORDER``
+``locality_mask(corr, locality, grid, block_size=5)`` -> bool ``(*, P_src, P_dst)``
+``knockout_edits(sites, head_set, locality, direction, corr=None, block_size=5)`` -> ``list[Knockout]``
+``select_head_sets(acc, n_heads, seed, n_spread=None)`` -> ``dict[name, list[(layer, head)]]``
+``views_from_samples(samples)``, ``correspondence_maps(samples, patch_size, direction)``
+``pair_errors(pred, samples)`` -> ``(errors (B,), valid (B,))``
+``clean_run(model, samples)`` -> :class:`CleanRun`
+``knockout_effect(model, samples, head_set, locality, direction, clean=None)`` -> :class:`EffectTable`
+``knockout_grid(model, samples, head_sets, ...)`` -> ``list[EffectTable]``; ``format_effects``, ``plot_effects``
+``corrupt_pairs(samples)``, ``patching_effect(model, samples, head_set, ...)`` -> :class:`PatchingResult`
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .models.hooks import AttentionSite, HookedModel, Knockout, Patch, Prediction
+
+LOCALITIES = ("whole_head", "image_map", "block", "patch")
+DIRECTIONS = ("12", "21")
+LOCALITY_TITLES = {"whole_head": "Whole heads", "image_map": "Image map", "block": "Block", "patch": "Patch"}
+HEAD_SET_ORDER = ("random early", "matching (one layer)", "matching (spread)", "random late")
+
+HeadSet = Sequence[tuple[int, int]]
+
+
+def _src_dst(direction: str) -> tuple[int, int]:
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {DIRECTIONS} (view 1 -> view 2 or back); got {direction!r}")
+    return (0, 1) if direction == "12" else (1, 0)
+
+
+# ----------------------------------------------------------------------------------------------
+# Masks and edits
+# ----------------------------------------------------------------------------------------------
+
+def locality_mask(corr: Tensor, locality: str, grid: tuple[int, int], block_size: int = 5) -> Tensor:
+    """Patch-level entries to zero for one locality.
+
+    Args:
+        corr: bool ``(*, P_src, P_dst)``: source patch i has a match in target patch j
+            (:func:`helpers.datasets.patch_correspondences`), ``P_dst = grid[0] * grid[1]``.
+        locality: ``"image_map"``, ``"block"`` or ``"patch"`` (``"whole_head"`` needs no mask).
+        grid: ``(rows, cols)`` of the target view's patch grid (row-major patch order).
+        block_size: odd side of the block around each corresponding patch (the study: 5).
+
+    Returns:
+        bool ``(*, P_src, P_dst)``. Rows of source patches without any correspondence are all False
+        for every locality.
+    """
+    corr = torch.as_tensor(corr).bool()
+    rows, cols = grid
+    if corr.shape[-1] != rows * cols:
+        raise ValueError(f"correspondence map {tuple(corr.shape)} has {corr.shape[-1]} target patches, "
+                         f"grid {grid} has {rows * cols}")
+    if locality == "patch":
+        return corr.clone()
+    if locality == "image_map":
+        return corr.any(-1, keepdim=True).expand(corr.shape).clone()
+    if locality == "block":
+        if block_size % 2 != 1:
+            raise ValueError(f"block_size must be odd (a block centred on the patch); got {block_size}")
+        lead = corr.shape[:-1]
+        img = corr.reshape(-1, 1, rows, cols).float()
+        out = F.max_pool2d(img, block_size, stride=1, padding=block_size // 2) > 0
+        return out.reshape(*lead, rows * cols)
+    raise ValueError(f"locality must be one of {LOCALITIES[1:]} here (whole_head needs no mask); got {locality!r}")
+
+
+def _group_heads(head_set: HeadSet) -> dict[int, list[int]]:
+    by_layer: dict[int, list[int]] = {}
+    for layer, head in head_set:
+        by_layer.setdefault(int(layer), [])
+        if int(head) not in by_layer[int(layer)]:
+            by_layer[int(layer)].append(int(head))
+    return {k: sorted(v) for k, v in sorted(by_layer.items())}
+
+
+def knockout_edits(sites: Sequence[AttentionSite], head_set: HeadSet, locality: str, direction: str,
+                   corr: Tensor | None = None, block_size: int = 5) -> list[Knockout]:
+    """Knockout edits for ``head_set`` at ``locality`` in ``direction``.
+
+    Args:
+        sites: the model's cross-view sites (``model.attention_sites(num_views, image_hw)``).
+        head_set: ``(layer, head)`` pairs; layers are the study's layer indices (``AttentionSite.layer``).
+        locality: one of :data:`LOCALITIES`.
+        direction: ``"12"`` (view-1 queries -> view-2 keys) or ``"21"``.
+        corr: bool ``(P_src, P_dst)`` or ``(B, P_src, P_dst)`` patch correspondences in this
+            direction (source = query view); not needed for ``whole_head``.
+
+    Returns:
+        one :class:`Knockout` per site of a layer in ``head_set`` that covers the direction; an empty
+        list for an empty head set. Raises if a layer of the set has no such site.
+    """
+    src, dst = _src_dst(direction)
+    if locality not in LOCALITIES:
+        raise ValueError(f"locality must be one of {LOCALITIES}; got {locality!r}")
+    if locality != "whole_head" and corr is None:
+        raise ValueError(f"locality {locality!r} needs the patch correspondence map `corr`")
+    edits: list[Knockout] = []
+    for layer, heads in _group_heads(head_set).items():
+        layer_sites = [s for s in sites if s.layer == layer and s.covers(src, dst)]
+        if not layer_sites:
+            raise ValueError(f"layer {layer} has no cross-view attention site covering view {src + 1} -> "
+                             f"view {dst + 1}; layers with sites: {sorted({s.layer for s in sites})}")
+        for site in layer_sites:
+            if locality == "whole_head":
+                edits.append(Knockout(site.name, heads, None))
+                continue
+            patch_mask = locality_mask(corr, locality, site.grid, block_size)
+            edits.append(Knockout(site.name, heads, site.token_mask(patch_mask, src, dst)))
+    return edits
+
+
+# ----------------------------------------------------------------------------------------------
+# Head sets
+# ----------------------------------------------------------------------------------------------
+
+def _acc_array(acc, subset: str = "all") -> tuple[np.ndarray, list[int]]:
+    """``(layers, heads, 2)`` accuracy array and the layer indices it is indexed by."""
+    arr = getattr(acc, "disp_acc" if subset == "displaced" else "acc", acc)
+    arr = arr.detach().cpu().numpy() if isinstance(arr, Tensor) else np.asarray(arr, dtype=float)
+    if arr.ndim == 2:
+        arr = arr[..., None]
+    if arr.ndim != 3:
+        raise ValueError(f"expected head accuracy (layers, heads, 2); got shape {arr.shape}")
+    layers = getattr(acc, "layers", None)
+    layers = list(range(arr.shape[0])) if layers is None else [int(x) for x in layers]
+    if len(layers) != arr.shape[0]:
+        raise ValueError(f"{len(layers)} layer indices for an accuracy table of {arr.shape[0]} layers")
+    return arr, layers
+
+
+def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None = None,
+                     direction: str | None = None, subset: str = "all") -> dict[str, list[tuple[int, int]]]:
+    """Layer-head sets to knock out: the study's two effective kinds and its two random baselines.
+
+    Args:
+        acc: chapter 5's :class:`~helpers.correspondence.HeadAccuracy` (``.acc (layers, heads, 2)``,
+            optional ``.layers``) or the array itself.
+        n_heads: size of the one-layer set and of both random sets.
+        seed: seeds the random sets.
+        n_spread: size of the spread set (default ``max(2, n_heads // 2)``): the best heads of the
+            model, at most one per layer ("fewer heads spread over several layers").
+        direction: rank by ``"12"``, ``"21"`` or (None) the mean of both directions (NaN, a direction
+            no site of the layer covers, is ignored).
+        subset: ``"all"`` source patches (the study) or ``"displaced"`` ones (``acc.disp_acc``).
+
+    Returns:
+        ``{"random early": ..., "matching (one layer)": ..., "matching (spread)": ..., "random late": ...}``
+        (the order of :data:`HEAD_SET_ORDER`), each a sorted list of ``(layer, head)``. The random sets
+        are drawn from the first / last third of the layers, without replacement.
+    """
+    arr, layers = _acc_array(acc, subset)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        score = np.nanmean(arr, -1) if direction is None else arr[..., DIRECTIONS.index(direction)]
+    score = np.nan_to_num(score, nan=-1.0)
+    n_layers, n_h = score.shape
+    n_heads = min(n_heads, n_h)
+    n_spread = max(2, n_heads // 2) if n_spread is None else n_spread
+    n_spread = min(n_spread, n_layers)
+    order = np.argsort(-score, axis=1, kind="stable")  # best heads first, per layer
+    top_sum = np.take_along_axis(score, order, axis=1)[:, :n_heads].sum(1)
+    best = int(np.argmax(top_sum))
+    one_layer = [(layers[best], int(h)) for h in order[best, :n_heads]]
+    best_per_layer = score[np.arange(n_layers), order[:, 0]]
+    spread_layers = np.argsort(-best_per_layer, kind="stable")[:n_spread]
+    spread = [(layers[i], int(order[i, 0])) for i in spread_layers]
+
+    rng = np.random.default_rng(seed)
+    third = max(1, math.ceil(n_layers / 3))
+
+    def draw(layer_idx: Sequence[int]) -> list[tuple[int, int]]:
+        pool = [(layers[i], h) for i in layer_idx for h in range(n_h)]
+        pick = rng.choice(len(pool), size=min(n_heads, len(pool)), replace=False)
+        return sorted(pool[i] for i in pick)
+
+    return {"random early": draw(range(third)), "matching (one layer)": sorted(one_layer),
+            "matching (spread)": sorted(spread), "random late": draw(range(n_layers - third, n_layers))}
+
+
+def random_head_set(acc_or_shape, size: int, seed: int) -> list[tuple[int, int]]:
+    """``size`` distinct ``(layer, head)`` pairs drawn uniformly over all layers (seeded)."""
+    if isinstance(acc_or_shape, tuple):
+        layers, n_h = list(range(acc_or_shape[0])), acc_or_shape[1]
+    else:
+        arr, layers = _acc_array(acc_or_shape)
+        n_h = arr.shape[1]
+    pool = [(layer, h) for layer in layers for h in range(n_h)]
+    pick = np.random.default_rng(seed).choice(len(pool), size=min(size, len(pool)), replace=False)
+    return sorted(pool[i] for i in pick)
+
+
+# ----------------------------------------------------------------------------------------------
+# Running the model on pairs and scoring its cameras
+# ----------------------------------------------------------------------------------------------
+
+def views_from_samples(samples: Sequence, device: str | torch.device = "cpu") -> Tensor:
+    """PairSamples -> views ``(B, 2, 3, H, W)`` float in [0, 1]."""
+    imgs = np.stack([np.asarray(s.images) for s in samples])  # (B, 2, H, W, 3) uint8
+    return torch.from_numpy(imgs).to(device).permute(0, 1, 4, 2, 3).float().div(255.0)
+
+
+def _patch_size(site: AttentionSite, image_hw: tuple[int, int]) -> int:
+    ph, pw = image_hw[0] // site.grid[0], image_hw[1] // site.grid[1]
+    if ph != pw or ph * site.grid[0] != image_hw[0] or pw * site.grid[1] != image_hw[1]:
+        raise ValueError(f"site {site.name}: grid {site.grid} does not tile image {image_hw} with square patches")
+    return ph
+
+
+def correspondence_maps(samples: Sequence, patch_size: int, direction: str) -> Tensor:
+    """bool ``(B, P_src, P_dst)``: :func:`helpers.datasets.patch_correspondences` of each sample."""
+    from .datasets import patch_correspondences
+
+    return torch.stack([torch.as_tensor(np.asarray(patch_correspondences(s, patch_size, direction=direction)))
+                        .bool() for s in samples])
+
+
+def _fundamental_from_cameras(K1: Tensor, T1: Tensor, K2: Tensor, T2: Tensor) -> Tensor:
+    from .geometry import fundamental_from_cameras
+
+    return fundamental_from_cameras(K1, T1, K2, T2)
+
+
+def _sampson(pts1: Tensor, pts2: Tensor, Fm: Tensor) -> Tensor:
+    from .geometry import sampson_distance
+
+    return sampson_distance(pts1, pts2, Fm, squared=False)
+
+
+def pair_errors(pred: Prediction, samples: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """Sampson error (px) of the F from the predicted cameras of views 1, 2 on each pair's GT matches.
+
+    The error of one pair is the mean root Sampson distance over its ground-truth correspondences
+    (``pts1 -> pts2``). Returns ``(errors (B,), valid (B,))``; a pair is invalid where the model flags
+    its cameras invalid (``pred.valid``; DUSt3R's failed pose recovery) or the error is not finite.
+    """
+    K = pred.intrinsics.detach().double().cpu()
+    T = pred.extrinsics.detach().double().cpu()
+    errs = np.full(len(samples), np.nan)
+    valid = pred.valid.detach().cpu().numpy().astype(bool).copy()
+    for b, s in enumerate(samples):
+        if not valid[b] or len(s.pts1) == 0:
+            valid[b] = False
+            continue
+        Fm = _fundamental_from_cameras(K[b, 0], T[b, 0], K[b, 1], T[b, 1])
+        d = _sampson(torch.as_tensor(np.asarray(s.pts1), dtype=torch.float64),
+                     torch.as_tensor(np.asarray(s.pts2), dtype=torch.float64), Fm)
+        e = float(d.mean())
+        errs[b] = e
+        valid[b] = bool(np.isfinite(e))
+    return errs, valid
+
+
+def _batches(n: int, size: int) -> Iterable[slice]:
+    for i in range(0, n, size):
+        yield slice(i, min(n, i + size))
+
+
+def _config(s) -> str:
+    meta = getattr(s, "meta", {}) or {}
+    return str(meta.get("config", meta.get("camera_config", "?")))
+
+
+@dataclass
+class CleanRun:
+    """Errors of the unedited model on ``samples`` (computed once, shared by every knockout)."""
+
+    errors: np.ndarray
+    valid: np.ndarray
+    configs: list[str]
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.errors[self.valid])) if self.valid.any() else float("nan")
+
+
+@torch.no_grad()
+def _run(model: HookedModel, samples: Sequence, edits_fn=None, batch_size: int = 8,
+         views_fn=None) -> tuple[np.ndarray, np.ndarray]:
+    device = next(model.parameters()).device
+    errs, valid = [], []
+    for sl in _batches(len(samples), batch_size):
+        batch = samples[sl]
+        views = views_from_samples(batch, device) if views_fn is None else views_fn(batch, sl).to(device)
+        edits = [] if edits_fn is None else edits_fn(batch, sl, views)
+        with model.intervene(*edits):
+            pred = model(views)
+        e, v = pair_errors(pred, batch)
+        errs.append(e)
+        valid.append(v)
+    return np.concatenate(errs), np.concatenate(valid)
+
+
+def clean_run(model: HookedModel, samples: Sequence, batch_size: int = 8) -> CleanRun:
+    """Run the unedited model on ``samples`` and score its cameras."""
+    errs, valid = _run(model, list(samples), batch_size=batch_size)
+    return CleanRun(errs, valid, [_config(s) for s in samples])
+
+
+@dataclass
+class EffectTable:
+    """Per-pair Sampson errors of one knockout against the clean run.
+
+    ``delta = intervened - clean`` (px); medians are over pairs valid in both runs (the study reports
+    DUSt3R's image-map and whole-head results on valid cases only); ``failures`` counts pairs whose
+    clean cameras were valid and intervened cameras are not.
+    """
+
+    head_set: str
+    heads: list[tuple[int, int]]
+    locality: str
+    direction: str
+    clean: np.ndarray
+    intervened: np.ndarray
+    valid_clean: np.ndarray
+    valid_intervened: np.ndarray
+    configs: list[str] = field(default_factory=list)
+
+    @property
+    def both_valid(self) -> np.ndarray:
+        return self.valid_clean & self.valid_intervened
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.intervened - self.clean
+
+    @property
+    def median_delta(self) -> float:
+        ok = self.both_valid
+        return float(np.median(self.delta[ok])) if ok.any() else float("nan")
+
+    @property
+    def median_clean(self) -> float:
+        ok = self.both_valid
+        return float(np.median(self.clean[ok])) if ok.any() else float("nan")
+
+    @property
+    def median_intervened(self) -> float:
+        ok = self.both_valid
+        return float(np.median(self.intervened[ok])) if ok.any() else float("nan")
+
+    @property
+    def failures(self) -> int:
+        return int((self.valid_clean & ~self.valid_intervened).sum())
+
+    def per_config(self) -> dict[str, float]:
+        """Median ``delta`` per camera configuration (valid pairs)."""
+        out = {}
+        for c in sorted(set(self.configs)):
+            ok = self.both_valid & np.array([x == c for x in self.configs])
+            out[c] = float(np.median(self.delta[ok])) if ok.any() else float("nan")
+        return out
+
+    def summary(self) -> dict:
+        return {"head_set": self.head_set, "locality": self.locality, "direction": self.direction,
+                "n": int(len(self.clean)), "median_clean": self.median_clean,
+                "median_intervened": self.median_intervened, "median_delta": self.median_delta,
+                "failures": self.failures}
+
+
+def knockout_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, locality: str,
+                    direction: str = "12", *, clean: CleanRun | None = None, name: str = "",
+                    block_size: int = 5, batch_size: int = 8) -> EffectTable:
+    """Sampson error of the F from the model's cameras with ``head_set`` knocked out vs clean.
+
+    Args:
+        model: any :class:`HookedModel` with ``attention_sites``.
+        samples: PairSamples (the study: the synthetic test split at 50 mm, all configurations).
+        head_set: ``(layer, head)`` pairs.
+        locality, direction: see :func:`knockout_edits`.
+        clean: a :func:`clean_run` on the same samples (computed here if None).
+        name: label of the head set in the table.
+
+    Returns:
+        :class:`EffectTable` (medians, per-configuration medians, failure count).
+    """
+    samples = list(samples)
+    clean = clean_run(model, samples, batch_size) if clean is None else clean
+    if len(clean.errors) != len(samples):
+        raise ValueError(f"clean run has {len(clean.errors)} pairs, samples {len(samples)}")
+    src, dst = _src_dst(direction)
+    head_set = [(int(a), int(b)) for a, b in head_set]
+
+    def edits_fn(batch, sl, views):
+        if not head_set:
+            return []
+        hw = tuple(views.shape[-2:])
+        sites = model.attention_sites(views.shape[1], hw)
+        corr = None
+        if locality != "whole_head":
+            site = next(s for s in sites if s.covers(src, dst))
+            corr = correspondence_maps(batch, _patch_size(site, hw), direction)
+        return knockout_edits(sites, head_set, locality, direction, corr, block_size)
+
+    errs, valid = _run(model, samples, edits_fn, batch_size)
+    return EffectTable(name, head_set, locality, direction, clean.errors, errs, clean.valid, valid,
+                       clean.configs)
+
+
+def knockout_grid(model: HookedModel, samples: Sequence, head_sets: Mapping[str, HeadSet],
+                  localities: Sequence[str] = LOCALITIES, directions: Sequence[str] = DIRECTIONS,
+                  clean: CleanRun | None = None, batch_size: int = 8) -> list[EffectTable]:
+    """:func:`knockout_effect` for every head set x locality x direction.
+
+    ``whole_head`` is run once per distinct edit: where the same site covers both directions (global
+    attention) the "21" table is the "12" one relabelled rather than a second identical run.
+    """
+    samples = list(samples)
+    clean = clean_run(model, samples, batch_size) if clean is None else clean
+    views = views_from_samples(samples[:1])
+    sites = model.attention_sites(views.shape[1], tuple(views.shape[-2:]))
+    symmetric = all(s.covers(0, 1) and s.covers(1, 0) for s in sites)
+    out = []
+    for loc in localities:
+        for d in directions:
+            for name, hs in head_sets.items():
+                if loc == "whole_head" and symmetric and d != directions[0]:
+                    prev = next(t for t in out if t.head_set == name and t.locality == loc)
+                    out.append(EffectTable(name, prev.heads, loc, d, prev.clean, prev.intervened,
+                                           prev.valid_clean, prev.valid_intervened, prev.configs))
+                    continue
+                out.append(knockout_effect(model, samples, hs, loc, d, clean=clean, name=name,
+                                           batch_size=batch_size))
+    return out
+
+
+def _fmt(x: float, digits: int = 3) -> str:
+    if not np.isfinite(x):
+        return "nan"
+    return f"{x:.{digits}g}"
+
+
+def format_effects(tables: Sequence[EffectTable], digits: int = 3) -> str:
+    """A plain-text table: locality, direction, head set, median clean / intervened / delta, failures."""
+    lines = [f"{'locality':<11} {'dir':<4} {'head set':<22} {'clean':>7} {'knocked':>8} {'delta':>8} {'fail':>6}"]
+    for t in tables:
+        lines.append(f"{t.locality:<11} {t.direction:<4} {t.head_set:<22} {_fmt(t.median_clean, digits):>7} "
+                     f"{_fmt(t.median_intervened, digits):>8} {_fmt(t.median_delta, digits):>8} "
+                     f"{t.failures:>3}/{len(t.clean):<2}")
+    return "\n".join(lines)
+
+
+def plot_effects(tables: Sequence[EffectTable], title: str = "", axes=None):
+    """Bar plots like the study's figure: one panel per locality, bars per head set, one colour per direction."""
+    import matplotlib.pyplot as plt
+
+    locs = [loc for loc in LOCALITIES if any(t.locality == loc for t in tables)]
+    names = [n for n in HEAD_SET_ORDER if any(t.head_set == n for t in tables)]
+    names += sorted({t.head_set for t in tables} - set(names))
+    dirs = [d for d in DIRECTIONS if any(t.direction == d for t in tables)]
+    if axes is None:
+        fig, axes = plt.subplots(1, len(locs), figsize=(3.2 * len(locs), 3.2), squeeze=False)
+        axes = axes[0]
+    else:
+        fig = axes[0].figure
+    width = 0.8 / max(1, len(dirs))
+    for ax, loc in zip(axes, locs):
+        for k, d in enumerate(dirs):
+            vals = []
+            for n in names:
+                t = next((t for t in tables if t.locality == loc and t.direction == d and t.head_set == n), None)
+                vals.append(np.nan if t is None else t.median_delta)
+            x = np.arange(len(names)) + (k - (len(dirs) - 1) / 2) * width
+            ax.bar(x, vals, width, label=f"{d[0]}->{d[1]}")
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_xticks(np.arange(len(names)))
+        ax.set_xticklabels([n.replace(" (", "\n(") for n in names], rotation=45, ha="right", fontsize=7)
+        ax.set_title(LOCALITY_TITLES[loc])
+    axes[0].set_ylabel("median Sampson error increase (px)")
+    axes[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+# ----------------------------------------------------------------------------------------------
+# Activation patching
+# ----------------------------------------------------------------------------------------------
+
+def _scene_key(s, i: int):
+    meta = getattr(s, "meta", {}) or {}
+    for key in ("scene_id", "scene", "instance", "instance_id"):
+        if key in meta:
+            return meta[key]
+    return i
+
+
+def corrupt_partners(samples: Sequence) -> list[int]:
+    """For each pair i, the index of the nearest later pair (cyclically) from a different scene."""
+    keys = [_scene_key(s, i) for i, s in enumerate(samples)]
+    n = len(samples)
+    out = []
+    for i in range(n):
+        j = next(((i + k) % n for k in range(1, n) if keys[(i + k) % n] != keys[i]), (i + 1) % n)
+        out.append(j)
+    return out
+
+
+def corrupted_views(samples: Sequence, partners: Sequence[int], device="cpu") -> Tensor:
+    """Views of each pair with view 2 replaced by view 2 of its partner pair (an unrelated view)."""
+    views = views_from_samples(samples, device)
+    out = views.clone()
+    out[:, 1] = views[list(partners), 1]
+    return out
+
+
+@dataclass
+class PatchingResult:
+    """Clean, corrupted (view 2 unrelated) and patched (corrupted + clean patterns of ``heads``) errors.
+
+    All three are scored against the clean pair's ground truth. ``gap_closed`` =
+    (median corrupted - median patched) / (median corrupted - median clean): 1 means the patched heads
+    alone restore the clean geometry, 0 that they do nothing.
+    """
+
+    head_set: str
+    heads: list[tuple[int, int]]
+    clean: np.ndarray
+    corrupted: np.ndarray
+    patched: np.ndarray
+    valid: np.ndarray
+
+    def _med(self, x: np.ndarray) -> float:
+        return float(np.median(x[self.valid])) if self.valid.any() else float("nan")
+
+    @property
+    def median_clean(self) -> float:
+        return self._med(self.clean)
+
+    @property
+    def median_corrupted(self) -> float:
+        return self._med(self.corrupted)
+
+    @property
+    def median_patched(self) -> float:
+        return self._med(self.patched)
+
+    @property
+    def gap_closed(self) -> float:
+        gap = self.median_corrupted - self.median_clean
+        return (self.median_corrupted - self.median_patched) / gap if gap > 0 else float("nan")
+
+    def summary(self) -> dict:
+        return {"head_set": self.head_set, "n_heads": len(self.heads), "median_clean": self.median_clean,
+                "median_corrupted": self.median_corrupted, "median_patched": self.median_patched,
+                "gap_closed": self.gap_closed, "n_valid": int(self.valid.sum())}
+
+
+@torch.no_grad()
+def patching_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, *, name: str = "",
+                    partners: Sequence[int] | None = None, batch_size: int = 8) -> PatchingResult:
+    """Patch the clean attention patterns of ``head_set`` into the corrupted run of each pair.
+
+    For pair i: the clean run sees (view 1, view 2); the corrupted run (view 1, view 2 of pair
+    ``partners[i]``, an unrelated scene); the patched run is the corrupted run with the whole
+    post-softmax pattern of every head in ``head_set`` (at every cross-view site of its layer)
+    replaced by the clean run's. The patterns carry *where* each token looks (the correspondences);
+    the values still come from the unrelated view. Errors are against pair i's GT matches.
+    """
+    samples = list(samples)
+    partners = corrupt_partners(samples) if partners is None else list(partners)
+    device = next(model.parameters()).device
+    groups = _group_heads(head_set)
+    c_err, x_err, p_err, valid = [], [], [], []
+    for sl in _batches(len(samples), batch_size):
+        batch = samples[sl]
+        clean_views = views_from_samples(batch, device)
+        # partner views may lie outside this batch: build the corrupted batch from the whole list
+        idx = list(range(len(samples)))[sl]
+        bad = views_from_samples([samples[partners[i]] for i in idx], device)
+        bad_views = clean_views.clone()
+        bad_views[:, 1] = bad[:, 1]
+        sites = model.attention_sites(clean_views.shape[1], tuple(clean_views.shape[-2:]))
+        names = [s.name for s in sites if s.layer in groups]
+        layer_of = {s.name: s.layer for s in sites}
+        pred, trace = model.run_with_trace(clean_views, names) if names else (model(clean_views), {})
+        ce, cv = pair_errors(pred, batch)
+        xe, xv = pair_errors(model(bad_views), batch)
+        edits = []
+        for n in names:
+            value = trace[n]
+            where = torch.zeros(1, value.shape[1], 1, 1, dtype=torch.bool, device=value.device)
+            where[0, groups[layer_of[n]]] = True
+            edits.append(Patch(n, value, where))
+        with model.intervene(*edits):
+            pe, pv = pair_errors(model(bad_views), batch)
+        c_err.append(ce), x_err.append(xe), p_err.append(pe), valid.append(cv & xv & pv)
+    return PatchingResult(name, [(int(a), int(b)) for a, b in head_set], np.concatenate(c_err),
+                          np.concatenate(x_err), np.concatenate(p_err), np.concatenate(valid))
+
+
+def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
+    lines = [f"{'head set':<24} {'heads':>5} {'clean':>7} {'corrupt':>8} {'patched':>8} {'gap closed':>11}"]
+    for r in results:
+        lines.append(f"{r.head_set:<24} {len(r.heads):>5} {_fmt(r.median_clean, digits):>7} "
+                     f"{_fmt(r.median_corrupted, digits):>8} {_fmt(r.median_patched, digits):>8} "
+                     f"{_fmt(r.gap_closed, digits):>11}")
+    return "\n".join(lines)
+
+
+__all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "locality_mask", "knockout_edits",
+           "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
+           "CleanRun", "clean_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
+           "plot_effects", "corrupt_partners", "corrupted_views", "PatchingResult", "patching_effect",
+           "format_patching"]
