@@ -455,11 +455,12 @@ def eight_point(pts1, pts2, weights=None, normalize: bool = True) -> Any:
     1. If ``normalize``, move each image's points to centroid 0 and mean distance sqrt(2)
        (Hartley 1997; without it the linear system is badly conditioned in pixel units).
     2. Each match gives one row of ``A f = 0`` from ``x2^T F x1 = 0`` (H&Z eq. 11.3); ``f`` is the
-       right singular vector of ``diag(sqrt(w)) A`` with the smallest singular value.
+       right singular vector of ``diag(sqrt(w)) A`` with the smallest singular value, i.e. the
+       eigenvector of ``A^T diag(w) A`` with the smallest eigenvalue (solved in float64).
     3. Project to rank 2 (:func:`rank2_projection`), undo the normalisation, ``F = T2^T F T1``.
 
-    Gradients flow to points and weights through the SVD (defined when the singular values are
-    distinct, i.e. for non-degenerate point sets).
+    Gradients flow to points and weights through the eigen-decomposition (defined when the two
+    smallest eigenvalues differ, i.e. for non-degenerate point sets).
 
     Args:
         pts1, pts2: ``(*, N, 2)`` pixels, ``N >= 8``; weights: ``(*, N)`` non-negative or None.
@@ -476,14 +477,23 @@ def eight_point(pts1, pts2, weights=None, normalize: bool = True) -> Any:
     return _to_numpy(F) if is_np else F
 
 
+def _euclidean(pts: Any, name: str) -> Tensor:
+    """(*, N, 2|3) -> (*, N, 2)."""
+    pts = _check_tensor(pts, name)
+    if pts.dim() < 2 or pts.shape[-1] not in (2, 3):
+        raise ValueError(f"{name} must have shape (*, N, 2) or (*, N, 3), got {tuple(pts.shape)}")
+    return pts if pts.shape[-1] == 2 else pts[..., :2] / pts[..., 2:3]
+
+
 def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
-    x1, x2 = _check_pair(pts1, pts2)
+    x1, x2 = _euclidean(pts1, "pts1"), _euclidean(pts2, "pts2")
+    if x1.shape != x2.shape:
+        raise ValueError(f"pts1 and pts2 must have the same shape, got {tuple(pts1.shape)} and "
+                         f"{tuple(pts2.shape)}")
     if x1.shape[-2] < 8:
         raise ValueError(f"the 8-point algorithm needs at least 8 matches, got {x1.shape[-2]}")
     _check_finite(x1, "pts1")
     _check_finite(x2, "pts2")
-    x1 = x1[..., :2] / x1[..., 2:3]
-    x2 = x2[..., :2] / x2[..., 2:3]
     if weights is None:
         w = torch.ones(x1.shape[:-1], dtype=x1.dtype, device=x1.device)
     else:
@@ -497,17 +507,22 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
         T1, T2 = _hartley_normalisation(x1, w), _hartley_normalisation(x2, w)
         x1 = x1 * T1[..., 0:1, 0:1] + T1[..., :2, 2].unsqueeze(-2)  # T1 applied to (x, y, 1)
         x2 = x2 * T2[..., 0:1, 0:1] + T2[..., :2, 2].unsqueeze(-2)
-    u1, v1 = x1[..., 0], x1[..., 1]
-    u2, v2 = x2[..., 0], x2[..., 1]
-    one = torch.ones_like(u1)
-    # Row of A for F = [[f1 f2 f3], [f4 f5 f6], [f7 f8 f9]] (row-major), H&Z eq. 11.3.
-    A = torch.stack([u2 * u1, u2 * v1, u2, v2 * u1, v2 * v1, v2, u1, v1, one], dim=-1)
-    A = A * w.clamp_min(0).sqrt().unsqueeze(-1)
-    if A.shape[-2] < 9:  # pad so that the reduced SVD has a 9th singular vector (the null space)
-        A = torch.cat([A, torch.zeros(*A.shape[:-2], 9 - A.shape[-2], 9, dtype=A.dtype,
-                                      device=A.device)], dim=-2)
-    _, _, Vh = torch.linalg.svd(A, full_matrices=False)
-    F = rank2_projection(Vh[..., -1, :].reshape(*A.shape[:-2], 3, 3))
+    one = torch.ones_like(x1[..., :1])
+    x1, x2 = torch.cat([x1, one], -1), torch.cat([x2, one], -1)
+    # Row of A for f = F flattened row-major: x2^T F x1 = sum_ij x2_i x1_j F_ij (H&Z eq. 11.3),
+    # i.e. (u2 u1, u2 v1, u2, v2 u1, v2 v1, v2, u1, v1, 1).
+    A = (x2.unsqueeze(-1) * x1.unsqueeze(-2)).flatten(-2)
+    # f = eigenvector of the smallest eigenvalue of A^T W A (9 x 9; the right singular vector of
+    # sqrt(W) A), computed in float64 whatever the input dtype: as OpenCV does, and ~10x faster
+    # than batched SVDs of the (N, 9) matrices.
+    Ad = A.double()
+    if weights is None:
+        M = Ad.transpose(-1, -2) @ Ad
+    else:
+        M = (Ad * w.double().clamp_min(0).unsqueeze(-1)).transpose(-1, -2) @ Ad
+    _, V = torch.linalg.eigh(M)
+    f = V[..., :, 0].to(A.dtype)
+    F = rank2_projection(f.reshape(*A.shape[:-2], 3, 3))
     if normalize:
         F = T2.transpose(-1, -2) @ F @ T1
     return normalize_fundamental(F)
