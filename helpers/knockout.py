@@ -179,7 +179,7 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
             optional ``.layers``) or the array itself.
         n_heads: size of the one-layer set and of both random sets.
         seed: seeds the random sets.
-        n_spread: size of the spread set (default ``max(2, n_heads // 2)``): the best heads of the
+        n_spread: size of the spread set (default ``max(2, n_heads - 1)``): the best heads of the
             model, at most one per layer ("fewer heads spread over several layers").
         direction: rank by ``"12"``, ``"21"`` or (None) the mean of both directions (NaN, a direction
             no site of the layer covers, is ignored).
@@ -197,7 +197,7 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     score = np.nan_to_num(score, nan=-1.0)
     n_layers, n_h = score.shape
     n_heads = min(n_heads, n_h)
-    n_spread = max(2, n_heads // 2) if n_spread is None else n_spread
+    n_spread = max(2, n_heads - 1) if n_spread is None else n_spread
     n_spread = min(n_spread, n_layers)
     order = np.argsort(-score, axis=1, kind="stable")  # best heads first, per layer
     top_sum = np.take_along_axis(score, order, axis=1)[:, :n_heads].sum(1)
@@ -273,7 +273,8 @@ def pair_errors(pred: Prediction, samples: Sequence) -> tuple[np.ndarray, np.nda
 
     The error of one pair is the mean root Sampson distance over its ground-truth correspondences
     (``pts1 -> pts2``). Returns ``(errors (B,), valid (B,))``; a pair is invalid where the model flags
-    its cameras invalid (``pred.valid``; DUSt3R's failed pose recovery) or the error is not finite.
+    its cameras invalid (``pred.valid``; DUSt3R's failed pose recovery), where the predicted cameras
+    define no F (coincident centres) or where the error is not finite.
     """
     K = pred.intrinsics.detach().double().cpu()
     T = pred.extrinsics.detach().double().cpu()
@@ -283,7 +284,11 @@ def pair_errors(pred: Prediction, samples: Sequence) -> tuple[np.ndarray, np.nda
         if not valid[b] or len(s.pts1) == 0:
             valid[b] = False
             continue
-        Fm = _fundamental_from_cameras(K[b, 0], T[b, 0], K[b, 1], T[b, 1])
+        try:
+            Fm = _fundamental_from_cameras(K[b, 0], T[b, 0], K[b, 1], T[b, 1])
+        except ValueError:  # e.g. coincident predicted camera centres: no epipolar geometry
+            valid[b] = False
+            continue
         d = _sampson(torch.as_tensor(np.asarray(s.pts1), dtype=torch.float64),
                      torch.as_tensor(np.asarray(s.pts2), dtype=torch.float64), Fm)
         e = float(d.mean())
@@ -309,6 +314,14 @@ class CleanRun:
     errors: np.ndarray
     valid: np.ndarray
     configs: list[str]
+    maps: dict = field(default_factory=dict)  # (patch_size, direction) -> bool (N, P_src, P_dst), filled lazily
+
+    def correspondence_maps(self, samples: Sequence, patch_size: int, direction: str) -> Tensor:
+        """:func:`correspondence_maps` of all ``samples``, computed once per patch size and direction."""
+        key = (int(patch_size), direction)
+        if key not in self.maps:
+            self.maps[key] = correspondence_maps(samples, patch_size, direction)
+        return self.maps[key]
 
     @property
     def median(self) -> float:
@@ -430,7 +443,7 @@ def knockout_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, lo
         corr = None
         if locality != "whole_head":
             site = next(s for s in sites if s.covers(src, dst))
-            corr = correspondence_maps(batch, _patch_size(site, hw), direction)
+            corr = clean.correspondence_maps(samples, _patch_size(site, hw), direction)[sl]
         return knockout_edits(sites, head_set, locality, direction, corr, block_size)
 
     errs, valid = _run(model, samples, edits_fn, batch_size)
@@ -644,4 +657,45 @@ __all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "loc
            "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
            "CleanRun", "clean_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
            "plot_effects", "corrupt_partners", "corrupted_views", "PatchingResult", "patching_effect",
-           "format_patching"]
+           "format_patching", "show_localities"]
+
+
+def show_localities(sample, patch_size: int, source_patch: int | None = None, direction: str = "12",
+                    block_size: int = 5, axes=None):
+    """Figure: one source patch and, on the target view, what each locality zeroes for it.
+
+    ``source_patch`` defaults to the matched source patch with the most target patches nearest the
+    image centre. Returns the figure.
+    """
+    import matplotlib.pyplot as plt
+
+    src, dst = _src_dst(direction)
+    corr = correspondence_maps([sample], patch_size, direction)[0]
+    h, w = np.asarray(sample.images).shape[1:3]
+    grid = (h // patch_size, w // patch_size)
+    if source_patch is None:
+        rc = np.stack(np.divmod(np.arange(corr.shape[0]), grid[1]), 1)
+        dist = np.abs(rc - (np.array(grid) - 1) / 2).sum(1)
+        matched = corr.any(1).numpy()
+        if not matched.any():
+            raise ValueError("this pair has no patch correspondences")
+        source_patch = int(np.where(matched, dist, np.inf).argmin())
+    if axes is None:
+        fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
+    fig = axes[0].figure
+    img = np.asarray(sample.images)
+    r, c = divmod(source_patch, grid[1])
+    axes[0].imshow(img[src])
+    axes[0].add_patch(plt.Rectangle((c * patch_size - 0.5, r * patch_size - 0.5), patch_size, patch_size,
+                                    fill=False, ec="red", lw=2))
+    axes[0].set_title(f"view {src + 1}: source patch {source_patch}")
+    for ax, loc in zip(axes[1:], ("image_map", "block", "patch")):
+        m = locality_mask(corr, loc, grid, block_size)[source_patch].reshape(grid).float().numpy()
+        ax.imshow(img[dst])
+        up = np.kron(m, np.ones((patch_size, patch_size)))
+        ax.imshow(np.ma.masked_where(up == 0, up), cmap="autumn", alpha=0.55, vmin=0, vmax=1)
+        ax.set_title(f"view {dst + 1}: {LOCALITY_TITLES[loc]} ({int(m.sum())} keys)")
+    for ax in axes:
+        ax.set_xticks([]), ax.set_yticks([])
+    fig.tight_layout()
+    return fig

@@ -141,7 +141,7 @@ def test_select_head_sets():
     sets = select_head_sets(acc, n_heads=3, seed=0)
     assert list(sets) == ["random early", "matching (one layer)", "matching (spread)", "random late"]
     assert sets["matching (one layer)"] == [(14, 0), (14, 1), (14, 3)]
-    # fewer heads (3 // 2 -> 2), the best of each of the 2 best layers, one per layer
+    # fewer heads (3 - 1 = 2), the best of each of the 2 best layers, one per layer
     assert sets["matching (spread)"] == [(14, 0), (15, 2)]
     assert len(sets["random early"]) == len(sets["random late"]) == 3
     assert all(l in (10, 11, 12) for l, _ in sets["random early"])

@@ -1,0 +1,258 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: tags,-all
+#     formats: ipynb,py:percent
+#     notebook_metadata_filter: kernelspec,jupytext
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 6. Attention knockout: do the matching heads cause the geometry?
+#
+# Chapter 4 found the fundamental matrix becoming readable from the camera token in the middle
+# layers; chapter 5 found attention heads in the same layers whose argmax lands on the true
+# correspondence. Both are **correlational**: a probe shows that information *is there*, an
+# accuracy table shows that a head *looks* at the right place. Neither shows that the model *uses*
+# it. A head could match patches perfectly while the camera head ignores its output.
+#
+# To ask a causal question we change the computation and watch the output. This chapter does it
+# two ways (the study's section 4.3 and appendix D, then one step beyond):
+#
+# * **Knockout** (ablation): set some post-softmax attention probabilities of chosen layer-head
+#   pairs to zero, without renormalising, and measure how much worse the epipolar geometry of the
+#   predicted cameras gets. If removing the matching heads' cross-view attention breaks the
+#   geometry while removing as many random heads does not, those heads are *necessary*.
+# * **Activation patching**: corrupt the input (replace view 2 by an unrelated view) and paste the
+#   matching heads' clean attention patterns into the corrupted run. If the geometry comes back,
+#   the patterns carry information that is *sufficient* (given everything else in the corrupted
+#   run) to restore it.
+#
+# Necessity and sufficiency are different claims, and both are weaker than "the model computes
+# geometry by matching": a knocked-out head may also carry other signals, and off-distribution
+# edits (zeros that no training input ever produced) can break a network for reasons that have
+# nothing to do with the mechanism. That is why every intervention is compared against the same
+# intervention on random heads.
+
+# %% tags=["parameters"]
+MODEL = "organism"
+CHECKPOINT = None
+SCALE = "ci"
+DEVICE = "cpu"
+SEED = 0
+
+# %%
+import numpy as np
+import torch
+
+from helpers import knockout as ko
+from helpers.correspondence import attention_accuracy
+from helpers.datasets import synthetic_split
+from helpers.models import load
+
+torch.manual_seed(SEED)
+np.random.seed(SEED)
+model = load(MODEL, CHECKPOINT).to(DEVICE)
+
+
+def focal_is(sample, mm):
+    return bool(np.all(np.asarray(sample.meta.get("focal_mm", mm)) == mm))
+
+
+test = list(synthetic_split("test", SCALE))
+pairs = [s for s in test if focal_is(s, 50)]
+if not pairs:  # a reduced split may not hold 50 mm pairs; say so rather than fail
+    print(f"no 50 mm pairs in the {SCALE!r} test split: using all {len(test)} test pairs")
+    pairs = test
+configs = sorted({str(s.meta.get("config", "?")) for s in pairs})
+print(f"{MODEL}: {len(pairs)} test pairs at 50 mm, configurations {configs}, "
+      f"images {tuple(np.asarray(pairs[0].images).shape[1:3])}")
+
+# %% [markdown]
+# ## Four localities of knockout
+#
+# Every cross-view attention map of a pair has a block where view-1 patches (queries) attend to
+# view-2 patches (keys). With the ground-truth patch correspondences of chapter 2 we can say which
+# entries of that block are "the correspondence" and knock out more or less around it. From the
+# least to the most local:
+#
+# 1. **Whole heads**: the entire attention of the head is zeroed (for the global attention of the
+#    organism, VGGT and DA3 this removes the head's whole output; for DUSt3R its cross-attention).
+# 2. **Image map**: for each view-1 patch *that has a correspondence*, all of its attention to
+#    view-2 patches is zeroed. The patch can still attend to its own view, so for these patches a
+#    global layer becomes a frame-local one. (The study: "for a given layer-head combination and
+#    correspondence mapping ... for a patch x in image 1 (source), we set all patches in image 2
+#    (target) to 0". Source patches without a match, and the camera and register tokens, are left
+#    alone.)
+# 3. **Block**: only the corresponding view-2 patch and its neighbours, a 5x5 block around it.
+#    (The appendix says "its 5 neighbouring patches ... forming a 5x5 block"; we use the 5x5 block.)
+# 4. **Patch**: only the direct correspondences.
+#
+# Each is applied in both directions: 1->2 edits view-1 queries, 2->1 view-2 queries. The figure
+# shows, for one source patch, the keys each locality removes.
+
+# %%
+site = model.attention_sites(2, tuple(np.asarray(pairs[0].images).shape[1:3]))[0]
+patch_size = np.asarray(pairs[0].images).shape[1] // site.grid[0]
+fig = ko.show_localities(pairs[0], patch_size)
+
+# %% [markdown]
+# ## Which heads?
+#
+# We score every global-attention head with chapter 5's argmax-correspondence accuracy on these
+# pairs and build the study's two kinds of effective intervention and its two baselines:
+#
+# * **matching (one layer)**: several of the best heads of the single best layer;
+# * **matching (spread)**: fewer heads, the best head of each of the best layers;
+# * **random early / random late**: as many random heads as the one-layer set, drawn (seeded)
+#   from the first / last third of the layers.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+acc = attention_accuracy(model, pairs, label=MODEL)
+n_layers, n_heads_per_layer = acc.acc.shape[:2]
+n_heads = max(2, min(4, n_heads_per_layer - 1))  # the study knocks out 4 of VGGT's 16 heads per layer
+head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED)
+print(f"chance {float(acc.chance.mean()):.3f}; best heads (layer, head, accuracy 1->2 / 2->1):")
+for layer, head in acc.top(5):
+    i = acc.layers.index(layer)
+    print(f"  ({layer}, {head}): {float(acc.acc[i, head, 0]):.3f} / {float(acc.acc[i, head, 1]):.3f}")
+for name, heads in head_sets.items():
+    print(f"{name:<22} {heads}")
+
+# %% [markdown]
+# ## The clean model
+#
+# The metric is the study's: the fundamental matrix implied by the model's *predicted* cameras,
+# $F = K_2^{-\top} [t]_\times R K_1^{-1}$, scored by the (root) Sampson distance on the pair's
+# ground-truth correspondences (mean over its correspondences, in pixels). A pair whose cameras are
+# invalid (non-finite, or DUSt3R's pose recovery failing) is a failure.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+clean = ko.clean_run(model, pairs)
+print(f"clean median Sampson error {clean.median:.3g} px over {int(clean.valid.sum())} valid of {len(pairs)} pairs")
+for c in configs:
+    sel = clean.valid & np.array([x == c for x in clean.configs])
+    print(f"  {c:<8} {np.median(clean.errors[sel]) if sel.any() else float('nan'):.3g} px ({int(sel.sum())} pairs)")
+
+# %% [markdown]
+# ## Knockout
+#
+# Every head set x locality x direction, against the same clean run. `delta` is the median over
+# pairs of (knocked-out error - clean error); `fail` counts pairs whose cameras became invalid
+# (medians are over pairs valid in both runs, as the study reports DUSt3R).
+
+# %%
+# NBVAL_CHECK_OUTPUT
+tables = ko.knockout_grid(model, pairs, head_sets, clean=clean)
+print(ko.format_effects(tables))
+
+# %%
+fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
+
+# %% [markdown]
+# ## What reproduces
+#
+# The study's claims, checked on the numbers above (each line prints the evidence):
+#
+# 1. knocking out the matching heads hurts far more than knocking out random early or late heads,
+#    at every locality;
+# 2. whole heads and image maps hurt most, the more local block and patch knockouts less;
+# 3. random early / late knockouts barely matter;
+# 4. for VGGT and DA3 even patch-level knockout of the matching heads still hurts.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+def delta(name, loc):
+    return float(np.nanmean([t.median_delta for t in tables if t.head_set == name and t.locality == loc]))
+
+
+matching = [n for n in head_sets if n.startswith("matching")]
+randoms = [n for n in head_sets if n.startswith("random")]
+scale = max(clean.median, 1e-9)
+for loc in ko.LOCALITIES:
+    m = max(delta(n, loc) for n in matching)
+    r = max(delta(n, loc) for n in randoms)
+    print(f"{ko.LOCALITY_TITLES[loc]:<12} matching {m:+.3g} px vs random {r:+.3g} px -> "
+          f"claim 1 {'holds' if m > max(2 * r, 0.05 * scale) else 'does not hold'}")
+coarse = max(max(delta(n, loc) for n in matching) for loc in ("whole_head", "image_map"))
+fine = max(max(delta(n, loc) for n in matching) for loc in ("block", "patch"))
+print(f"claim 2: coarse (whole head, image map) {coarse:+.3g} px vs local (block, patch) {fine:+.3g} px -> "
+      f"{'holds' if coarse > fine else 'does not hold'}")
+worst_random = max(abs(delta(n, loc)) for n in randoms for loc in ko.LOCALITIES)
+print(f"claim 3: largest random-head change {worst_random:.3g} px = {worst_random / scale:.0%} of the clean "
+      f"median -> {'holds' if worst_random < 0.25 * scale else 'does not hold'}")
+m_patch, r_patch = max(delta(n, "patch") for n in matching), max(delta(n, "patch") for n in randoms)
+print(f"claim 4: patch-level matching knockout {m_patch:+.3g} px ({m_patch / scale:.0%} of clean) vs random "
+      f"{r_patch:+.3g} px -> {'holds' if m_patch > max(2 * r_patch, 0.05 * scale) else 'does not hold'}")
+
+# %% [markdown]
+# How to read this. Claim 1 is the causal statement: the same edit on heads chosen for their
+# matching accuracy does much more damage than on random heads. Claim 2 is what one expects if the
+# heads carry more than the correspondence itself: the whole-head knockout removes everything the
+# head does, the image map removes all cross-view information of the matched patches, while after a
+# block or patch knockout the head can still read the neighbours of the match, which in a smooth
+# scene are nearly as informative. The study reads its own patch-level result the same way: "even
+# when exact patch-to-patch correspondences in the QK space are removed, nearby patches still provide
+# sufficient signals for the model to partially recover geometric information".
+#
+# The organism is a small model trained on a CPU with fewer heads than VGGT (and a few heads per
+# layer), so each head is a larger share of its layer: expect the whole-head effects to be large for
+# any set that includes a busy head. Where a line above says "does not hold", the organism disagrees
+# with the study at this scale; the full-scale runs (`SCALE="full"`, `MODEL="vggt"`) are the test of
+# the study's own claim.
+
+# %% [markdown]
+# ## Beyond knockout: activation patching
+#
+# Knockout asks whether the heads are necessary. Patching asks the converse. For each test pair we
+# run three forward passes:
+#
+# * **clean**: (view 1, view 2);
+# * **corrupted**: (view 1, view 2 of an unrelated scene), scored against the *clean* pair's ground
+#   truth, so the error is large: the model now sees no correspondences;
+# * **patched**: the corrupted run, but the post-softmax attention of the chosen heads replaced by
+#   their clean patterns. The patterns say *where* each token looks (which view-2 positions hold its
+#   match); the values they mix are still those of the unrelated view.
+#
+# The fraction of the clean-vs-corrupted gap the patch closes,
+# (corrupted - patched) / (corrupted - clean) on the medians, measures how much of the clean
+# geometry the heads' routing alone restores. Random heads of the same size are the baseline.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+patch_sets = {f"patch {n}": hs for n, hs in head_sets.items() if n.startswith("matching")}
+patch_sets["all matching heads"] = sorted(set(sum((head_sets[n] for n in matching), [])))
+for k in range(3):
+    patch_sets[f"random ({len(patch_sets['all matching heads'])} heads, seed {SEED + k})"] = \
+        ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)
+results = [ko.patching_effect(model, pairs, hs, name=n) for n, hs in patch_sets.items()]
+print(ko.format_patching(results))
+
+# %% [markdown]
+# If the matching heads' patterns close a clearly larger part of the gap than random heads' do, the
+# correspondence routing is not only necessary but carries geometry on its own. A small fraction for
+# both says something different and also useful: the geometry is not in where the heads look alone
+# but also in what they read there (the values), which the unrelated view has destroyed. Patching
+# the heads' *outputs* instead of their patterns would test that; the hook interface exposes the
+# patterns, so we patch those.
+#
+# ## Summary
+#
+# * Knockout is a causal test of necessity, patching one of sufficiency; both need a random-head
+#   baseline, because zeroing attention is an off-distribution edit that can hurt any network.
+# * The lines printed under "What reproduces" say which of the study's claims hold for this model.
+#
+# **Exercises.** (1) Re-run with `n_heads=1` in `select_head_sets`: is a single matching head
+# already necessary? (2) Knock out the matching heads in one direction only and compare 1->2 with
+# 2->1: does DUSt3R's asymmetry (chapter 5) show up here? (3) Replace the unrelated view by a copy
+# of view 1: what does patching restore now?
