@@ -1,0 +1,141 @@
+"""The synthetic splits, rendered on demand (deterministic) and cached on disk when asked.
+
+``synthetic_split("test", scale="ci")`` renders the split's pairs (a few seconds at ci scale);
+with ``root`` it reads what ``data_scripts/make_synthetic.py`` wrote there, rendering and adding
+whatever is missing. Layout under ``root``:
+
+    root/<split>/<pair_id>.npz       one PairSample each (deterministic bytes)
+    root/<split>/manifest.json       {"files": {name: sha256}, "specs": {...}, ...}
+
+Different scales/resolutions/seeds are different datasets: the manifest records them and a
+mismatch raises instead of silently mixing data.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+from .pairs import PairSample
+
+__all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "write_split", "sha256"]
+
+_MEMO: dict = {}
+
+
+def sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def render_spec(spec: dict) -> PairSample:
+    from ..scenes import render_pair
+    return render_pair(**spec)
+
+
+def _manifest_header(split, scale, seed, resolution):
+    from ..scenes import SCALES
+    res = SCALES[scale]["resolution"] if resolution is None else resolution
+    return {"format": "helpers.datasets.PairSample npz v1", "split": split, "scale": scale,
+            "seed": int(seed), "resolution": res}
+
+
+def _write_manifest(path: Path, manifest: dict):
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=None,
+                workers: int = 1, progress: bool = True, verify: bool = False) -> dict:
+    """Render ``split`` into ``root/<split>/`` (atomic files, resumes, sha256 manifest).
+
+    A pair whose file is listed in the manifest (and, with ``verify``, matches its checksum) is
+    skipped, so an interrupted run picks up where it stopped. Returns the manifest.
+    """
+    from ..scenes import split_specs
+
+    out = Path(root) / split
+    out.mkdir(parents=True, exist_ok=True)
+    mpath = out / "manifest.json"
+    header = _manifest_header(split, scale, seed, resolution)
+    manifest = json.loads(mpath.read_text()) if mpath.is_file() else dict(header, files={})
+    for k, v in header.items():
+        if manifest.get(k) != v:
+            raise ValueError(f"{mpath} was written with {k}={manifest.get(k)!r}, asked for {v!r}: "
+                             "use another --out folder")
+    specs = split_specs(split, scale, seed=seed, resolution=resolution)
+    todo = []
+    for spec in specs:
+        name = spec["pair_id"] + ".npz"
+        f = out / name
+        done = name in manifest["files"] and f.is_file()
+        if done and verify:
+            done = sha256(f) == manifest["files"][name]
+        if not done:
+            todo.append(spec)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"{split} ({scale})", unit="pair")
+    it = _render_many(todo, workers)
+    for i, (spec, sample) in enumerate(it):
+        name = spec["pair_id"] + ".npz"
+        sample.to_npz(out / name)
+        manifest["files"][name] = sha256(out / name)
+        if i % 20 == 19 or i == len(todo) - 1:
+            _write_manifest(mpath, manifest)  # checkpoint: a kill loses at most 20 pairs' entries
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    manifest["files"] = dict(sorted(manifest["files"].items()))
+    manifest["num_pairs"] = len(specs)
+    _write_manifest(mpath, manifest)
+    return manifest
+
+
+def _render_many(specs, workers):
+    if workers <= 1 or len(specs) < 4:
+        for s in specs:
+            yield s, render_spec(s)
+        return
+    import multiprocessing as mp
+    ctx = mp.get_context("fork") if hasattr(os, "fork") else mp.get_context()
+    with ctx.Pool(workers) as pool:
+        for s, sample in zip(specs, pool.imap(render_spec, specs, chunksize=2)):
+            yield s, sample
+
+
+def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, seed: int = 0,
+                    workers: int = 1, progress: bool = False) -> list[PairSample]:
+    """The pairs of ``split`` (``helpers.scenes.SPLITS``) as PairSamples.
+
+    scale: ``"ci"`` (one instance per category and split, one pair per configuration, 112 px:
+    seconds on a CPU) or ``"full"`` (the study's counts, 5 pairs per configuration, 224 px).
+    root: a folder to read from / cache to (``data_scripts/make_synthetic.py --out``); None
+    renders in memory (memoised for the session). resolution overrides the scale's default.
+    """
+    from ..scenes import split_specs
+
+    key = (split, scale, None if root is None else str(root), str(resolution), seed)
+    if root is None:
+        if key not in _MEMO:
+            _MEMO.clear()  # keep one split in memory at a time
+            _MEMO[key] = [render_spec(s) for s in split_specs(split, scale, seed=seed, resolution=resolution)]
+        return list(_MEMO[key])
+    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress)
+    out = Path(root) / split
+    return [PairSample.from_npz(out / (s["pair_id"] + ".npz"))
+            for s in split_specs(split, scale, seed=seed, resolution=resolution)]
+
+
+def synthetic_triplets(split: str, scale: str = "ci", resolution=None, seed: int = 0) -> list:
+    """The triplets of ``split`` (``helpers.scenes.triplet_specs``) as TripletSamples (in memory)."""
+    from ..scenes import render_triplet, triplet_specs
+    return [render_triplet(**s) for s in triplet_specs(split, scale, seed=seed, resolution=resolution)]
