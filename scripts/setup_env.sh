@@ -12,6 +12,8 @@ echo "setting up .venv from environment.txt (first run: a few minutes)"
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet -r environment.txt
 .venv/bin/python -m pip install --quiet --no-deps -e .
+# DA3 (depth-anything-3) without its declared dependencies, which would swap CPU torch for CUDA (see the file).
+.venv/bin/python -m pip install --quiet --no-deps -r environment-nodeps.txt
 # A kernelspec that points at this venv's python, found by papermill and nbval.
 .venv/bin/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (book)" >/dev/null
 cp environment.txt .venv/.environment.txt

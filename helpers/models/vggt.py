@@ -590,8 +590,7 @@ def load_state_dict_checked(model: nn.Module, sd: dict[str, Tensor], path: Path,
         raise CheckpointError(
             f"{path} is not a {what} checkpoint: {len(missing)} of the {len(own)} expected tensors are missing "
             f"(e.g. {missing[:3]}) and {len(unexpected)} keys are unexpected (e.g. {unexpected[:3]}). "
-            f"Expected keys like 'aggregator.camera_token', 'aggregator.global_blocks.0.attn.qkv.weight', "
-            f"'camera_head.trunk.0.attn.qkv.weight'. {hint}")
+            f"Expected keys like {list(own)[:2] + list(own)[-1:]}. {hint}")
     bad = [(k, tuple(sd[k].shape), tuple(v.shape)) for k, v in own.items() if tuple(sd[k].shape) != tuple(v.shape)]
     if bad:
         raise CheckpointError(f"{path} has {what} keys with the wrong shapes for this config "
