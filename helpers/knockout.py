@@ -53,7 +53,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .models.hooks import AttentionSite, HookedModel, Knockout, Patch, Prediction
+from .models.hooks import AttentionSite, HookedModel, Knockout, Prediction
 
 LOCALITIES = ("whole_head", "image_map", "block", "patch")
 DIRECTIONS = ("12", "21")
@@ -560,6 +560,26 @@ def corrupted_views(samples: Sequence, partners: Sequence[int], device="cpu") ->
 
 
 @dataclass
+class HeadPatch:
+    """Replace the pattern of ``heads`` at hook ``name`` by ``value`` ``(B, len(heads), Nq, Nk)``.
+
+    The same edit as :class:`~helpers.models.hooks.Patch` with a ``(1, heads, 1, 1)`` head selector,
+    storing only the patched heads.
+    """
+
+    name: str
+    heads: Sequence[int]
+    value: Tensor
+
+    def __call__(self, pattern: Tensor, name: str) -> Tensor:
+        if self.value.shape[-2:] != pattern.shape[-2:] or self.value.shape[0] != pattern.shape[0]:
+            raise ValueError(f"patch value {tuple(self.value.shape)} does not fit pattern {tuple(pattern.shape)} at {name}")
+        out = pattern.clone()
+        out[:, list(self.heads)] = self.value.to(pattern.device, pattern.dtype)
+        return out
+
+
+@dataclass
 class PatchingResult:
     """Clean, corrupted (view 2 unrelated) and patched (corrupted + clean patterns of ``heads``) errors.
 
@@ -627,16 +647,13 @@ def patching_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, *,
         bad_views[:, 1] = bad[:, 1]
         sites = model.attention_sites(clean_views.shape[1], tuple(clean_views.shape[-2:]))
         names = [s.name for s in sites if s.layer in groups]
-        layer_of = {s.name: s.layer for s in sites}
-        pred, trace = model.run_with_trace(clean_views, names) if names else (model(clean_views), {})
+        heads_of = {s.name: groups[s.layer] for s in sites if s.layer in groups}
+        # keep only the selected heads' clean patterns (a full VGGT pattern is ~0.5 GB per layer)
+        reduce = {n: (lambda x, n, h=heads_of[n]: x[:, h].detach().clone()) for n in names}
+        pred, trace = model.run_with_trace(clean_views, names, reduce=reduce) if names else (model(clean_views), {})
         ce, cv = pair_errors(pred, batch)
         xe, xv = pair_errors(model(bad_views), batch)
-        edits = []
-        for n in names:
-            value = trace[n]
-            where = torch.zeros(1, value.shape[1], 1, 1, dtype=torch.bool, device=value.device)
-            where[0, groups[layer_of[n]]] = True
-            edits.append(Patch(n, value, where))
+        edits = [HeadPatch(n, heads_of[n], trace[n]) for n in names]
         with model.intervene(*edits):
             pe, pv = pair_errors(model(bad_views), batch)
         c_err.append(ce), x_err.append(xe), p_err.append(pe), valid.append(cv & xv & pv)
@@ -656,7 +673,7 @@ def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
 __all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "locality_mask", "knockout_edits",
            "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
            "CleanRun", "clean_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
-           "plot_effects", "corrupt_partners", "corrupted_views", "PatchingResult", "patching_effect",
+           "plot_effects", "corrupt_partners", "corrupted_views", "HeadPatch", "PatchingResult", "patching_effect",
            "format_patching", "show_localities"]
 
 

@@ -286,3 +286,15 @@ def test_patching_without_heads_leaves_the_corrupted_run(tiny):
     some = patching_effect(model, pairs, [(0, 1)], batch_size=2)
     np.testing.assert_allclose(some.clean, none.clean, rtol=1e-5)  # traced clean run: explicit softmax
     assert not np.array_equal(some.patched, some.corrupted)
+
+
+def test_head_patch_equals_patch_with_head_selector():
+    from helpers.knockout import HeadPatch
+    from helpers.models.hooks import Patch
+
+    clean, bad = torch.rand(2, 4, 9, 9), torch.rand(2, 4, 9, 9)
+    where = torch.zeros(1, 4, 1, 1, dtype=torch.bool)
+    where[0, [1, 3]] = True
+    ref = Patch("x", clean, where)(bad, "x")
+    got = HeadPatch("x", [1, 3], clean[:, [1, 3]])(bad, "x")
+    assert torch.equal(ref, got) and torch.equal(got[:, 0], bad[:, 0])
