@@ -341,3 +341,19 @@ def test_load_errors_name_file_expectation_and_download(shared_dir, tmp_path):
     with pytest.raises(ValueError, match="does not match the architecture") as err:
         load("dust3r", checkpoint=good, config="tiny_dpt")  # right model family, wrong head
     assert str(good) in str(err.value)
+
+
+def test_config_from_official_args_string():
+    from helpers.models.dust3r import _parse_args_string
+
+    args = _parse_args_string(
+        "AsymmetricCroCo3DStereo(pos_embed='RoPE100', patch_embed_cls='ManyAR_PatchEmbed', "
+        "img_size=(512, 512), head_type='dpt', output_mode='pts3d', depth_mode=('exp', -inf, inf), "
+        "conf_mode=('exp', 1, inf), enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, "
+        "dec_embed_dim=768, dec_depth=12, dec_num_heads=12, norm_layer=partial(nn.LayerNorm, eps=1e-6))")
+    assert args["depth_mode"] == ("exp", -float("inf"), float("inf")) and args["img_size"] == (512, 512)
+    assert "norm_layer" not in args  # non-literal values are skipped, never evaluated
+    sd = load_dust3r(None, config="DUSt3R_ViTLarge_BaseDecoder_512_dpt", device="meta").state_dict()
+    assert config_from_state_dict(sd, args) == CONFIGS["DUSt3R_ViTLarge_BaseDecoder_512_dpt"]
+    with pytest.raises(NotImplementedError, match="depth_mode"):
+        config_from_state_dict(sd, dict(args, depth_mode=("linear", -float("inf"), float("inf"))))

@@ -402,15 +402,16 @@ class DUSt3R(HookedModel):
             outs2.append(f2)
         outs1[-1], outs2[-1] = self.dec_norm(outs1[-1]), self.dec_norm(outs2[-1])
 
-        pts1, conf1 = postprocess(self.downstream_head1([t.float() for t in outs1], hw))
-        pts2, conf2 = postprocess(self.downstream_head2([t.float() for t in outs2], hw))
+        dtype = next(self.downstream_head1.parameters()).dtype  # the official heads run in float32
+        pts1, conf1 = postprocess(self.downstream_head1([t.to(dtype) for t in outs1], hw))
+        pts2, conf2 = postprocess(self.downstream_head2([t.to(dtype) for t in outs2], hw))
         return {"pts3d_1": pts1, "pts3d_2": pts2, "conf_1": conf1, "conf_2": conf2}
 
     def forward(self, views: Tensor) -> Prediction:
         check_views(views, self.cfg.patch_size, "DUSt3R")
         if views.shape[1] != 2:
             raise ValueError(f"DUSt3R takes a pair of views (B, 2, 3, H, W); got {views.shape[1]} views")
-        img = views.float() * 2.0 - 1.0  # DUSt3R's ImgNorm: Normalize(mean=0.5, std=0.5)
+        img = views.to(self.patch_embed.proj.weight.dtype) * 2.0 - 1.0  # DUSt3R's ImgNorm (mean = std = 0.5)
         out = self.pointmaps(img[:, 0], img[:, 1])
         ext, K, valid = recover_pair_cameras(out["pts3d_1"], out["pts3d_2"], out["conf_1"], out["conf_2"],
                                              **self.recovery)
@@ -618,15 +619,20 @@ def recover_pair_cameras(pts3d_1: Tensor, pts3d_2: Tensor, conf_1: Tensor, conf_
     2. Pose of view 2: ``cv2.solvePnPRansac`` (SQPnP, ``ransac_iters`` iterations, ``reproj_px`` px)
        between view-2 pixels and view 2's confident points in view 1's frame, which gives
        camera-from-world directly. DUSt3R's pair viewer takes view 2's focal from view 2's own
-       pointmap, which needs a second forward pass on the swapped pair; give it as ``pts3d_2_own``
-       to do exactly that. Without it (``forward`` runs one pass, so that hooks and knockouts see one
-       pair) the focal of view 2 starts at view 1's and alternates with the pose: given the pose, view
-       2's pointmap in its own frame is ``R X + t`` and its Weiszfeld focal is re-estimated; given the
-       focal, PnP re-estimates the pose (coordinate descent on the reprojection error).
+       pointmap, which needs a second forward pass on the swapped pair; give that pointmap as
+       ``pts3d_2_own`` to do exactly this. Without it (``forward`` runs one pass, so that hooks and
+       knockouts act on one pair) focal and pose of view 2 are estimated jointly: PnP RANSAC at
+       tentative focals (view 1's, then DUSt3R's ``fast_pnp`` grid ``geomspace(S/2, 3S, 21)``,
+       S = max(H, W); on at most ``max_search_points`` points) keeps the start with most inliers,
+       then the robust (Huber) reprojection error is minimised over (focal, R, t) on its inliers.
+       (Alternating PnP with the Weiszfeld focal of ``R X + t`` was tried first: it stalls at a wrong
+       focal because focal and depth translation trade off.)
     3. Invalid (``valid`` False, NaN cameras) when either view has fewer than ``min_points``
-       confident points, a focal is not positive and finite, PnP finds no pose, or the pose has fewer
-       than ``max(min_points, min_inlier_ratio * N)`` inliers among view 2's N confident points
-       (DUSt3R's viewer silently falls back to the identity pose; the study counts these as invalid).
+       confident points, a focal is not positive and finite, PnP finds no pose, or the final pose
+       has fewer than ``max(min_points, min_inlier_ratio * N)`` inliers (< ``reproj_px``) among
+       view 2's N confident points. DUSt3R's viewer silently falls back to the identity pose where
+       PnP fails; the study counts such pairs as invalid. ``min_inlier_ratio=0`` accepts any pose
+       PnP returns.
     """
     own = kwargs.pop("pts3d_2_own", None)
     arrays = [t.detach().float().cpu().numpy() for t in (pts3d_1, pts3d_2, conf_1, conf_2)]
@@ -678,6 +684,12 @@ def config_from_state_dict(sd: dict, args: dict | None = None) -> DUSt3RConfig:
     dimension 64 of every official DUSt3R (1024/16 encoder, 768/12 decoder).
     """
     args = args or {}
+    supported = {"output_mode": "pts3d", "depth_mode": ("exp", -math.inf, math.inf),
+                 "conf_mode": ("exp", 1, math.inf), "pos_embed": "RoPE100"}
+    for name, value in supported.items():
+        if name in args and args[name] != value:
+            raise NotImplementedError(f"this DUSt3R implementation supports {name}={value!r} (every "
+                                      f"official checkpoint); the checkpoint says {args[name]!r}")
     enc_dim, _, patch, _ = sd["patch_embed.proj.weight"].shape
     dec_dim = sd["decoder_embed.weight"].shape[0]
     enc_depth = len({k.split(".")[1] for k in sd if k.startswith("enc_blocks.")})
