@@ -1,0 +1,109 @@
+"""Perturbations of chapter 7: occlusion masks exactly what it says, lighting variants change only
+the chosen view, and the failure rule is the study's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from helpers import priors
+from helpers.datasets import patch_correspondences
+from helpers.scenes import render_pair
+
+PATCH = 8
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return render_pair("chair", 0, "small", 50, 64, seed=0)
+
+
+def test_occlusion_masks_exactly_the_chosen_patches(pair):
+    occ = priors.occlude(pair, PATCH, n_patches=3, rng=np.random.default_rng(0))
+    assert len(occ.sources) == 3
+    corr = patch_correspondences(pair, PATCH, "12")
+    assert np.array_equal(occ.targets, corr[occ.sources])
+    grid = (64 // PATCH, 64 // PATCH)
+    masked = occ.masked.reshape(grid)
+    # every target patch and its 3x3 neighbourhood is masked, nothing else
+    expected = np.zeros(grid, bool)
+    for j in np.flatnonzero(occ.targets.any(0)):
+        r, c = divmod(j, grid[1])
+        expected[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = True
+    assert np.array_equal(masked, expected)
+    img = occ.sample.images[1]
+    for r in range(grid[0]):
+        for c in range(grid[1]):
+            block = img[r * PATCH:(r + 1) * PATCH, c * PATCH:(c + 1) * PATCH]
+            original = pair.images[1][r * PATCH:(r + 1) * PATCH, c * PATCH:(c + 1) * PATCH]
+            if masked[r, c]:
+                assert (block == 255).all()
+            else:
+                assert np.array_equal(block, original)
+    assert np.array_equal(occ.sample.images[0], pair.images[0]), "view 1 must stay untouched"
+    assert np.array_equal(occ.sample.F, pair.F) and np.array_equal(occ.sample.pts1, pair.pts1)
+
+
+def test_occlusion_without_correspondences_is_a_clear_error(pair):
+    from dataclasses import replace
+
+    empty = replace(pair, pts1=pair.pts1[:0], pts2=pair.pts2[:0])
+    with pytest.raises(ValueError, match="no patch with a known correspondence"):
+        priors.occlude(empty, PATCH, 2, np.random.default_rng(0))
+
+
+def test_lighting_variant_changes_only_the_chosen_view(pair):
+    variant = render_pair("chair", 0, "small", 50, 64, lighting=("three_point", "neon"), seed=0)
+    assert np.array_equal(variant.images[0], pair.images[0])
+    assert (variant.images[1] != pair.images[1]).mean() > 0.1
+    assert np.array_equal(variant.F, pair.F), "lighting must not move the cameras"
+
+
+def test_failure_rule_is_invalid_or_above_10px():
+    errors = np.array([0.5, 2.0, 10.0, 10.5, np.nan])
+    valid = np.array([True, True, True, True, False])
+    s = priors.summarize(errors, valid)
+    assert s["failure_rate"] == pytest.approx(2 / 5)
+    assert s["median_px"] == pytest.approx(2.0)
+
+
+def test_ground_truth_f_scores_zero_and_baselines_run(pair):
+    assert priors.mean_root_sampson(pair.F, pair) < 1e-3
+    errors, valid = priors.baseline_errors([pair], "sift_ransac", upsample=4)
+    assert errors.shape == valid.shape == (1,)
+    assert (not valid[0]) or np.isfinite(errors[0])
+    with pytest.raises(ValueError, match="unknown baseline"):
+        priors.baseline_errors([pair], "orb")
+
+
+def test_missing_matcher_weights_say_what_to_download(tmp_path):
+    with pytest.raises(FileNotFoundError, match="LoFTR weights not found"):
+        priors.LoFTRMatcher(tmp_path / "loftr_outdoor.ckpt")
+
+
+def test_matched_heads_counts_per_layer_and_head(pair):
+    from dataclasses import replace
+
+    from helpers.models.organism import Organism, OrganismConfig
+
+    torch.manual_seed(0)
+    cfg = OrganismConfig.tiny()
+    model = Organism(cfg).eval()
+    small = replace(pair, images=pair.images[:, :32, :32], depth=pair.depth[:, :32, :32],
+                    pts1=pair.pts1[(pair.pts1 < 31.5).all(1) & (pair.pts2 < 31.5).all(1)],
+                    pts2=pair.pts2[(pair.pts1 < 31.5).all(1) & (pair.pts2 < 31.5).all(1)],
+                    ids=pair.ids[:, :32, :32])
+    occ = priors.occlude(small, cfg.patch_size, 2, np.random.default_rng(0), on_object=False)
+    hits = priors.matched_heads(model, small, occ.sources, occ.targets)
+    assert hits.shape == (cfg.depth, cfg.num_heads, len(occ.sources)) and hits.dtype == bool
+    # the reducer path agrees with reading the full pattern
+    from helpers.knockout import views_from_samples
+
+    views = views_from_samples([small])
+    site = [s for s in model.attention_sites(2, (32, 32)) if s.covers(0, 1)][0]
+    _, trace = model.run_with_trace(views, [site.name])
+    block = site.patch_block(trace[site.name], 0, 1)[0]
+    best = block[:, occ.sources].argmax(-1)
+    expected = np.take_along_axis(occ.targets[None], best.numpy()[..., None], -1)[..., 0]
+    assert np.array_equal(hits[0], expected)
