@@ -357,3 +357,31 @@ def test_config_from_official_args_string():
     assert config_from_state_dict(sd, args) == CONFIGS["DUSt3R_ViTLarge_BaseDecoder_512_dpt"]
     with pytest.raises(NotImplementedError, match="depth_mode"):
         config_from_state_dict(sd, dict(args, depth_mode=("linear", -float("inf"), float("inf"))))
+
+
+def test_forward_recovers_cameras_from_good_pointmaps(monkeypatch):
+    """The wiring of forward -> recover_pair_cameras -> Prediction, with the network replaced by
+    pointmaps of known cameras (random weights give no confident points)."""
+    X1, X2, _, R, t = synthetic_pair()
+    model = DUSt3R(CONFIGS["tiny_linear"]).eval()
+    conf = torch.full((1, 48, 64), 5.0)
+    monkeypatch.setattr(model, "pointmaps", lambda a, b: {
+        "pts3d_1": torch.from_numpy(X1).float()[None], "pts3d_2": torch.from_numpy(X2).float()[None],
+        "conf_1": conf, "conf_2": conf})
+    pred = model(torch.rand(1, 2, 3, 48, 64))
+    assert pred.valid.tolist() == [True]
+    torch.testing.assert_close(pred.extrinsics[0, 1, :, :3], torch.from_numpy(R).float(), atol=1e-4, rtol=0)
+    torch.testing.assert_close(pred.extrinsics[0, 1, :, 3], torch.from_numpy(t).float(), atol=1e-4, rtol=0)
+    torch.testing.assert_close(pred.intrinsics[0, :, 0, 0], torch.tensor([55.0, 75.0]), atol=1e-3, rtol=0)
+    torch.testing.assert_close(pred.extrinsics[0, 0], torch.eye(3, 4))
+
+
+def test_truncated_safetensors_is_reported(shared_dir, tmp_path):
+    from safetensors.torch import save_file
+
+    st = tmp_path / "DUSt3R.safetensors"
+    save_file({k: v.contiguous() for k, v in fixture_weights(shared_dir, "dust3r_tiny").items()}, str(st))
+    st.write_bytes(st.read_bytes()[:1000])
+    with pytest.raises(ValueError, match="truncated") as err:
+        load("dust3r", checkpoint=st, config="tiny_linear")
+    assert str(st) in str(err.value)
