@@ -229,13 +229,15 @@ def correspondence_reducer(sites: Sequence, patch_maps: Mapping[str, Tensor],
 
 
 def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], radius: float = 3,
-                    metric: str = "chebyshev") -> Callable[[Tensor, str], dict]:
+                    metric: str = "chebyshev", displaced_min: int = 2) -> Callable[[Tensor, str], dict]:
     """A ``reduce`` for ``layers.{i}.hook_features`` ``(B, S, P, C)``: cosine-NN hits per direction.
 
-    Returns ``reduce(features, name)`` -> ``{direction: long (B,)}``: sources whose most similar
-    patch of the other view lies within ``radius`` patches (``metric``) of a valid target.
+    Returns ``reduce(features, name)`` -> ``{direction: {"hits": long (B,), "disp_hits": long (B,)}}``:
+    sources whose most similar patch of the other view lies within ``radius`` patches (``metric``)
+    of a valid target, over all sources / the displaced ones.
     """
     near = {d: dilate_patch_map(m, grid, radius, metric) for d, m in patch_maps.items()}
+    disp = {d: displaced_sources(m, grid, displaced_min) for d, m in patch_maps.items()}
 
     def reduce(features: Tensor, name: str) -> dict:
         f = torch.nn.functional.normalize(features.float(), dim=-1)
@@ -244,7 +246,9 @@ def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], rad
             if d not in near:
                 continue
             sim = f[:, src] @ f[:, dst].transpose(-1, -2)  # (B, P_src, P_dst)
-            out[d] = qk_hits(sim.unsqueeze(1), near[d].to(sim.device)).squeeze(1).cpu()
+            m = near[d].to(sim.device)
+            out[d] = {"hits": qk_hits(sim.unsqueeze(1), m).squeeze(1).cpu(),
+                      "disp_hits": qk_hits(sim.unsqueeze(1), m, disp[d].to(sim.device)).squeeze(1).cpu()}
         return out
 
     return reduce
@@ -296,7 +300,10 @@ def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, 
     if isinstance(sample, SemanticPair) or hasattr(sample, "kps1"):
         m = keypoint_patch_map(sample.kps1, sample.kps2, patch_size, grid)
         return {"12": m, "21": keypoint_patch_map(sample.kps2, sample.kps1, patch_size, grid)}
-    from helpers.datasets import patch_correspondences
+    try:
+        from helpers.datasets import patch_correspondences
+    except ImportError:  # older layouts export it from the pairs module only
+        from helpers.datasets.pairs import patch_correspondences
 
     return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
                                dtype=torch.bool) for d in DIRECTIONS}
@@ -455,7 +462,10 @@ class FeatureAccuracy:
     """Cosine nearest-neighbour matching of ``layers.{i}.hook_features`` per layer and direction.
 
     acc: float ``(layers, 2)``; hits long ``(layers, 2)``; counts long ``(2,)``; chance float
-    ``(2,)`` (exact, for the dilated map); radius and metric of the hit rule.
+    ``(2,)`` (exact, for the dilated map); same_position float ``(2,)``: the trivial guess "the
+    source's own position" under the same radius rule; disp_acc / disp_counts / disp_chance: the
+    same on the displaced subset (matches >= 2 patches from the source's position); radius and
+    metric of the hit rule.
     """
 
     acc: Tensor
@@ -465,12 +475,17 @@ class FeatureAccuracy:
     layers: tuple[int, ...]
     radius: float
     metric: str
+    same_position: Tensor | None = None
+    disp_acc: Tensor | None = None
+    disp_counts: Tensor | None = None
+    disp_chance: Tensor | None = None
     directions: tuple[str, ...] = ("12", "21")
     label: str = ""
     num_pairs: int = 0
 
-    def best_layer(self, direction: str = "mean") -> int:
-        s = self.acc.mean(-1) if direction == "mean" else self.acc[:, self.directions.index(direction)]
+    def best_layer(self, direction: str = "mean", subset: str = "all") -> int:
+        t = self.acc if subset == "all" else self.disp_acc
+        s = t.mean(-1) if direction == "mean" else t[:, self.directions.index(direction)]
         return self.layers[int(torch.nan_to_num(s, nan=-1).argmax())]
 
 
@@ -575,6 +590,10 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
     hits: dict[str, Tensor] = {}
     counts = torch.zeros(2, dtype=torch.long)
     exp = torch.zeros(2, dtype=torch.float64)
+    same = torch.zeros(2, dtype=torch.long)
+    dhits: dict[str, Tensor] = {}
+    dcounts = torch.zeros(2, dtype=torch.long)
+    dexp = torch.zeros(2, dtype=torch.float64)
     for batch in _batches(samples, batch_size):
         views = views_from_samples(batch).to(device)
         _, grid, ps = _geometry(model, tuple(views.shape[-2:]), patch_size)
@@ -582,17 +601,26 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
         pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
         for k, d in enumerate(DIRECTIONS):
             counts[k] += num_sources(pm[d]).sum()
-            exp[k] += expected_random_hits(dilate_patch_map(pm[d], grid, radius, metric)).sum().double()
+            near = dilate_patch_map(pm[d], grid, radius, metric)
+            exp[k] += expected_random_hits(near).sum().double()
+            same[k] += same_position_hits(near & pm[d].any(-1, keepdim=True)).sum()
+            disp = displaced_sources(pm[d], grid)
+            dcounts[k] += num_sources(pm[d], disp).sum()
+            dexp[k] += expected_random_hits(near, disp).sum().double()
         reduce = feature_reducer({d: m.to(device) for d, m in pm.items()}, grid, radius, metric)
         _, trace = model.run_with_trace(views, hook, reduce=reduce)
         for name, r in trace.items():
-            hits[name] = hits.get(name, 0) + torch.stack([r[d].sum() for d in DIRECTIONS])
+            hits[name] = hits.get(name, 0) + torch.stack([r[d]["hits"].sum() for d in DIRECTIONS])
+            dhits[name] = dhits.get(name, 0) + torch.stack([r[d]["disp_hits"].sum() for d in DIRECTIONS])
     names = sorted(hits, key=lambda n: [int(p) if p.isdigit() else p for p in n.split(".")])
     layers = tuple(int(next(p for p in n.split(".") if p.isdigit())) for n in names)
     h = torch.stack([hits[n] for n in names])
     return FeatureAccuracy(acc=(h / counts.clamp(min=1)).float(), hits=h, counts=counts,
                            chance=(exp / counts.clamp(min=1)).float(), layers=layers,
-                           radius=radius, metric=metric, label=label, num_pairs=len(samples))
+                           radius=radius, metric=metric, same_position=(same / counts.clamp(min=1)).float(),
+                           disp_acc=(torch.stack([dhits[n] for n in names]) / dcounts.clamp(min=1)).float(),
+                           disp_counts=dcounts, disp_chance=(dexp / dcounts.clamp(min=1)).float(),
+                           label=label, num_pairs=len(samples))
 
 
 def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
@@ -600,7 +628,8 @@ def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
 
     Every submodule with ``reset_parameters`` (Linear, Conv, LayerNorm, ...) is reset to its
     PyTorch default initialisation; parameters owned by no such module (tokens, position
-    embeddings) are drawn from N(0, 0.02^2). Hook points and buffers are unchanged.
+    embeddings) are drawn from N(0, 0.02^2); then the model's own ``_init_weights`` runs where it
+    has one (the organism's: what training started from). Hook points and buffers are unchanged.
     """
     rnd = copy.deepcopy(model)
     g = torch.Generator().manual_seed(seed)
@@ -616,6 +645,324 @@ def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
             for p in rnd.parameters():
                 if id(p) not in reset:
                     p.copy_((torch.randn(p.shape, generator=g) * 0.02).to(p))
+        if callable(getattr(rnd, "_init_weights", None)):
+            rnd._init_weights()  # the model's own initialisation, where it defines one
     finally:
         torch.random.set_rng_state(state)
     return rnd.eval()
+
+
+# ----------------------------------------------------------------------------------------------
+# semantic keypoints by construction on the synthetic assets
+# ----------------------------------------------------------------------------------------------
+
+def _instance_mesh(category: str, instance: int):
+    import trimesh
+
+    from helpers.assets import instance_seed, make_asset
+
+    parts = make_asset(category, instance_seed(category, instance))
+    return parts, trimesh.util.concatenate([p.mesh for p in parts])
+
+
+def synthetic_semantic_pairs(categories: Sequence[str] = ("chair", "car", "mug", "airplane", "bench"),
+                             pairs_per_category: int = 2, size: int = 128, focal_mm: float = 50.0,
+                             distance: float = 3.0, elevation_deg: tuple[float, float] = (15.0, 35.0),
+                             view_change_deg: tuple[float, float] = (30.0, 90.0),
+                             num_points: int = 3000, snap_tol: float = 0.05, first_instance: int = 100,
+                             lighting: str = "three_point", seed: int = 0) -> list[SemanticPair]:
+    """Semantic keypoint pairs between two *instances* of one synthetic category, by construction.
+
+    The procedural assets (:mod:`helpers.assets`) expose no part labels, so "the same part" is
+    defined geometrically in the canonical asset frame (z up, resting on z = 0, bounding sphere of
+    radius 1): a point ``X_a`` on instance A's surface, with bounding-box coordinates
+    ``u = (X_a - lo_a) / (hi_a - lo_a)``, corresponds to the point of instance B's surface nearest to
+    ``lo_b + u (hi_b - lo_b)``; pairs whose snap distance exceeds ``snap_tol`` (in units of the
+    bounding-sphere radius) are dropped, so a chair leg maps to a chair leg, not to the seat.
+    Both instances stand at the origin; A is rendered from a camera at ``distance``, elevation in
+    ``elevation_deg`` and random azimuth, B from the same camera turned about the vertical axis by
+    an angle in ``view_change_deg`` (``(0, 0)``: the very same camera). The keypoints are the
+    projections of the surface points visible (depth test) in both renders.
+
+    Instances ``first_instance, first_instance + 1, ...`` (seeds via :func:`helpers.assets.instance_seed`),
+    far from the indices a training split uses. Returns pairs at ``size x size`` pixels.
+    """
+    from scipy.spatial import cKDTree
+
+    from helpers.geometry import intrinsics_from_focal, look_at
+    from helpers.render import Scene, render_view
+
+    rng = np.random.default_rng(seed)
+    K = np.asarray(intrinsics_from_focal(focal_mm, size, size), np.float64).reshape(3, 3)
+    out = []
+    for category in categories:
+        for k in range(pairs_per_category):
+            ia, ib = first_instance + 2 * k, first_instance + 2 * k + 1
+            (pa, ma), (pb, mb) = _instance_mesh(category, ia), _instance_mesh(category, ib)
+            az = rng.uniform(0, 2 * np.pi)
+            el = np.radians(rng.uniform(*elevation_deg))
+            dz = np.radians(rng.uniform(*view_change_deg)) * rng.choice([-1, 1])
+            target = np.array([0.0, 0.0, 0.5 * (ma.bounds[1, 2] + mb.bounds[1, 2]) / 2])
+            renders, Ts = [], []
+            for parts, a in ((pa, az), (pb, az + dz)):
+                eye = target + distance * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
+                T = np.asarray(look_at(eye, target), np.float64).reshape(3, 4)
+                scene = Scene()
+                for p in parts:
+                    scene.add(p)
+                renders.append(render_view(scene, K, T, size, size, lighting=lighting))
+                Ts.append(T)
+            xa, _ = _sample_surface(ma, num_points, rng)
+            lo_a, hi_a, lo_b, hi_b = ma.bounds[0], ma.bounds[1], mb.bounds[0], mb.bounds[1]
+            u = (xa - lo_a) / np.maximum(hi_a - lo_a, 1e-9)
+            dense_b, _ = _sample_surface(mb, 20 * num_points, rng)
+            dist, idx = cKDTree(dense_b).query(lo_b + u * (hi_b - lo_b))
+            keep = dist < snap_tol
+            xa, xb = xa[keep], dense_b[idx[keep]]
+            ka, va = _visible_projection(xa, K, Ts[0], renders[0]["depth"])
+            kb, vb = _visible_projection(xb, K, Ts[1], renders[1]["depth"])
+            ok = va & vb
+            meta = {"dataset": "synthetic-semantic", "category": category, "instances": (ia, ib),
+                    "view_change_deg": float(np.degrees(abs(dz))), "focal_mm": focal_mm}
+            out.append(SemanticPair(np.stack([renders[0]["rgb"], renders[1]["rgb"]]),
+                                    ka[ok].astype(np.float32), kb[ok].astype(np.float32), meta))
+    return out
+
+
+def _sample_surface(mesh, n: int, rng: np.random.Generator):
+    """``n`` points uniformly on the surface (area-weighted), seeded by ``rng``."""
+    tri = np.asarray(mesh.triangles)
+    area = np.asarray(mesh.area_faces)
+    f = rng.choice(len(tri), size=n, p=area / area.sum())
+    r1, r2 = rng.random((2, n, 1))
+    s = np.sqrt(r1)
+    pts = tri[f, 0] * (1 - s) + tri[f, 1] * (s * (1 - r2)) + tri[f, 2] * (s * r2)
+    return pts, f
+
+
+def _visible_projection(X: np.ndarray, K: np.ndarray, T: np.ndarray, depth: np.ndarray,
+                        rel_tol: float = 0.01):
+    """Pixel ``(x, y)`` of world points and whether each is unoccluded (its z matches the depth map)."""
+    xc = X @ T[:, :3].T + T[:, 3]
+    z = xc[:, 2]
+    uv = (xc @ K.T)[:, :2] / np.maximum(z[:, None], 1e-9)
+    h, w = depth.shape
+    col, row = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    vis = np.zeros(len(X), bool)
+    d = depth[row[inside], col[inside]]
+    vis[inside] = np.isfinite(d) & (np.abs(d - z[inside]) < rel_tol * z[inside] + 1e-3)
+    return uv, vis
+
+
+# ----------------------------------------------------------------------------------------------
+# looking at one patch: static figure and the interactive explorer
+# ----------------------------------------------------------------------------------------------
+
+def patch_attention(model, sample, layer: int, patch_size: int | None = None) -> dict[str, Tensor]:
+    """The cross-view patch attention of one layer for one pair: ``{"12": (heads, P, P), "21": ...}``.
+
+    Traced with a reducer, so only this layer's patch blocks are kept.
+    """
+    views = views_from_samples([sample]).to(_model_device(model))
+    sites, _, _ = _geometry(model, tuple(views.shape[-2:]), patch_size)
+    sites = [s for s in sites if s.layer == layer]
+    if not sites:
+        raise ValueError(f"no cross-view attention site at layer {layer}")
+
+    def reduce(pattern: Tensor, name: str) -> dict:
+        site = next(s for s in sites if s.name == name)
+        return {d: site.patch_block(pattern, *sd)[0].float().cpu()
+                for d, sd in DIRECTIONS.items() if site.covers(*sd)}
+
+    _, trace = model.run_with_trace(views, [s.name for s in sites], reduce=reduce)
+    out: dict[str, Tensor] = {}
+    for r in trace.values():
+        out.update(r)
+    return out
+
+
+def plot_patch_attention(sample, attn: Mapping[str, Tensor], source: tuple[int, int], heads: Sequence[int],
+                         patch_size: int, direction: str = "12", layer: int | None = None,
+                         axes=None, fig_width: float = 11.0):
+    """Static figure: the source patch in its view, then each head's attention over the other view.
+
+    attn: :func:`patch_attention` output; source: ``(row, col)`` of the source patch; heads: which
+    heads to draw. Ground-truth target patches are outlined in white, each head's argmax in red.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    src, dst = DIRECTIONS[direction]
+    img_src, img_dst = np.asarray(sample.images[src]), np.asarray(sample.images[dst])
+    h, w = img_dst.shape[:2]
+    grid = (h // patch_size, w // patch_size)
+    i = source[0] * grid[1] + source[1]
+    grid_hw = (img_src.shape[0] // patch_size, img_src.shape[1] // patch_size)
+    targets = patch_maps_for(sample, patch_size, grid_hw)[direction][i]
+    if axes is None:
+        fig, axes = plt.subplots(1, 1 + len(heads), figsize=(fig_width, fig_width / (1 + len(heads)) + 0.6))
+    axes = np.atleast_1d(axes)
+
+    def box(ax, j, color, lw=1.5):
+        r, c = divmod(int(j), grid[1])
+        ax.add_patch(Rectangle((c * patch_size - 0.5, r * patch_size - 0.5), patch_size, patch_size,
+                               fill=False, ec=color, lw=lw))
+
+    axes[0].imshow(img_src)
+    box(axes[0], i, "red", 2)
+    axes[0].set_title(f"view {src + 1}: patch ({source[0]}, {source[1]})", fontsize=9)
+    for ax, hd in zip(axes[1:], heads):
+        a = attn[direction][hd, i].reshape(grid).numpy()
+        ax.imshow(img_dst)
+        ax.imshow(np.kron(a, np.ones((patch_size, patch_size))), cmap="magma", alpha=0.6,
+                  extent=(-0.5, w - 0.5, h - 0.5, -0.5))
+        for j in torch.nonzero(targets).flatten().tolist():
+            box(ax, j, "white", 1)
+        box(ax, int(a.argmax()), "red", 1.5)
+        hit = bool(targets[int(a.argmax())])
+        ax.set_title(f"view {dst + 1}{'' if layer is None else f', layer {layer}'}, head {hd}"
+                     f"\nmax {a.max():.2f} ({'hit' if hit else 'miss'})", fontsize=9)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+    return axes
+
+
+def is_interactive() -> bool:
+    """True in a live Jupyter session with ipywidgets (not under papermill/nbclient or a script).
+
+    Jupyter Server starts kernels with ``JPY_SESSION_NAME`` set; papermill and nbclient do not.
+    ``BOOK_INTERACTIVE=1`` / ``0`` overrides.
+    """
+    flag = os.environ.get("BOOK_INTERACTIVE")
+    if flag is not None:
+        return flag not in ("0", "", "false", "False")
+    try:
+        import ipywidgets  # noqa: F401
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    ip = get_ipython()
+    return ip is not None and "IPKernelApp" in ip.config and "JPY_SESSION_NAME" in os.environ
+
+
+def attention_explorer(model, sample, layers: Sequence[int] | None = None, patch_size: int | None = None):
+    """An ipywidgets panel: pick a view-1 patch (row/col sliders), a layer, a head and a direction;
+    see that head's attention over the other view. Layers are traced on demand and cached.
+
+    Returns the widget (display it), or None when ipywidgets is missing.
+    """
+    try:
+        import ipywidgets as W
+    except ImportError:
+        return None
+    import matplotlib.pyplot as plt
+
+    views = views_from_samples([sample])
+    sites, grid, ps = _geometry(model, tuple(views.shape[-2:]), patch_size)
+    layers = list(layers) if layers is not None else sorted({s.layer for s in sites})
+    cache: dict[int, dict] = {}
+    heads = None
+    first = patch_attention(model, sample, layers[0], ps)
+    cache[layers[0]] = first
+    heads = next(iter(first.values())).shape[0]
+    layer_w = W.SelectionSlider(options=layers, value=layers[len(layers) // 2], description="layer")
+    head_w = W.IntSlider(0, 0, heads - 1, description="head")
+    row_w = W.IntSlider(grid[0] // 2, 0, grid[0] - 1, description="patch row")
+    col_w = W.IntSlider(grid[1] // 2, 0, grid[1] - 1, description="patch col")
+    dir_w = W.Dropdown(options=[("forward 1→2", "12"), ("reverse 2→1", "21")], value="12",
+                       description="direction")
+    out = W.Output()
+
+    def draw(*_):
+        layer = layer_w.value
+        if layer not in cache:
+            cache[layer] = patch_attention(model, sample, layer, ps)
+        with out:
+            out.clear_output(wait=True)
+            fig, axes = plt.subplots(1, 2, figsize=(8, 4.2))
+            plot_patch_attention(sample, cache[layer], (row_w.value, col_w.value), [head_w.value], ps,
+                                 dir_w.value, layer, axes=axes)
+            plt.show()
+
+    for w in (layer_w, head_w, row_w, col_w, dir_w):
+        w.observe(draw, names="value")
+    draw()
+    return W.VBox([W.HBox([layer_w, head_w, dir_w]), W.HBox([row_w, col_w]), out])
+
+
+def random_control_label(label: str) -> str:
+    return f"{label} (random weights)" if label else "random weights"
+
+
+# ----------------------------------------------------------------------------------------------
+# the chapter's data and plots
+# ----------------------------------------------------------------------------------------------
+
+def study_pairs(scale: str = "ci", resolution: int = 128, root=None, focal_mm: float = 50.0,
+                split: str = "test_small", seed: int = 0) -> list:
+    """The study's pairs for sec. 4.2: the small test split (5 scenes of 5 categories), every
+    camera configuration, at ``focal_mm`` = 50 mm, rendered at the model's ``resolution``.
+
+    ``root``: a folder written by ``data_scripts/make_synthetic`` to read instead of rendering
+    (through :func:`helpers.datasets.synthetic_split`; all its focal lengths are kept).
+    """
+    if root is not None:
+        from helpers.datasets import synthetic_split
+
+        return list(synthetic_split(split, scale=scale, root=root))
+    from helpers.scenes import render_pair, split_specs
+
+    out = []
+    for spec in split_specs(split, scale, seed=seed, resolution=resolution):
+        spec = {k: v for k, v in spec.items() if k != "pair_id"}
+        spec["focal_mm"] = focal_mm
+        out.append(render_pair(**spec))
+    return out
+
+
+def plot_layer_curves(ax, results: Mapping[str, HeadAccuracy], direction: str = "12",
+                      subset: str = "all", reduce: str = "max", baselines: bool = True):
+    """Best (or mean) head per layer for each model in ``results``, with chance and the
+    same-position guess of the first result as dashed lines."""
+    k = ("12", "21").index(direction)
+    first = None
+    for label, r in results.items():
+        first = first or r
+        y = r.per_layer(reduce, subset)[:, k].numpy()
+        ax.plot(r.layers, y, marker="o", ms=3, label=label)
+    if baselines and first is not None:
+        chance = float((first.chance if subset == "all" else first.disp_chance)[k])
+        ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
+        if subset == "all":
+            sp = float(first.same_position[k])
+            ax.axhline(sp, color="gray", ls="--", lw=1, label=f"same-position guess ({sp:.3f})")
+    ax.set_xlabel("layer")
+    ax.set_ylabel(f"{'best' if reduce == 'max' else 'mean'} head accuracy")
+    ax.set_title(f"{DIRECTION_LABELS[direction]}{'' if subset == 'all' else ', displaced'}", fontsize=9)
+    ax.set_ylim(bottom=0)
+    return ax
+
+
+def plot_feature_curves(ax, results: Mapping[str, FeatureAccuracy], title: str = "",
+                        subset: str = "all"):
+    """Per-layer feature-NN accuracy (solid forward, dashed reverse), chance and same-position lines."""
+    first = None
+    for n, (label, r) in enumerate(results.items()):
+        first = first or r
+        color = f"C{n}"
+        t = r.acc if subset == "all" else r.disp_acc
+        ax.plot(r.layers, t[:, 0].numpy(), color=color, marker="o", ms=3, label=f"{label} F")
+        ax.plot(r.layers, t[:, 1].numpy(), color=color, ls="--", marker="s", ms=3, label=f"{label} R")
+    if first is not None:
+        chance = float((first.chance if subset == "all" else first.disp_chance).mean())
+        ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
+        if first.same_position is not None and subset == "all":
+            sp = float(first.same_position.mean())
+            ax.axhline(sp, color="gray", ls="--", lw=1, label=f"same-position guess ({sp:.3f})")
+    ax.set_xlabel("layer")
+    ax.set_ylabel(f"NN within {first.radius:g} patches" if first else "accuracy")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(title, fontsize=9)
+    return ax

@@ -1,0 +1,390 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 5. Attention as correspondence
+#
+# Chapter 4 found *where* the epipolar geometry of a pair becomes readable from a model's
+# representation: a probe on the camera token recovers the fundamental matrix only after a certain
+# layer. This chapter asks *how* the model gets there. Classical two-view geometry starts from
+# point correspondences (chapter 1: eight of them fix $F$). A transformer that sees two views can
+# find correspondences with its attention: in a global (VGGT, DA3, the organism) or cross
+# (DUSt3R) attention layer, every patch token of view 1 forms a query, every patch token of view 2
+# a key, and the softmax of their dot products says where each patch of view 1 "looks" in view 2.
+# If some head puts its highest attention on the patch that shows the same 3D point, that head
+# is matching.
+#
+# We follow the study's section 4.2 and appendix C:
+#
+# 1. **QK matching accuracy** of every layer and head, forward (view 1 → view 2) and reverse
+#    (view 2 → view 1), on the small synthetic test split at 50 mm, against chance, the
+#    *same-position guess* and a *random-weights* copy of the model;
+# 2. **feature-similarity matching**: are the matches still in the patch features after the layer?
+# 3. **semantic matching**: does the model match *the same part* of two *different* objects?
+#
+# All scores are computed inside the attention hook, one layer at a time
+# (`helpers.correspondence`), so the same cells run on full-size VGGT on a GPU.
+
+# %% tags=["parameters"]
+MODEL = "organism"      # "organism" | "vggt" | "dust3r" | "da3"
+CHECKPOINT = None       # None: the shipped organism; a local path for the real models
+SCALE = "ci"            # "ci" (minutes on a laptop) | "full" (the study's scale)
+DEVICE = "cpu"
+SEED = 0
+DATA = None             # a folder written by data_scripts/make_synthetic; None renders the pairs here
+SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.datasets.spair)
+
+# %%
+import numpy as np
+import torch
+import matplotlib.pyplot as plt
+
+from helpers import correspondence as C
+from helpers.models import load
+
+torch.manual_seed(SEED)
+np.random.seed(SEED)
+torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
+
+# %% [markdown]
+# ## The model and its random-weights twin
+#
+# Every score below is compared with the same architecture *before training* (or re-initialised):
+# a random network also attends somewhere, and because its patch tokens carry their position
+# (rotary embeddings) and their colour, it can already favour "the same place" or "the same
+# colour". Only what the trained model does *beyond* its random twin is learned matching.
+
+# %%
+def load_model(name, checkpoint):
+    try:
+        return load(name, checkpoint), ""
+    except FileNotFoundError as err:
+        if name != "organism":
+            raise
+        # the shipped checkpoint is missing (a fresh clone before training finished)
+        from helpers.models.organism import load_organism
+        return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
+
+
+model, note = load_model(MODEL, CHECKPOINT)
+model = model.to(DEVICE)
+if note:
+    print(note)
+try:  # the organism ships its untrained initial weights as the "init" snapshot
+    control = load(MODEL, "init").to(DEVICE) if MODEL == "organism" and not note else None
+except (FileNotFoundError, ValueError, KeyError):
+    control = None
+control = control if control is not None else C.random_weights_like(model, seed=SEED)
+
+cfg = getattr(model, "cfg", None)
+RES = getattr(cfg, "image_size", None) or {"vggt": 518, "dust3r": 224, "da3": 504}.get(MODEL, 224)
+sites = model.attention_sites(2, (RES, RES))
+print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention sites, "
+      f"{RES}x{RES} px input, patch {model.patch_size} -> {sites[0].grid[0]}x{sites[0].grid[1]} patches per view")
+
+# %% [markdown]
+# ## The data
+#
+# As in the study: the small test split (one scene from each of five categories, instances never
+# seen in training), every camera configuration (stereo, small, medium and large angular
+# baselines), a 50 mm lens. For each pair, chapter 2's dense, visibility-checked correspondences
+# give the **patch-level map**: `map[i, j]` is True when patch `i` of the source view contains a
+# point whose match falls in patch `j` of the target view. Discretisation often splits one
+# patch's points over two to four target patches; occluded and off-object patches have none.
+
+# %%
+pairs = C.study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+grid = sites[0].grid
+maps = [C.patch_maps_for(p, model.patch_size, grid) for p in pairs]
+n_src = sum(int(m["12"].any(-1).sum()) for m in maps)
+n_tgt = np.mean([float(m["12"].sum(-1)[m["12"].any(-1)].float().mean()) for m in maps])
+print(f"{len(pairs)} pairs ({', '.join(sorted({p.meta['category'] for p in pairs}))}); "
+      f"{n_src} view-1 patches with a match, {n_tgt:.2f} valid target patches each on average")
+
+# %% [markdown]
+# ## The hit rule, on a map we built by hand
+#
+# For a source patch $i$ with valid targets $\mathcal{T}_i$ and attention row $a_i$ over the
+# $P$ target patches, the head *hits* when $\arg\max_j a_{ij} \in \mathcal{T}_i$: the study
+# counts a hit "if any of the correct positions receive the maximum attention". Patches without
+# a valid target are not scored. A head that picks a target uniformly at random hits with
+# probability $|\mathcal{T}_i| / P$, so the **chance level** of a set of sources is the mean of
+# $|\mathcal{T}_i| / P$ (just $1/P$ when every source has one target). Three sources, five targets:
+
+# %%
+# NBVAL_CHECK_OUTPUT
+toy_map = torch.tensor([[0, 0, 1, 0, 0],    # one valid target: patch 2
+                        [1, 0, 0, 1, 0],    # two valid targets: patches 0 and 3
+                        [0, 0, 0, 0, 0]],   # no visible match: not scored
+                       dtype=torch.bool)
+toy_attn = torch.tensor([[[.1, .1, .6, .1, .1],   # argmax 2: hit
+                          [.1, .1, .1, .5, .2],   # argmax 3: hit (any valid target counts)
+                          [.9, .0, .0, .0, .1]]])  # not scored
+print("hits:", C.qk_hits(toy_attn, toy_map).item(), "of", C.num_sources(toy_map).item(),
+      "scored sources; chance level:", C.chance_level(toy_map), "= mean(1/5, 2/5)")
+
+# %% [markdown]
+# Two baselines keep us honest. Neighbouring views of one object overlap, so many patches match
+# a patch *at the same grid position*; the **same-position guess** (target = the source's own
+# position) scores that for free. The **displaced subset** keeps only sources whose matches are
+# all at least two patches away from their own position: there the same-position guess scores 0,
+# and only a head that follows the scene's geometry can hit.
+#
+# ## Every head of every layer
+
+# %%
+# NBVAL_CHECK_OUTPUT
+acc = C.attention_accuracy(model, pairs, label=MODEL)
+acc_rnd = C.attention_accuracy(control, pairs, label="random weights")
+print(acc.summary(k=6))
+print()
+print(acc_rnd.summary(k=3))
+
+# %% [markdown]
+# The heatmaps are the study's figure 4 for our model: rows are layers, columns heads, colour the
+# argmax hit rate; the top row is forward (1→2), the bottom row reverse (2→1). The random-weights
+# twin is drawn on the same colour scale, and the white line on each colour bar marks chance.
+
+# %%
+vmax = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc]), nan=0).max())
+fig, axes = plt.subplots(2, 4, figsize=(14, 6.5), constrained_layout=True)
+for row, d in enumerate(("12", "21")):
+    acc.heatmap(axes[row, 0], d, vmax=vmax)
+    acc_rnd.heatmap(axes[row, 1], d, vmax=vmax)
+    acc.heatmap(axes[row, 2], d, subset="displaced", vmax=vmax)
+    acc_rnd.heatmap(axes[row, 3], d, subset="displaced", vmax=vmax)
+plt.show()
+
+# %% [markdown]
+# Per layer, the best head tells us where matching happens; the dashed lines are the baselines
+# every head must beat. On the displaced subset (right) the same-position guess is zero by
+# construction, so there the gap to chance is the learned matching.
+
+# %%
+fig, axes = plt.subplots(1, 4, figsize=(15, 3.4), constrained_layout=True)
+both = {MODEL: acc, "random weights": acc_rnd}
+for ax, (d, subset) in zip(axes, [("12", "all"), ("21", "all"), ("12", "displaced"), ("21", "displaced")]):
+    C.plot_layer_curves(ax, both, d, subset)
+axes[0].legend(fontsize=7)
+plt.show()
+
+# %% [markdown]
+# ## Where the matching heads are, and whether they precede the probing transition
+#
+# The study finds VGGT's matching heads in its middle layers (roughly 10-16 of 24), *just
+# before* the layers where the probe's Sampson error drops sharply (13-14), and DUSt3R's already
+# in its first decoder blocks. Chapter 4 measures the probing transition of this model with
+# `helpers.probing.transition_layer`; we place the matching heads on the same layer axis here.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+L = model.num_layers
+best_layer_curve = acc.per_layer("max").nanmean(-1)
+best_layer = acc.layers[int(best_layer_curve.argmax())]
+third = ["early", "middle", "late"][min(2, 3 * best_layer // L)]
+top = acc.top(5)
+print(f"top heads (layer, head): {top}")
+print(f"best layer: {best_layer} of 0..{L - 1} ({third} third of the network)")
+ratio = acc.per_layer("max", "displaced").nanmean(-1) / acc.disp_chance.mean()
+print("best head per layer on displaced matches, x chance:",
+      " ".join(f"{l}:{r:.1f}" for l, r in zip(acc.layers, ratio.tolist())))
+
+# %% [markdown]
+# ## Forward and reverse
+#
+# VGGT and DA3 attend *globally*: one attention matrix holds both directions, and the study finds
+# their matching heads symmetric, the same heads matching 1→2 and 2→1. DUSt3R's two decoders
+# are asymmetric (decoder 1 attends from view 1 to view 2, decoder 2 the other way) and so are its
+# heads, with the reverse direction stronger. Each point below is one head.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+fig, ax = plt.subplots(figsize=(4, 4))
+for r, marker in ((acc_rnd, "x"), (acc, "o")):
+    ax.scatter(r.acc[..., 0].flatten(), r.acc[..., 1].flatten(), marker=marker, s=14, label=r.label)
+lim = float(torch.nan_to_num(acc.acc, nan=0).max()) * 1.05 + 1e-3
+ax.plot([0, lim], [0, lim], "k:", lw=1)
+ax.set_xlabel("forward accuracy (1→2)")
+ax.set_ylabel("reverse accuracy (2→1)")
+ax.legend(fontsize=8)
+plt.show()
+print(f"forward/reverse correlation over heads: {acc.symmetry():.3f} (random weights {acc_rnd.symmetry():.3f})")
+print(f"best forward head {acc.top(1, '12')[0]}, best reverse head {acc.top(1, '21')[0]}")
+
+# %% [markdown]
+# ## Looking at one patch
+#
+# Numbers hide what a head does. Below, a source patch in view 1 (red box) and, for the best
+# heads of the best layer, the attention over view 2: white boxes are the ground-truth target
+# patches, the red box each head's argmax. In JupyterLab a widget appears under the figure: pick
+# any patch, layer, head and direction. (The HTML book shows the static figure only.)
+
+# %%
+layer = best_layer
+heads_here = [h for (l, h) in acc.top(len(acc.heads) * len(acc.layers)) if l == layer][:4]
+sample = next((p for p in pairs if p.meta.get("config") == "medium"), pairs[0])
+attn = C.patch_attention(model, sample, layer)
+m12 = C.patch_maps_for(sample, model.patch_size, grid)["12"]
+disp = C.displaced_sources(m12, grid)
+candidates = torch.nonzero(disp if disp.any() else m12.any(-1)).flatten().tolist()
+best_head = heads_here[0]
+hits = [i for i in candidates if m12[i, attn["12"][best_head, i].argmax()]]
+src = (hits or candidates)[0]
+C.plot_patch_attention(sample, attn, divmod(src, grid[1]), heads_here, model.patch_size, "12", layer)
+plt.show()
+if C.is_interactive():
+    from IPython.display import display
+    display(C.attention_explorer(model, sample))
+
+# %% [markdown]
+# ## Feature-similarity matching
+#
+# Attention weights can mislead (Chefer et al. 2021): a head may point at the right patch without
+# the layer's output keeping that information. The study therefore also matches the patch
+# *features* after each layer (`layers.{i}.hook_features`): the cosine nearest neighbour of each
+# view-1 patch among the view-2 patches is a hit when it lies within 3 patches of a true match.
+# We measure "within 3 patches" with the **Chebyshev** distance on the patch grid (a 7x7 block
+# around each target). On VGGT's 37x37 grid that block is 3.6% of the image; on a small grid it is
+# most of the image, and neighbouring views overlap, so "the same position" is often within 3
+# patches of the match. We therefore print the chance level and the same-position guess beside
+# the study's rule, and add a stricter one: radius 1 on the displaced subset, where the
+# same-position guess cannot hit.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+RULES = {"radius 3, all sources (the study)": (3, "all"), "radius 1, displaced sources": (1, "displaced")}
+
+
+def feature_scores(m, samples, label):
+    return {r: C.feature_accuracy(m, samples, radius=r, label=label) for r in (3, 1)}
+
+
+def report_features(tr, rnd, what=""):
+    for name, (r, subset) in RULES.items():
+        f, fr = tr[r], rnd[r]
+        a, ar = (f.acc, fr.acc) if subset == "all" else (f.disp_acc, fr.disp_acc)
+        chance = (f.chance if subset == "all" else f.disp_chance).mean()
+        same = f" same-position guess {float(f.same_position.mean()):.3f};" if subset == "all" else ""
+        print(f"{what}{name}: chance {float(chance):.3f};{same} per layer "
+              + " ".join(f"{l}:{v:.2f}" for l, v in zip(f.layers, a.mean(-1).tolist()))
+              + f"; random weights best {float(ar.mean(-1).max()):.3f}")
+
+
+feat, feat_rnd = feature_scores(model, pairs, MODEL), feature_scores(control, pairs, "random weights")
+report_features(feat, feat_rnd)
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.4), constrained_layout=True)
+for ax, (name, (r, subset)) in zip(axes, RULES.items()):
+    C.plot_feature_curves(ax, {MODEL: feat[r], "random": feat_rnd[r]}, f"feature NN, {name}", subset)
+axes[0].legend(fontsize=7, ncol=2)
+plt.show()
+
+# %% [markdown]
+# ## Semantic matching
+#
+# The study notices that VGGT's *early* layers match semantically similar parts (a chair leg in one
+# view to *a* chair leg in the other), and measures it on SPair-71k: keypoints annotated on two
+# different instances of a category, scored with the feature rule. SPair-71k is not shipped; with
+# `SPAIR` pointing at it, the same cells run on its test split. By default we build semantic pairs
+# by construction on the synthetic assets: two instances of one category, the same part defined
+# by the same bounding-box coordinates in the canonical object frame (snapped to each surface),
+# rendered from cameras 30-90° apart and kept where visible in both
+# (`helpers.correspondence.synthetic_semantic_pairs`).
+
+# %%
+n_sem = 2 if SCALE == "ci" else 10
+sem = C.synthetic_semantic_pairs(pairs_per_category=n_sem, size=RES, seed=SEED)
+if SPAIR is not None:
+    from helpers.datasets.spair import load_spair
+    sem = load_spair(SPAIR, "test", size=RES, limit=None if SCALE == "full" else 50)
+print(f"{len(sem)} semantic pairs, {sum(len(p.kps1) for p in sem)} keypoint pairs")
+fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
+rng = np.random.default_rng(SEED)
+for k, p in enumerate(sem[:2]):
+    sel = rng.choice(len(p.kps1), size=min(10, len(p.kps1)), replace=False)
+    for v in range(2):
+        ax = axes[2 * k + v]
+        ax.imshow(p.images[v])
+        kp = (p.kps1, p.kps2)[v][sel]
+        ax.scatter(kp[:, 0], kp[:, 1], c=np.arange(len(sel)), cmap="tab10", s=18)
+        ax.set_title(f"{p.meta['category']}, instance {v + 1}", fontsize=9)
+        ax.axis("off")
+plt.show()
+
+# %%
+# NBVAL_CHECK_OUTPUT
+sem_feat, sem_rnd = feature_scores(model, sem, MODEL), feature_scores(control, sem, "random weights")
+report_features(sem_feat, sem_rnd, "semantic, ")
+sem_qk = C.attention_accuracy(model, sem, label=MODEL + " (semantic)")
+print(f"semantic QK: best head {sem_qk.top(1)[0]} at {float(sem_qk.acc.nanmean(-1).max()):.3f} "
+      f"(chance {float(sem_qk.chance.mean()):.3f}, same-position {float(sem_qk.same_position.mean()):.3f}); "
+      f"displaced {float(sem_qk.disp_acc.nanmean(-1).max()):.3f} (chance {float(sem_qk.disp_chance.mean()):.3f})")
+
+# %%
+fig, axes = plt.subplots(1, 3, figsize=(15, 3.4), constrained_layout=True)
+for ax, (name, (r, subset)) in zip(axes, RULES.items()):
+    C.plot_feature_curves(ax, {MODEL: sem_feat[r], "random": sem_rnd[r]}, f"semantic: {name}", subset)
+C.plot_layer_curves(axes[2], {MODEL: sem_qk}, "12", "displaced")
+axes[2].set_title("semantic: best QK head per layer (F, displaced)", fontsize=9)
+axes[0].legend(fontsize=7, ncol=2)
+plt.show()
+
+# %% [markdown]
+# ## What reproduces
+#
+# The study's findings, and ours on this model (the verdicts below are computed from the numbers
+# above, not written in advance):
+
+# %%
+# NBVAL_CHECK_OUTPUT
+best = acc.per_layer("max").nanmean(-1)
+best_rnd = acc_rnd.per_layer("max").nanmean(-1)
+disp_best = acc.per_layer("max", "displaced").nanmean(-1)
+learned = float(best.max()) > 2 * float(best_rnd.max())
+print(f"1. Matching heads exist: best head {float(best.max()):.3f} vs chance {float(acc.chance.mean()):.3f} "
+      f"({float(best.max() / acc.chance.mean()):.1f}x), random weights {float(best_rnd.max()):.3f}, "
+      f"same-position guess {float(acc.same_position.mean()):.3f}; on displaced matches "
+      f"{float(disp_best.max()):.3f} vs chance {float(acc.disp_chance.mean()):.3f} "
+      f"({float(disp_best.max() / acc.disp_chance.mean()):.1f}x). "
+      + ("Learned matching: yes." if learned else "Not clearly above the random twin."))
+print(f"2. Where: the best layer is {best_layer} of {L} ({third} third). "
+      "Study: VGGT layers ~10-16 of 24 (middle), DA3 middle layers, DUSt3R from the first decoder block.")
+beats_same = float(best.max()) > float(acc.same_position.mean())
+print(f"3. Beats the same-position guess: {'yes' if beats_same else 'no'} "
+      f"({float(best.max()):.3f} vs {float(acc.same_position.mean()):.3f}).")
+print(f"4. Symmetry: forward/reverse correlation over heads {acc.symmetry():.2f} "
+      "(study: VGGT and DA3 symmetric, DUSt3R asymmetric with the reverse stronger).")
+fb = feat[1].disp_acc.mean(-1)
+print(f"5. Features (radius 1, displaced): best layer {feat[1].best_layer(subset='displaced')} at {float(fb.max()):.3f}, "
+      f"chance {float(feat[1].disp_chance.mean()):.3f}, random weights {float(feat_rnd[1].disp_acc.mean(-1).max()):.3f} "
+      "(study: VGGT's feature matching grows after the QK matching appears and peaks at the end).")
+sb = sem_feat[1].disp_acc.mean(-1)
+print(f"6. Semantic (radius 1, displaced): best layer {sem_feat[1].best_layer(subset='displaced')} at {float(sb.max()):.3f} "
+      f"(first layer {float(sb[0]):.3f}, last {float(sb[-1]):.3f}; chance {float(sem_feat[1].disp_chance.mean()):.3f}, "
+      f"random weights {float(sem_rnd[1].disp_acc.mean(-1).max()):.3f}); study: VGGT's semantic matching "
+      "is strongest early and falls once geometric matching appears.")
+
+# %% [markdown]
+# Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's
+# table and returns the matching heads (one layer, or spread) and random early / late sets of
+# the same size.
+#
+# ## Exercises
+#
+# 1. Re-run with `SCALE = "full"` (five pairs per configuration). Which numbers move more than
+#    their sampling noise? (Hint: `acc.counts` is the number of scored sources.)
+# 2. The study counts a hit when *any* of several valid targets gets the maximum. Write the
+#    stricter rule "the argmax is the target holding most of the source patch's matched points"
+#    and compare the heatmaps.
+# 3. Change the feature rule to `metric="euclidean"`. On which grid sizes does the choice matter?
