@@ -179,14 +179,19 @@ def build_scene(spec: SceneSpec) -> Scene:
     scene = Scene()
     if spec.floor:
         import trimesh
-        # a square of small quads: one big fan of thin triangles would slow Embree's BVH down
-        n, half = 8, 12.0
-        g = np.linspace(-half, half, n + 1)
-        vx, vy = np.meshgrid(g, g)
-        verts = np.stack([vx.ravel(), vy.ravel(), np.zeros(vx.size)], 1)
-        q = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None]).ravel()
-        faces = np.concatenate([np.stack([q, q + 1, q + n + 2], 1), np.stack([q, q + n + 2, q + n + 1], 1)])
-        disc = trimesh.Trimesh(verts, faces, process=False)
+        # a disc as a polar grid (60 sectors: symmetric under the repetition scenes' 360/k
+        # turns for k = 3, 4, 5, 6); one fan of long thin triangles would slow Embree down
+        rings, sectors = np.array([0.0, 1.5, 3.0, 6.0, 12.0]), 60
+        a = np.linspace(0, 2 * np.pi, sectors, endpoint=False)
+        verts = np.concatenate([[[0, 0, 0]]] + [np.stack([r * np.cos(a), r * np.sin(a), np.zeros(sectors)], 1)
+                                                 for r in rings[1:]])
+        k = np.arange(sectors)
+        faces = [np.stack([np.zeros(sectors, int), 1 + k, 1 + (k + 1) % sectors], 1)]
+        for ri in range(len(rings) - 2):
+            o0, o1 = 1 + ri * sectors, 1 + (ri + 1) * sectors
+            faces.append(np.stack([o0 + k, o1 + k, o1 + (k + 1) % sectors], 1))
+            faces.append(np.stack([o0 + k, o1 + (k + 1) % sectors, o0 + (k + 1) % sectors], 1))
+        disc = trimesh.Trimesh(verts, np.concatenate(faces), process=False)
         mat = Material((0.78, 0.76, 0.72), (0.55, 0.53, 0.5), spec.floor_pattern, 1.5, 0.55, octaves=1)
         scene.add(Part(disc, mat), None, instance=1)
     parts = _asset(spec.category, spec.instance)
