@@ -1,0 +1,439 @@
+"""The model organism: a tiny VGGT, trained here on the synthetic scenes, whose weights ship in the repo.
+
+It has VGGT's shape (Wang et al. 2025) at a size a laptop CPU runs in milliseconds:
+
+* ``aggregator.patch_embed``: a small convolutional stem (stride 16) instead of DINOv2; each view of
+  ``H x W`` pixels becomes ``(H/16) x (W/16)`` patch tokens of width ``dim``.
+* ``aggregator.camera_token (1, 2, 1, C)`` and ``aggregator.register_token (1, 2, R, C)``: slot 0 for
+  the reference view (view 0), slot 1 for every other view, prepended to each view's patches. Token
+  layout per view: ``[camera, registers x R, patches (row-major)]``, as VGGT.
+* ``aggregator.frame_blocks.{i}`` / ``aggregator.global_blocks.{i}``: alternating attention. A frame
+  block attends within one view; a global block attends over the tokens of all views. Blocks are
+  VGGT's (pre-norm, q/k LayerNorm, 2D RoPE on patch positions, LayerScale), with the same module
+  names, so the organism's state dict reads like a small VGGT's.
+* ``camera_head``: an MLP on each view's final camera token -> VGGT's 9-d pose encoding
+  ``absT_quaR_FoV`` = ``[t (3), quaternion xyzw (4), fov_h, fov_w]`` -> extrinsics (camera-from-world,
+  OpenCV axes, world = view 0's camera) and intrinsics.
+* ``point_head``: a linear per-token head that unfolds to a point map of every view in the reference
+  frame at 1/4 resolution (``world_points``), as VGGT's point head (DPT there).
+* ``track_head``: a linear projection of the final patch tokens; the dot products between views score
+  patch correspondences. It stands in for VGGT's track head and gives training a direct
+  cross-view matching signal; nothing at inference depends on it.
+
+"Layer i" (the study's unit, see :mod:`helpers.models.hooks`) is frame block i followed by global
+block i; ``layers.{i}.hook_camera_token`` and ``layers.{i}.hook_features`` read the tokens after it.
+
+Load the shipped weights with ``helpers.models.load("organism")``; earlier training snapshots with
+``load("organism", checkpoint="step-2000")`` (see :func:`available_checkpoints`) or a path.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+FINAL = "final"
+
+
+@dataclass
+class OrganismConfig:
+    """Sizes of the organism. The shipped checkpoint stores its own config; these are its defaults."""
+
+    image_size: int = 128          # nominal training resolution (any multiple of patch_size works)
+    patch_size: int = 16
+    dim: int = 128
+    depth: int = 6                 # number of layers (frame + global block pairs)
+    num_heads: int = 4
+    mlp_ratio: float = 4.0
+    num_register_tokens: int = 4
+    rope_freq: float = 100.0
+    init_values: float = 0.01      # LayerScale init, as VGGT
+    point_stride: int = 4          # point map resolution = image / point_stride
+    track_dim: int = 64
+    stem_channels: tuple[int, int] = (32, 64)
+
+    @classmethod
+    def tiny(cls) -> "OrganismConfig":
+        """A configuration for fast tests."""
+        return cls(image_size=32, dim=32, depth=2, num_heads=2, num_register_tokens=1,
+                   track_dim=16, stem_channels=(8, 16))
+
+
+# ----------------------------------------------------------------------------------------------
+# 2D rotary position embedding, VGGT's convention (see ../shared/fixtures/README.md, "RoPE")
+
+
+def rope_positions(rows: int, cols: int, num_special: int, device=None) -> Tensor:
+    """``(num_special + rows*cols, 2)`` integer (y, x) positions: specials at (0, 0), patches (r+1, c+1)."""
+    r, c = torch.meshgrid(torch.arange(rows, device=device), torch.arange(cols, device=device), indexing="ij")
+    patches = torch.stack([r.flatten() + 1, c.flatten() + 1], dim=-1)
+    return torch.cat([patches.new_zeros(num_special, 2), patches])
+
+
+def _rope_1d(x: Tensor, pos: Tensor, base: float) -> Tensor:
+    """Rotate-half RoPE of ``x (..., N, D)`` by integer positions ``pos (N,)``."""
+    d = x.shape[-1]
+    inv = base ** (-torch.arange(0, d, 2, device=x.device, dtype=torch.float32) / d)  # (D/2,)
+    ang = pos.to(torch.float32)[:, None] * inv[None]                                   # (N, D/2)
+    cos = torch.cat([ang.cos(), ang.cos()], dim=-1).to(x.dtype)
+    sin = torch.cat([ang.sin(), ang.sin()], dim=-1).to(x.dtype)
+    x1, x2 = x.chunk(2, dim=-1)
+    return x * cos + torch.cat([-x2, x1], dim=-1) * sin
+
+
+def apply_rope_2d(x: Tensor, pos: Tensor, base: float) -> Tensor:
+    """First half of the head dim rotated by the row (y), second half by the column (x)."""
+    xy, xx = x.chunk(2, dim=-1)
+    return torch.cat([_rope_1d(xy, pos[:, 0], base), _rope_1d(xx, pos[:, 1], base)], dim=-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Blocks (VGGT's Block: pre-norm attention + MLP with LayerScale; qk-norm; RoPE)
+
+
+class Attention(nn.Module):
+    def __init__(self, dim: int, num_heads: int, rope_freq: float) -> None:
+        super().__init__()
+        self.num_heads = num_heads
+        self.head_dim = dim // num_heads
+        self.rope_freq = rope_freq
+        self.qkv = nn.Linear(dim, dim * 3)
+        self.q_norm = nn.LayerNorm(self.head_dim)
+        self.k_norm = nn.LayerNorm(self.head_dim)
+        self.proj = nn.Linear(dim, dim)
+        self.hook_pattern = HookPoint()
+
+    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
+        b, n, c = x.shape
+        qkv = self.qkv(x).reshape(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        q, k, v = qkv.unbind(0)
+        q, k = self.q_norm(q), self.k_norm(k)
+        q, k = apply_rope_2d(q, pos, self.rope_freq), apply_rope_2d(k, pos, self.rope_freq)
+        out = attention(q, k, v, self.hook_pattern)
+        return self.proj(out.transpose(1, 2).reshape(b, n, c))
+
+
+class LayerScale(nn.Module):
+    def __init__(self, dim: int, init: float) -> None:
+        super().__init__()
+        self.gamma = nn.Parameter(torch.full((dim,), init))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return x * self.gamma
+
+
+class Mlp(nn.Module):
+    def __init__(self, dim: int, hidden: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(dim, hidden)
+        self.fc2 = nn.Linear(hidden, dim)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.fc2(F.gelu(self.fc1(x)))
+
+
+class Block(nn.Module):
+    def __init__(self, cfg: OrganismConfig) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(cfg.dim)
+        self.attn = Attention(cfg.dim, cfg.num_heads, cfg.rope_freq)
+        self.ls1 = LayerScale(cfg.dim, cfg.init_values)
+        self.norm2 = nn.LayerNorm(cfg.dim)
+        self.mlp = Mlp(cfg.dim, int(cfg.dim * cfg.mlp_ratio))
+        self.ls2 = LayerScale(cfg.dim, cfg.init_values)
+
+    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
+        x = x + self.ls1(self.attn(self.norm1(x), pos))
+        return x + self.ls2(self.mlp(self.norm2(x)))
+
+
+class PatchEmbed(nn.Module):
+    """Convolutional stem, total stride ``patch_size`` (two stride-2 3x3 convs, then a patchify conv)."""
+
+    def __init__(self, cfg: OrganismConfig) -> None:
+        super().__init__()
+        c1, c2 = cfg.stem_channels
+        if cfg.patch_size % 4:
+            raise ValueError(f"patch_size must be a multiple of 4, got {cfg.patch_size}")
+        self.conv1 = nn.Conv2d(3, c1, 3, stride=2, padding=1)
+        self.conv2 = nn.Conv2d(c1, c2, 3, stride=2, padding=1)
+        self.proj = nn.Conv2d(c2, cfg.dim, cfg.patch_size // 4, stride=cfg.patch_size // 4)
+        self.norm = nn.LayerNorm(cfg.dim)
+
+    def forward(self, images: Tensor) -> Tensor:
+        x = (images - 0.5) / 0.25
+        x = F.gelu(self.conv2(F.gelu(self.conv1(x))))
+        x = self.proj(x)                                    # (N, C, h, w)
+        return self.norm(x.flatten(2).transpose(1, 2))      # (N, h*w, C)
+
+
+class Aggregator(nn.Module):
+    def __init__(self, cfg: OrganismConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.patch_embed = PatchEmbed(cfg)
+        self.camera_token = nn.Parameter(torch.randn(1, 2, 1, cfg.dim) * 0.02)
+        self.register_token = nn.Parameter(torch.randn(1, 2, cfg.num_register_tokens, cfg.dim) * 0.02)
+        self.frame_blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.depth))
+        self.global_blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.depth))
+        self.patch_start_idx = 1 + cfg.num_register_tokens
+
+
+def _expand_slots(token: Tensor, b: int, s: int) -> Tensor:
+    """``(1, 2, n, C)`` -> ``(B, S, n, C)``: slot 0 for view 0, slot 1 for the other views."""
+    first = token[:, :1].expand(b, 1, *token.shape[2:])
+    rest = token[:, 1:].expand(b, s - 1, *token.shape[2:])
+    return torch.cat([first, rest], dim=1)
+
+
+# ----------------------------------------------------------------------------------------------
+# Pose encoding (VGGT's absT_quaR_FoV), OpenCV camera-from-world
+
+
+def quat_to_mat(q: Tensor) -> Tensor:
+    """``(*, 4)`` quaternions xyzw (need not be unit) -> ``(*, 3, 3)`` rotations."""
+    x, y, z, w = q.unbind(-1)
+    two_s = 2.0 / (q * q).sum(-1).clamp_min(1e-12)
+    m = torch.stack([
+        1 - two_s * (y * y + z * z), two_s * (x * y - z * w), two_s * (x * z + y * w),
+        two_s * (x * y + z * w), 1 - two_s * (x * x + z * z), two_s * (y * z - x * w),
+        two_s * (x * z - y * w), two_s * (y * z + x * w), 1 - two_s * (x * x + y * y)], dim=-1)
+    return m.reshape(*q.shape[:-1], 3, 3)
+
+
+def mat_to_quat(R: Tensor) -> Tensor:
+    """``(*, 3, 3)`` rotations -> ``(*, 4)`` unit quaternions xyzw with w >= 0."""
+    m = R.reshape(-1, 3, 3).to(torch.float64)
+    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    cands = torch.stack([
+        torch.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1], 1 + tr], -1),
+        torch.stack([1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0],
+                     m[:, 2, 1] - m[:, 1, 2]], -1),
+        torch.stack([m[:, 0, 1] + m[:, 1, 0], 1 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1],
+                     m[:, 0, 2] - m[:, 2, 0]], -1),
+        torch.stack([m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1], 1 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1],
+                     m[:, 1, 0] - m[:, 0, 1]], -1)], dim=1)                     # (N, 4, 4)
+    best = torch.stack([1 + tr, 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
+                        1 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 1 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1]], -1)
+    q = cands[torch.arange(len(m)), best.argmax(-1)]
+    q = q / q.norm(dim=-1, keepdim=True)
+    q = torch.where(q[:, 3:] < 0, -q, q)
+    return q.reshape(*R.shape[:-2], 4).to(R.dtype)
+
+
+def pose_encoding_to_extri_intri(enc: Tensor, image_hw: tuple[int, int]) -> tuple[Tensor, Tensor]:
+    """``(*, 9)`` -> extrinsics ``(*, 3, 4)``, intrinsics ``(*, 3, 3)`` (principal point ``((W-1)/2, (H-1)/2)``)."""
+    h, w = image_hw
+    t, q, fov_h, fov_w = enc[..., :3], enc[..., 3:7], enc[..., 7], enc[..., 8]
+    ext = torch.cat([quat_to_mat(q), t[..., None]], dim=-1)
+    fy = (h / 2) / torch.tan(fov_h / 2)
+    fx = (w / 2) / torch.tan(fov_w / 2)
+    K = torch.zeros(*enc.shape[:-1], 3, 3, dtype=enc.dtype, device=enc.device)
+    K[..., 0, 0], K[..., 1, 1] = fx, fy
+    K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = (w - 1) / 2, (h - 1) / 2, 1.0
+    return ext, K
+
+
+def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, int]) -> Tensor:
+    """Inverse of :func:`pose_encoding_to_extri_intri` (quaternion made unit, w >= 0)."""
+    h, w = image_hw
+    fov_h = 2 * torch.atan((h / 2) / K[..., 1, 1])
+    fov_w = 2 * torch.atan((w / 2) / K[..., 0, 0])
+    return torch.cat([ext[..., :3, 3], mat_to_quat(ext[..., :3, :3]), fov_h[..., None], fov_w[..., None]], -1)
+
+
+# ----------------------------------------------------------------------------------------------
+# The model
+
+
+class Organism(HookedModel):
+    """Tiny VGGT. ``forward(views (B, S, 3, H, W) in [0, 1]) -> Prediction``.
+
+    ``Prediction.extras``: ``pose_enc (B, S, 9)``, ``world_points (B, S, H/4, W/4, 3)`` (reference
+    frame, the training scale: the mean distance of view 0's points to its camera is 1),
+    ``track_features (B, S, P, track_dim)`` (unit-norm patch descriptors of the track head).
+    """
+
+    def __init__(self, cfg: OrganismConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg = cfg or OrganismConfig()
+        self.num_layers = cfg.depth
+        self.patch_size = cfg.patch_size
+        self.aggregator = Aggregator(cfg)
+        self.layers = nn.ModuleList(LayerHooks() for _ in range(cfg.depth))
+        self.camera_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.dim), nn.GELU(),
+                                         nn.Linear(cfg.dim, 9))
+        r = cfg.patch_size // cfg.point_stride
+        self.point_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, 3 * r * r))
+        self.track_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.track_dim))
+        self.track_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
+        self._init_weights()
+        self.setup_hooks()
+
+    def _init_weights(self) -> None:
+        for m in self.modules():
+            if isinstance(m, nn.Linear):
+                nn.init.trunc_normal_(m.weight, std=0.02)
+                nn.init.zeros_(m.bias)
+        # start the camera head at identity rotation and a 50-degree field of view
+        last = self.camera_head[-1]
+        nn.init.zeros_(last.weight)
+        with torch.no_grad():
+            last.bias.copy_(torch.tensor([0, 0, 0, 0, 0, 0, 1, 0.87, 0.87]))
+
+    @property
+    def tokens_per_view(self) -> int:
+        return self.aggregator.patch_start_idx  # + patches, added per image size in attention_sites
+
+    def forward(self, views: Tensor) -> Prediction:
+        check_views(views, self.patch_size, "organism")
+        b, s, _, h, w = views.shape
+        if s < 2:
+            raise ValueError(f"organism needs at least 2 views (the reference view first); got {s}")
+        agg, cfg = self.aggregator, self.cfg
+        rows, cols = h // self.patch_size, w // self.patch_size
+        patches = agg.patch_embed(views.reshape(b * s, 3, h, w)).reshape(b, s, rows * cols, cfg.dim)
+        special = torch.cat([_expand_slots(agg.camera_token, b, s), _expand_slots(agg.register_token, b, s)], 2)
+        x = torch.cat([special.to(patches.dtype), patches], dim=2)          # (B, S, T, C)
+        t = x.shape[2]
+        pos = rope_positions(rows, cols, agg.patch_start_idx, views.device)
+        pos_global = pos.repeat(s, 1)
+        for i in range(cfg.depth):
+            x = agg.frame_blocks[i](x.reshape(b * s, t, cfg.dim), pos).reshape(b, s, t, cfg.dim)
+            x = agg.global_blocks[i](x.reshape(b, s * t, cfg.dim), pos_global).reshape(b, s, t, cfg.dim)
+            cam = self.layers[i].hook_camera_token(x[:, :, 0])
+            feats = self.layers[i].hook_features(x[:, :, agg.patch_start_idx:])
+            if self.layers[i].hook_camera_token.active or self.layers[i].hook_features.active:
+                x = torch.cat([cam[:, :, None], x[:, :, 1:agg.patch_start_idx], feats], dim=2)
+        cam, feats = x[:, :, 0], x[:, :, agg.patch_start_idx:]
+        enc = self.camera_head(cam)
+        ext, K = pose_encoding_to_extri_intri(enc, (h, w))
+        r = cfg.patch_size // cfg.point_stride
+        pts = self.point_head(feats).reshape(b, s, rows, cols, r, r, 3)
+        pts = pts.permute(0, 1, 2, 4, 3, 5, 6).reshape(b, s, rows * r, cols * r, 3)
+        track = F.normalize(self.track_head(feats), dim=-1)
+        valid = torch.isfinite(ext).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
+        return Prediction(extrinsics=ext, intrinsics=K, valid=valid, image_hw=(h, w),
+                          extras={"pose_enc": enc, "world_points": pts, "track_features": track})
+
+    def track_logits(self, pred: Prediction, src: int = 0, dst: int = 1) -> Tensor:
+        """``(B, P_src, P_dst)`` correspondence scores of the track head (softmax over dst patches)."""
+        f = pred.extras["track_features"]
+        return self.track_temperature.exp() * f[:, src] @ f[:, dst].transpose(-1, -2)
+
+    def attention_sites(self, num_views: int, image_hw: tuple[int, int]) -> list[AttentionSite]:
+        """One site per global block (``aggregator.global_blocks.{i}.attn.hook_pattern``)."""
+        grid = (image_hw[0] // self.patch_size, image_hw[1] // self.patch_size)
+        tpv = self.aggregator.patch_start_idx + grid[0] * grid[1]
+        views = tuple(range(num_views))
+        return [AttentionSite(f"aggregator.global_blocks.{i}.attn.hook_pattern", i, views, views, tpv,
+                              self.aggregator.patch_start_idx, grid) for i in range(self.num_layers)]
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+
+# ----------------------------------------------------------------------------------------------
+# Checkpoints: safetensors with the config in the metadata
+
+
+def save_checkpoint(model: Organism, path: str | Path, meta: dict | None = None, half: bool = True) -> Path:
+    """Write ``model``'s weights (fp16 unless ``half=False``) and config to ``path`` atomically."""
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: (v.half() if half and v.is_floating_point() else v).contiguous()
+             for k, v in model.state_dict().items()}
+    metadata = {"format": "organism-v1", "config": json.dumps(asdict(model.cfg))}
+    metadata.update({k: json.dumps(v) for k, v in (meta or {}).items()})
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    save_file(state, str(tmp), metadata=metadata)
+    tmp.replace(path)
+    return path
+
+
+def available_checkpoints(weights_dir: str | Path = WEIGHTS_DIR) -> dict[str, Path]:
+    """Shipped snapshots by name: ``{"final": ..., "step-2000": ..., "init": ...}``."""
+    out = {}
+    for p in sorted(Path(weights_dir).glob("organism_*.safetensors")):
+        out[p.stem[len("organism_"):]] = p
+    return out
+
+
+def resolve_checkpoint(checkpoint: str | Path | None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:
+    """``None`` -> the shipped final checkpoint; a snapshot name (``"step-2000"``) -> its file; else a path."""
+    if checkpoint is None:
+        checkpoint = FINAL
+    p = Path(checkpoint)
+    if p.is_file():
+        return p
+    name = str(checkpoint)
+    shipped = available_checkpoints(weights_dir)
+    if name in shipped:
+        return shipped[name]
+    if p.suffix or p.parent != Path("."):
+        raise FileNotFoundError(
+            f"organism checkpoint {p} does not exist. The shipped ones are {sorted(shipped)} in {weights_dir}; "
+            "train your own with `python data_scripts/train_organism.py --help`.")
+    raise FileNotFoundError(
+        f"no shipped organism snapshot named {name!r} in {weights_dir}; available: {sorted(shipped) or 'none'}. "
+        "A fresh clone has them under helpers/weights/ (git lfs is not used); "
+        "or pass the path of a checkpoint written by data_scripts/train_organism.py.")
+
+
+def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, str]]:
+    """State dict (float32) and metadata of an organism safetensors file, with clear errors."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"organism checkpoint {path} does not exist")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            state = {k: f.get_tensor(k).float() for k in f.keys()}
+    except Exception as err:  # safetensors raises its own error types for truncated headers/data
+        raise ValueError(f"organism checkpoint {path} is truncated or not a safetensors file "
+                         f"({type(err).__name__}: {err}); re-copy it from the repository "
+                         "(helpers/weights/) or re-export it with data_scripts/train_organism.py") from None
+    if meta.get("format") != "organism-v1":
+        raise ValueError(f"{path} is not an organism checkpoint (metadata format {meta.get('format')!r})")
+    return state, meta
+
+
+def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = True, **config) -> Organism:
+    """Build the organism and load a checkpoint.
+
+    Args:
+        checkpoint: None for the shipped final checkpoint; a shipped snapshot name such as
+            ``"step-2000"`` or ``"init"`` (the untrained weights, same seed); or a file path.
+        pretrained: False builds a randomly initialised model (``config`` overrides the defaults).
+        config: :class:`OrganismConfig` fields, only with ``pretrained=False``.
+    """
+    if not pretrained:
+        return Organism(OrganismConfig(**config)).eval()
+    if config:
+        raise TypeError(f"load_organism: config overrides {sorted(config)} need pretrained=False; "
+                        "a checkpoint carries its own config")
+    path = resolve_checkpoint(checkpoint)
+    state, meta = read_checkpoint(path)
+    cfg_dict = json.loads(meta["config"])
+    cfg_dict["stem_channels"] = tuple(cfg_dict["stem_channels"])
+    model = Organism(OrganismConfig(**cfg_dict))
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    if missing or unexpected:
+        raise ValueError(f"{path} does not match the organism architecture: missing {missing[:5]}, "
+                         f"unexpected {unexpected[:5]}")
+    model.checkpoint_path = path
+    model.checkpoint_meta = {k: json.loads(v) for k, v in meta.items() if k not in ("format",)}
+    return model.eval()
