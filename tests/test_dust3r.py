@@ -110,6 +110,15 @@ def test_state_dict_keys_and_shapes_match_official(shared_dir, config, name):
         assert (got.enc_depth, got.dec_depth, got.enc_num_heads, got.dec_num_heads) == (24, 12, 16, 12)
 
 
+def test_builtin_rule_weights_equal_the_fixture_rule(tiny, shared_dir):
+    """``load("dust3r")`` without a checkpoint is the fixtures' model (aliases included)."""
+    model, _, head = tiny
+    cfg, name = TINY[head]
+    ours = load("dust3r", config=cfg).state_dict()
+    ref = fixture_weights(shared_dir, name)
+    assert list(ours) == list(ref) and all(torch.equal(ours[k], ref[k]) for k in ref)
+
+
 def test_strict_load_keeps_dpt_aliases(tiny):
     model, _, head = tiny
     if head == "dpt":

@@ -56,6 +56,7 @@ from __future__ import annotations
 import argparse
 import ast
 import math
+import zlib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -750,15 +751,39 @@ def read_checkpoint(path: Path) -> tuple[dict, dict]:
     return obj, args
 
 
+def rule_weights(model: nn.Module) -> dict[str, Tensor]:
+    """The deterministic weights of ``../shared/fixtures`` (its README) for every state-dict entry.
+
+    ``w = default_rng(crc32(key)).standard_normal(shape).astype(float32) * 0.02``, ``1 + w`` for a
+    LayerNorm's weight; a tensor registered under two keys (the DPT ``layer_rn`` aliases) gets the
+    value of its first key in state-dict order. With a tiny config this is the fixtures' model.
+    """
+    out: dict[str, Tensor] = {}
+    first: dict[int, str] = {}
+    for key, value in model.state_dict(keep_vars=True).items():
+        if id(value) in first:
+            out[key] = out[first[id(value)]]
+            continue
+        first[id(value)] = key
+        w = np.random.default_rng(zlib.crc32(key.encode("utf-8"))).standard_normal(tuple(value.shape))
+        w = w.astype(np.float32) * np.float32(0.02)
+        owner = model.get_submodule(key.rsplit(".", 1)[0]) if "." in key else model
+        if key.endswith(".weight") and value.dim() == 1 and isinstance(owner, nn.LayerNorm):
+            w = (np.float32(1.0) + w).astype(np.float32)
+        out[key] = torch.from_numpy(w)
+    return out
+
+
 def load_dust3r(checkpoint: Path | None = None, config: str | DUSt3RConfig | None = None,
                 device: str | torch.device = "cpu", **options) -> DUSt3R:
     """Build DUSt3R and load ``checkpoint`` (strict key matching); the registry's ``load("dust3r")``.
 
     Args:
-        checkpoint: official ``.pth`` or ``.safetensors``; None builds random-initialised weights
-            (PyTorch defaults) of ``config``.
+        checkpoint: official ``.pth`` or ``.safetensors``; None fills ``config`` with the fixtures'
+            deterministic weights (:func:`rule_weights`: reproducible random weights for tests and
+            demos; its pointmaps mean nothing), or leaves them empty on the meta device.
         config: a name of :data:`CONFIGS` or a :class:`DUSt3RConfig`; default: read from the
-            checkpoint (its args string and key layout), else ``DUSt3R_ViTLarge_BaseDecoder_512_dpt``.
+            checkpoint (its args string and key layout), else ``"tiny_linear"``.
         device: where to put the model (``"meta"`` builds it without memory).
         options: keyword arguments of :func:`recover_pair_cameras` used by ``forward``
             (``min_conf``, ``min_inlier_ratio``, ...), or fields of :class:`DUSt3RConfig` overriding it.
@@ -768,10 +793,12 @@ def load_dust3r(checkpoint: Path | None = None, config: str | DUSt3RConfig | Non
     cfg = CONFIGS[config] if isinstance(config, str) else config
     sd, args = (None, {}) if checkpoint is None else read_checkpoint(Path(checkpoint))
     if cfg is None:
-        cfg = CONFIGS["DUSt3R_ViTLarge_BaseDecoder_512_dpt"] if sd is None else config_from_state_dict(sd, args)
+        cfg = CONFIGS["tiny_linear"] if sd is None else config_from_state_dict(sd, args)
     cfg = replace(cfg, **overrides)
     with torch.device(device):
         model = DUSt3R(cfg, **options)
+    if sd is None and torch.device(device).type != "meta":
+        sd = rule_weights(model)
     if sd is not None:
         try:
             model.load_state_dict(sd, strict=True)
@@ -782,4 +809,5 @@ def load_dust3r(checkpoint: Path | None = None, config: str | DUSt3RConfig | Non
 
 
 __all__ = ["CONFIGS", "DUSt3R", "DUSt3RConfig", "config_from_state_dict", "estimate_focal",
-           "load_dust3r", "pixel_grid", "read_checkpoint", "recover_pair", "recover_pair_cameras"]
+           "load_dust3r", "pixel_grid", "read_checkpoint", "recover_pair", "recover_pair_cameras",
+           "rule_weights"]
