@@ -86,8 +86,7 @@ except (FileNotFoundError, ValueError, KeyError):
     control = None
 control = control if control is not None else C.random_weights_like(model, seed=SEED)
 
-cfg = getattr(model, "cfg", None)
-RES = getattr(cfg, "image_size", None) or {"vggt": 518, "dust3r": 224, "da3": 504}.get(MODEL, 224)
+RES = C.model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
 sites = model.attention_sites(2, (RES, RES))
 print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention sites, "
       f"{RES}x{RES} px input, patch {model.patch_size} -> {sites[0].grid[0]}x{sites[0].grid[1]} patches per view")

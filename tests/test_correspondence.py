@@ -235,3 +235,55 @@ def test_spair_loader_on_a_tiny_tree(tmp_path):
     assert len(cropped.kps1) == len(cropped.kps2) >= 1
     with pytest.raises(FileNotFoundError, match="SPair-71k.tar.gz"):
         load_spair(tmp_path / "missing")
+
+
+def test_feature_reducer_displaced_subset_and_same_position():
+    # grid 1 x 5, features: view-2 patch j equals view-1 patch (j - 2) -> NN of source i is i + 2
+    grid = (1, 5)
+    eye = torch.eye(5)
+    feats = torch.stack([eye, torch.roll(eye, 2, dims=0)])[None]  # (1, 2, 5, 5)
+    m = torch.zeros(1, 5, 5, dtype=torch.bool)
+    m[0, 0, 2] = True   # displaced (2 away), NN = 2: hit
+    m[0, 1, 1] = True   # same position, NN = 3: miss at radius 0, hit at radius 2
+    red = C.feature_reducer({"12": m}, grid, radius=0)(feats, "layers.0.hook_features")
+    assert red["12"]["hits"].tolist() == [1] and red["12"]["disp_hits"].tolist() == [1]
+    red2 = C.feature_reducer({"12": m}, grid, radius=2)(feats, "layers.0.hook_features")
+    assert red2["12"]["hits"].tolist() == [2]
+
+
+def test_static_patch_figure_and_explorer_build():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    model = toy()
+    pair = semantic_pairs(1)[0]
+    attn = C.patch_attention(model, pair, layer=1)
+    assert attn["12"].shape == (3, 6, 6) and torch.allclose(
+        attn["12"], model.logits[1].softmax(-1)[:, 1:7, 8:14])
+    axes = C.plot_patch_attention(pair, attn, (0, 1), [0, 2], 4, "21", layer=1)
+    assert len(axes) == 3
+    plt.close("all")
+    widget = C.attention_explorer(model, pair)
+    pytest.importorskip("ipywidgets")
+    assert widget is not None and len(widget.children) == 3
+    plt.close("all")
+
+
+def test_is_interactive_follows_the_override(monkeypatch):
+    monkeypatch.setenv("BOOK_INTERACTIVE", "0")
+    assert not C.is_interactive()
+    monkeypatch.delenv("BOOK_INTERACTIVE")
+    monkeypatch.delenv("JPY_SESSION_NAME", raising=False)
+    assert not C.is_interactive()  # no Jupyter server session (pytest, papermill)
+
+
+def test_synthetic_semantic_pairs_are_visible_and_deterministic():
+    a = C.synthetic_semantic_pairs(("mug",), 1, size=48, num_points=300, seed=3)
+    b = C.synthetic_semantic_pairs(("mug",), 1, size=48, num_points=300, seed=3)
+    (p,) = a
+    assert p.images.shape == (2, 48, 48, 3) and len(p.kps1) == len(p.kps2) > 10
+    assert np.all((p.kps1 > -0.5) & (p.kps1 < 47.5)) and np.all((p.kps2 > -0.5) & (p.kps2 < 47.5))
+    np.testing.assert_array_equal(p.kps1, b[0].kps1)
+    assert p.meta["instances"][0] != p.meta["instances"][1]
