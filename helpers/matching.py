@@ -75,7 +75,8 @@ def estimate_fundamental(pts1: np.ndarray, pts2: np.ndarray, method: str = "rans
         seed: seeds OpenCV's random generator (``cv2.setRNGSeed``) so runs repeat.
     Returns:
         ``(F, inliers)``: F ``(3, 3)`` float64 with unit Frobenius norm and fixed sign, inliers
-        ``(N,)`` bool; ``(None, None)`` when there are fewer than 8 matches or OpenCV finds no F.
+        ``(N,)`` bool; ``(None, None)`` when there are fewer than 8 matches or OpenCV finds no F (or raises
+        on a degenerate configuration).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
@@ -86,11 +87,14 @@ def estimate_fundamental(pts1: np.ndarray, pts2: np.ndarray, method: str = "rans
     if len(p1) < 8 or not (np.isfinite(p1).all() and np.isfinite(p2).all()):
         return None, None
     cv2.setRNGSeed(int(seed))
-    if method == "8point":
-        F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_8POINT)
-    else:
-        F, mask = cv2.findFundamentalMat(p1, p2, METHODS[method], float(threshold),
-                                         float(confidence), int(max_iters))
+    try:
+        if method == "8point":
+            F, mask = cv2.findFundamentalMat(p1, p2, cv2.FM_8POINT)
+        else:
+            F, mask = cv2.findFundamentalMat(p1, p2, METHODS[method], float(threshold),
+                                             float(confidence), int(max_iters))
+    except cv2.error:  # USAC asserts on degenerate samples (e.g. all matches on a line): no F
+        return None, None
     if F is None or F.shape != (3, 3) or not np.isfinite(F).all():
         return None, None
     inliers = np.ones(len(p1), bool) if mask is None else mask.ravel().astype(bool)

@@ -64,3 +64,17 @@ def test_estimate_fundamental_failure_is_none():
     assert m.estimate_fundamental(bad, bad) == (None, None)
     with pytest.raises(ValueError, match="method must be one of"):
         m.estimate_fundamental(bad, bad, method="lmeds")
+
+
+
+def test_opencv_usac_assertion_is_a_failure_not_an_exception():
+    """SIFT matches (55, from an occluded synthetic pair) on which cv2.USAC_MAGSAC raises
+    `!model.empty()`: the baseline must report a failure, not crash a chapter."""
+    from pathlib import Path
+
+    pts1, pts2 = np.load(Path(__file__).parent / "data" / "magsac_assertion_matches.npy")
+    cv2.setRNGSeed(0)
+    with pytest.raises(cv2.error):
+        cv2.findFundamentalMat(pts1, pts2, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
+    F, inliers = m.estimate_fundamental(pts1, pts2, method="magsac", threshold=1.0)
+    assert F is None and inliers is None
