@@ -30,6 +30,8 @@ subtract 0.5 from the principal point ``(W/2, H/2)`` (pixel-corner -> pixel-cent
 
 from __future__ import annotations
 
+import os
+import warnings
 from pathlib import Path
 
 import torch
@@ -52,8 +54,13 @@ _STD = (0.229, 0.224, 0.225)
 
 def _import_da3():
     try:
-        from depth_anything_3.cfg import create_object, load_config
-        from depth_anything_3.registry import MODEL_REGISTRY
+        with warnings.catch_warnings():  # omegaconf's deprecation of the package's resolver registration
+            warnings.simplefilter("ignore", UserWarning)
+            from depth_anything_3.cfg import create_object, load_config
+            from depth_anything_3.registry import MODEL_REGISTRY
+            from depth_anything_3.utils.logger import LOG_LEVELS, logger
+        if "DA3_LOG_LEVEL" not in os.environ:  # its INFO lines ("using MLP layer as FFN", ...) are noise here
+            logger.level = LOG_LEVELS["WARN"]
     except ModuleNotFoundError as err:
         raise ModuleNotFoundError(
             f"DA3 needs the package depth-anything-3 (missing module {err.name!r}). Install it without its "
@@ -62,13 +69,30 @@ def _import_da3():
     return create_object, load_config, MODEL_REGISTRY
 
 
-def build_da3_net(preset: str = "da3-small") -> nn.Module:
-    """The package's ``DepthAnything3Net`` for ``preset`` (its YAML config), default-initialised."""
+def build_da3_net(preset: str = "da3-small", device: str | None = None) -> nn.Module:
+    """The package's ``DepthAnything3Net`` for ``preset`` (its YAML config), default-initialised.
+
+    The giant preset's Gaussian-splatting head is left out (the checkpoint's ``gs_head.*`` /
+    ``gs_adapter.*`` keys are ignored when loading). ``device="meta"`` builds it without memory (to count parameters or list keys); the package's
+    DINOv2 calls ``.item()`` on a ``torch.linspace`` while building, so that one runs on the CPU.
+    """
     create_object, load_config, registry = _import_da3()
     if preset not in DA3_PRESETS:
         raise ValueError(f"unknown DA3 preset {preset!r}: the book needs a model with a camera decoder, "
                          f"one of {DA3_PRESETS} (the package also has {sorted(set(registry) - set(DA3_PRESETS))})")
-    return create_object(load_config(registry[preset]))
+    config = load_config(registry[preset])
+    for unused in ("gs_head", "gs_adapter"):  # DA3-giant's 3D-Gaussian branch: not needed, imports `evo`
+        if unused in config:
+            del config[unused]
+    if device != "meta":
+        return create_object(config)
+    linspace = torch.linspace
+    torch.linspace = lambda *a, **k: linspace(*a, **{**k, "device": "cpu"})
+    try:
+        with torch.device("meta"):
+            return create_object(config)
+    finally:
+        torch.linspace = linspace
 
 
 class DA3(HookedModel):
