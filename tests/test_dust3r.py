@@ -57,13 +57,28 @@ def fixture_weights(shared_dir, name):
     return _WEIGHTS[name]
 
 
-@pytest.fixture(scope="module", params=["linear", "dpt"])
+_MODELS: dict[str, tuple] = {}
+
+
+def tiny_model(shared_dir, head):
+    """(model with the rule's weights from the JSON key list, npz arrays, head type), cached."""
+    if head not in _MODELS:
+        cfg, name = TINY[head]
+        model = DUSt3R(CONFIGS[cfg]).eval()
+        model.load_state_dict(fixture_weights(shared_dir, name), strict=True)
+        _MODELS[head] = model, dict(np.load(shared_dir / "fixtures" / f"{name}.npz")), head
+    return _MODELS[head]
+
+
+@pytest.fixture(params=["linear", "dpt"])
 def tiny(request, shared_dir):
-    """(model with the rule's weights, npz arrays, head type)."""
-    cfg, name = TINY[request.param]
-    model = DUSt3R(CONFIGS[cfg]).eval()
-    model.load_state_dict(fixture_weights(shared_dir, name), strict=True)
-    return model, dict(np.load(shared_dir / "fixtures" / f"{name}.npz")), request.param
+    return tiny_model(shared_dir, request.param)
+
+
+@pytest.fixture
+def tiny_linear(shared_dir):
+    """The decoder (hooks, knockouts) is the same code for both heads: the cheaper one suffices."""
+    return tiny_model(shared_dir, "linear")
 
 
 def views_of(d) -> torch.Tensor:
@@ -187,8 +202,8 @@ def test_explicit_attention_equals_fused_and_empty_knockout_is_identity(tiny):
         assert torch.equal(empty[k], explicit[k])
 
 
-def test_cross_attention_knockout_changes_pointmaps(tiny):
-    model, d, _ = tiny
+def test_cross_attention_knockout_changes_pointmaps(tiny_linear):
+    model, d, _ = tiny_linear
     sites = model.attention_sites(2, (48, 64))
     with torch.no_grad():
         base = model(views_of(d)).extras
@@ -204,8 +219,8 @@ def test_cross_attention_knockout_changes_pointmaps(tiny):
     assert (ko_patch["pts3d_1"] - base["pts3d_1"]).abs().max() > 1e-7
 
 
-def test_hook_names_sites_and_feature_patch(tiny):
-    model, d, _ = tiny
+def test_hook_names_sites_and_feature_patch(tiny_linear):
+    model, d, _ = tiny_linear
     L = model.num_layers
     sites = model.attention_sites(2, (48, 64))
     assert len(sites) == 2 * L and all(s.name in model.hook_names() for s in sites)
@@ -224,8 +239,8 @@ def test_hook_names_sites_and_feature_patch(tiny):
     assert (patched - base).abs().max() > 1e-4
 
 
-def test_forward_prediction_contract(tiny):
-    model, d, _ = tiny
+def test_forward_prediction_contract(tiny_linear):
+    model, d, _ = tiny_linear
     pred = model(views_of(d))
     assert pred.extrinsics.shape == (1, 2, 3, 4) and pred.intrinsics.shape == (1, 2, 3, 3)
     assert pred.valid.shape == (1,) and pred.valid.dtype == torch.bool and pred.image_hw == (48, 64)
