@@ -113,7 +113,19 @@ def _as_tensor(x: Any, like: Tensor | None = None) -> Tensor:
 
 
 # ----------------------------------------------------------------------------- cameras
-@numpy_io
+def _constructor(fn: Callable) -> Callable:
+    """Decorator for functions that build cameras from plain numbers: the result is a tensor only
+    when some argument is a tensor, numpy (float64) otherwise (floats, tuples, lists, arrays)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        out = fn(*args, **kwargs)  # the function builds float64 tensors from non-tensor input
+        return out if any(isinstance(a, Tensor) for a in (*args, *kwargs.values())) else _to_numpy(out)
+
+    return wrapper
+
+
+@_constructor
 def intrinsics_from_focal(focal_mm, width: int, height: int, sensor_width_mm: float = 36.0) -> Tensor:
     """Pinhole intrinsics from a focal length in mm and the sensor width (H&Z eq. 6.4).
 
@@ -123,7 +135,7 @@ def intrinsics_from_focal(focal_mm, width: int, height: int, sensor_width_mm: fl
     Args:
         focal_mm: float or ``(*,)``.
     Returns:
-        K ``(*, 3, 3)`` (float64 for a Python float).
+        K ``(*, 3, 3)``: a tensor if ``focal_mm`` is one, else a float64 numpy array.
     """
     f = _as_tensor(focal_mm)
     if not f.is_floating_point():
@@ -143,7 +155,7 @@ def intrinsics_from_focal(focal_mm, width: int, height: int, sensor_width_mm: fl
     return K
 
 
-@numpy_io
+@_constructor
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Tensor:
     """Camera-from-world extrinsics of a camera at ``eye`` looking at ``target`` (OpenCV axes).
 
@@ -153,7 +165,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> Tensor:
     Args:
         eye, target: ``(*, 3)`` world points. up: ``(*, 3)`` or ``(3,)`` world up direction.
     Returns:
-        T ``(*, 3, 4)`` = ``[R | t]``.
+        T ``(*, 3, 4)`` = ``[R | t]``: a tensor if an argument is one, else a float64 numpy array.
     """
     eye = _as_tensor(eye)
     target = _as_tensor(target, eye)

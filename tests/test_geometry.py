@@ -45,8 +45,10 @@ def same_up_to_scale(A, B):
 # --------------------------------------------------------------------------- cameras
 def test_intrinsics_from_focal():
     K = g.intrinsics_from_focal(50.0, 640, 480)
-    assert isinstance(K, torch.Tensor) and K.dtype == torch.float64
-    np.testing.assert_allclose(K.numpy(), [[50 / 36 * 640, 0, 319.5], [0, 50 / 36 * 640, 239.5], [0, 0, 1]])
+    assert isinstance(K, np.ndarray) and K.dtype == np.float64  # plain numbers in -> numpy out
+    Kt = g.intrinsics_from_focal(torch.tensor([50.0], dtype=torch.float32), 640, 480)
+    assert isinstance(Kt, torch.Tensor) and Kt.shape == (1, 3, 3) and Kt.dtype == torch.float32
+    np.testing.assert_allclose(K, [[50 / 36 * 640, 0, 319.5], [0, 50 / 36 * 640, 239.5], [0, 0, 1]])
     Kb = g.intrinsics_from_focal(np.array([24.0, 100.0]), 64, 32)
     assert isinstance(Kb, np.ndarray) and Kb.shape == (2, 3, 3)
     np.testing.assert_allclose(Kb[:, 0, 0], [24 / 36 * 64, 100 / 36 * 64])
