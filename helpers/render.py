@@ -21,6 +21,7 @@ dense ground-truth correspondences meaningful.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 import trimesh
@@ -169,8 +170,9 @@ LIGHTINGS = ("three_point", "darker", "brighter", "top", "neon", "rainbow", "war
 def lighting_preset(name: str, azimuth_deg: float = 0.0) -> Lighting:
     """World-space lighting ``name`` (one of ``LIGHTINGS``), rotated about z by ``azimuth_deg``.
 
-    three_point: key (45 deg left of front, 50 deg up, shadows), fill (opposite side, weak, no
-    shadows), back/rim light (behind, high, shadows). darker / brighter: the same, scaled.
+    three_point: key (45 deg left of front, 50 deg up, casts the shadows), fill (opposite side,
+    weak), back/rim light (behind, high); fill and rim cast no shadows (as in a studio, and it
+    saves two shadow rays per pixel). darker / brighter: the same, scaled.
     top: one light straight above plus ambient: rotationally symmetric, almost no visible
     shadows (the study's "top-lit"). neon: saturated magenta key, cyan fill, green rim.
     rainbow: six coloured lights around the object. warm: three-point at ~3000 K.
@@ -183,7 +185,7 @@ def lighting_preset(name: str, azimuth_deg: float = 0.0) -> Lighting:
         bg = {"three_point": (0.82, 0.85, 0.9), "darker": (0.3, 0.31, 0.34),
               "brighter": (0.95, 0.96, 0.98), "warm": (0.9, 0.8, 0.68)}[name]
         return Lighting(name, (Light(key, c, 0.85 * k), Light(fill, c, 0.3 * k, shadows=False),
-                               Light(back, c, 0.35 * k)),
+                               Light(back, c, 0.35 * k, shadows=False)),
                         ambient=tuple(0.22 * k * np.asarray(c)), background=bg)
     if name == "top":
         return Lighting(name, (Light((0.0, 0.0, 1.0), (1, 1, 1), 0.9),), ambient=(0.38,) * 3)
@@ -264,6 +266,12 @@ class Scene:
 # Rendering
 # --------------------------------------------------------------------------------------------
 
+@lru_cache(maxsize=8)
+def _pixel_grid(height: int, width: int) -> np.ndarray:
+    ys, xs = np.mgrid[0:height, 0:width]
+    return np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], 1)
+
+
 def camera_rays(K: np.ndarray, T: np.ndarray, height: int, width: int):
     """World-space ray origins and directions through every pixel centre, row-major.
 
@@ -272,13 +280,10 @@ def camera_rays(K: np.ndarray, T: np.ndarray, height: int, width: int):
     """
     K, T = np.asarray(K, float), np.asarray(T, float)
     R, t = T[:3, :3], T[:3, 3]
-    ys, xs = np.mgrid[0:height, 0:width]
-    pix = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)], 1)
-    d_cam = pix @ np.linalg.inv(K).T
-    d_cam /= d_cam[:, 2:3]
-    dirs = d_cam @ R  # R^T d
-    centre = -R.T @ t
-    return np.broadcast_to(centre, dirs.shape).astype(np.float32), dirs.astype(np.float32)
+    M = (R.T @ np.linalg.inv(K)).T  # d_world = R^T K^-1 [x, y, 1]^T: z_cam = 1 for this K
+    dirs = (_pixel_grid(int(height), int(width)) @ M).astype(np.float32)
+    centre = (-R.T @ t).astype(np.float32)
+    return np.ascontiguousarray(np.broadcast_to(centre, dirs.shape)), dirs
 
 
 def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: int,
@@ -320,12 +325,14 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
     p_local = w0 * loc[:, 0] + u * loc[:, 1] + v * loc[:, 2]
     albedo = np.empty((len(idx), 3), np.float32)
     fm = scene.face_material[f]
-    for mi in np.unique(fm):
-        sel = fm == mi
+    order = np.argsort(fm, kind="stable")
+    mats, starts = np.unique(fm[order], return_index=True)
+    for mi, a, b in zip(mats, starts, list(starts[1:]) + [len(order)]):
+        sel = order[a:b]
         albedo[sel] = shade_albedo(scene.materials[mi], p_local[sel])
 
     # Lambert + shadow rays
-    X = origins[idx] + d * tdist[:, None]
+    X = origins[0] + d * tdist[:, None]
     radiance = np.broadcast_to(np.asarray(lighting.ambient, np.float32), (len(idx), 3)).copy()
     eps = 1e-3 * (1.0 + np.abs(X).max(1, keepdims=True))
     for light in lighting.lights:
@@ -337,7 +344,7 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
         vis = np.ones(len(lit), np.float32)
         if shadows and light.shadows:
             o = (X[lit] + eps[lit] * n[lit]).astype(np.float32)
-            occ = es.run(o, np.broadcast_to(ldir, o.shape).copy(), query="OCCLUDED")
+            occ = es.run(o, np.ascontiguousarray(np.broadcast_to(ldir, o.shape)), query="OCCLUDED")
             vis = (occ < 0).astype(np.float32)
         radiance[lit] += (np.asarray(light.color, np.float32) * light.intensity) \
             * (ndl[lit] * vis)[:, None]
@@ -346,8 +353,7 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
     rgb = np.empty((H * W, 3), np.float32)
     rgb[:] = np.asarray(lighting.background, np.float32)
     # a soft vertical gradient in the background
-    ys = np.repeat(np.arange(H), W)
-    rgb *= (1.0 - 0.15 * ys / max(H - 1, 1))[:, None]
+    rgb *= _gradient(H, W)
     rgb[idx] = col
     rgb = np.clip(rgb, 0.0, 1.0) ** (1 / 1.1)
     return {
@@ -356,6 +362,11 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
         "normals": normals.reshape(H, W, 3),
         "ids": ids.reshape(H, W),
     }
+
+
+@lru_cache(maxsize=8)
+def _gradient(H, W):
+    return (1.0 - 0.15 * np.repeat(np.arange(H), W) / max(H - 1, 1)).astype(np.float32)[:, None]
 
 
 def with_exposure(lighting: Lighting, exposure: float) -> Lighting:

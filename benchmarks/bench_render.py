@@ -1,0 +1,62 @@
+"""Renderer throughput: ground-truth pairs per second at 224 px (goal: >= 20 pairs/s on 2 cores).
+
+    .venv/bin/python benchmarks/bench_render.py [--resolution 224] [--pairs 40] [--workers 1 2]
+
+A "pair" is what the dataset stores: two views (RGB with shadows, depth, normals, ids) plus F and
+dense visibility-checked correspondences. Scenes are the ci test split's (10 categories, 4 camera
+configurations). Prints wall-clock pairs/s per worker count, and CPU seconds per pair of the
+single-process run (what the machine's load does not change).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from helpers.datasets.synthetic import render_spec  # noqa: E402
+from helpers.scenes import split_specs  # noqa: E402
+
+
+def _specs(n, resolution):
+    specs = split_specs("test", "full", resolution=resolution)
+    return [s for k, s in enumerate(specs) if k % max(1, len(specs) // n) == 0][:n]
+
+
+def run(n, resolution, workers):
+    specs = _specs(n, resolution)
+    # warm: build every asset once (cached per process), as a long dataset run amortises it
+    for s in specs[:: max(1, len(specs) // 10)]:
+        render_spec(s)
+    if workers == 1:
+        t0, c0 = time.perf_counter(), time.process_time()
+        for s in specs:
+            render_spec(s)
+        return len(specs) / (time.perf_counter() - t0), (time.process_time() - c0) / len(specs)
+    import multiprocessing as mp
+    with mp.get_context("fork").Pool(workers) as pool:
+        pool.map(render_spec, specs[:workers * 2])  # warm the workers
+        t0 = time.perf_counter()
+        pool.map(render_spec, specs, chunksize=2)
+        return len(specs) / (time.perf_counter() - t0), None
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--resolution", type=int, default=224)
+    ap.add_argument("--pairs", type=int, default=40)
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    a = ap.parse_args(argv)
+    print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
+    for w in a.workers:
+        rate, cpu = run(a.pairs, a.resolution, w)
+        extra = f", {cpu * 1000:.0f} ms CPU per pair (-> {1 / cpu:.1f} pairs/s per free core)" if cpu else ""
+        print(f"{a.resolution} px, {w} worker(s): {rate:.1f} pairs/s wall{extra}")
+
+
+if __name__ == "__main__":
+    main()
