@@ -6,9 +6,10 @@
   the study does (the root of the Sampson distance, in pixels, against ground-truth correspondences).
 * :class:`FixedPoseBaseline`: the best single relative pose (and intrinsics) fitted on the train
   split, no image information; what any image-based method has to beat.
-* :func:`head_correspondence_accuracy`: the study's QK-argmax correspondence accuracy for every
-  head of every cross-view attention site, with the chance level, the "same patch position" guess
-  and the displaced subset.
+* :func:`camera_rows`, :func:`sift_rows`, :func:`fixed_pose_rows`, :func:`summarize`,
+  :func:`format_table`: the chapter-3 table (per camera configuration) for any hooked model.
+* :func:`head_summary`: headline numbers of :func:`helpers.correspondence.attention_accuracy`
+  (the study's QK-argmax test; chance, same-position guess, displaced subset).
 
 Numpy or torch in, numpy out; shapes in the docstrings. F maps view-1 points to view-2 lines.
 """
@@ -55,11 +56,17 @@ def skew(v: np.ndarray) -> np.ndarray:
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
 
 
-def pose_fundamental(K1, T1, K2, T2) -> np.ndarray:
-    """F ``(*, 3, 3)`` (unit Frobenius norm) with ``x2^T F x1 = 0`` from two cameras."""
+def pose_fundamental(K1, T1, K2, T2, eps: float = 1e-9) -> np.ndarray:
+    """F ``(*, 3, 3)`` (unit Frobenius norm) with ``x2^T F x1 = 0`` from two cameras.
+
+    NaN where the cameras define no F (no baseline: ``|t| <= eps``, or non-finite input): such a
+    prediction is a failure, not a zero error.
+    """
     R, t = relative_pose(T1, T2)
     F = np.swapaxes(np.linalg.inv(_np(K2)), -1, -2) @ skew(t) @ R @ np.linalg.inv(_np(K1))
-    return F / np.linalg.norm(F, axis=(-2, -1), keepdims=True).clip(1e-300)
+    n = np.linalg.norm(F, axis=(-2, -1), keepdims=True)
+    bad = (np.linalg.norm(t, axis=-1) <= eps)[..., None, None] | ~np.isfinite(n)
+    return np.where(bad, np.nan, F / np.where(bad, 1.0, n))
 
 
 def sampson_distance(pts1, pts2, F) -> np.ndarray:
@@ -144,57 +151,187 @@ def _subsample(c, n: int, rng: np.random.Generator):
 
 
 # ----------------------------------------------------------------------------------------------
-# Correspondence accuracy of attention heads (the study's QK-argmax test)
+# Scoring a model's cameras on PairSamples, beside SIFT + RANSAC and the fixed pose
 
 
-def patch_targets(pts_src, pts_dst, patch: int, grid: tuple[int, int]) -> np.ndarray:
-    """Bool ``(P, P)``: source patch i holds a point whose match falls in target patch j."""
-    gh, gw = grid
-    a, b = _np(pts_src), _np(pts_dst)
-    si = np.clip(np.floor((a[:, 1] + 0.5) / patch), 0, gh - 1).astype(int) * gw + \
-        np.clip(np.floor((a[:, 0] + 0.5) / patch), 0, gw - 1).astype(int)
-    dj = np.clip(np.floor((b[:, 1] + 0.5) / patch), 0, gh - 1).astype(int) * gw + \
-        np.clip(np.floor((b[:, 0] + 0.5) / patch), 0, gw - 1).astype(int)
-    out = np.zeros((gh * gw, gh * gw), dtype=bool)
-    out[si, dj] = True
+def views_of(samples) -> torch.Tensor:
+    """``(B, 2, 3, H, W)`` float in [0, 1] from samples with ``images (2, H, W, 3) uint8``."""
+    imgs = np.stack([np.asarray(s.images) for s in samples])
+    return torch.from_numpy(imgs).permute(0, 1, 4, 2, 3).float() / 255.0
+
+
+@torch.no_grad()
+def predict_cameras(model, samples, batch_size: int = 8, device="cpu") -> dict[str, np.ndarray]:
+    """``extrinsics (N, 2, 3, 4)``, ``intrinsics (N, 2, 3, 3)``, ``valid (N,)`` of ``model`` on pairs."""
+    ext, K, valid = [], [], []
+    for i in range(0, len(samples), batch_size):
+        pred = model(views_of(samples[i:i + batch_size]).to(device))
+        ext.append(_np(pred.extrinsics))
+        K.append(_np(pred.intrinsics))
+        valid.append(pred.valid.cpu().numpy())
+    return {"extrinsics": np.concatenate(ext), "intrinsics": np.concatenate(K), "valid": np.concatenate(valid)}
+
+
+def _config(s) -> str:
+    return str(s.meta.get("config", "all"))
+
+
+def camera_rows(model, samples, batch_size: int = 8, device="cpu", label: str = "model") -> list[dict]:
+    """Per pair: rotation / translation-direction error (deg) and the Sampson error (px, mean root
+    Sampson over the pair's ground-truth correspondences) of the F from the predicted cameras."""
+    cams = predict_cameras(model, samples, batch_size, device)
+    rows = []
+    for k, s in enumerate(samples):
+        e = pose_errors(cams["extrinsics"][k:k + 1], np.asarray(s.extrinsics)[None])
+        F = pose_fundamental(cams["intrinsics"][k, 0], cams["extrinsics"][k, 0],
+                             cams["intrinsics"][k, 1], cams["extrinsics"][k, 1])
+        ok = bool(cams["valid"][k]) and bool(np.isfinite(F).all())
+        rows.append({"method": label, "config": _config(s), "rot_err": float(e["rot_err"][0]),
+                     "trans_err": float(e["trans_err"][0]), "valid": ok,
+                     "sampson": sampson_rms(s.pts1, s.pts2, F) if ok else float("nan")})
+    return rows
+
+
+def sift_rows(samples, method: str = "ransac", threshold: float = 1.0, upsample: int = 1) -> list[dict]:
+    """SIFT + RANSAC (``helpers.matching``) on each pair; ``sampson`` NaN where it finds no F."""
+    import cv2
+
+    from helpers.matching import estimate_fundamental, sift_matches
+
+    rows = []
+    for s in samples:
+        im1, im2 = np.asarray(s.images[0]), np.asarray(s.images[1])
+        if upsample > 1:
+            im1, im2 = (cv2.resize(im, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_CUBIC)
+                        for im in (im1, im2))
+        p1, p2 = sift_matches(im1, im2)
+        if upsample > 1:  # pixel centres: x_small = (x_big + 0.5) / u - 0.5
+            p1, p2 = (p1 + 0.5) / upsample - 0.5, (p2 + 0.5) / upsample - 0.5
+        F, _ = estimate_fundamental(p1, p2, method=method, threshold=threshold)
+        rows.append({"method": f"SIFT+{method.upper()}", "config": _config(s), "matches": int(len(p1)),
+                     "valid": F is not None, "sampson": sampson_rms(s.pts1, s.pts2, F) if F is not None else float("nan")})
+    return rows
+
+
+def fixed_pose_rows(baseline: "FixedPoseBaseline", samples) -> list[dict]:
+    F = baseline.fundamental()
+    rows = []
+    for s in samples:
+        e = pose_errors(np.stack([np.eye(4)[:3], baseline.T2])[None], np.asarray(s.extrinsics)[None])
+        rows.append({"method": "fixed pose", "config": _config(s), "rot_err": float(e["rot_err"][0]),
+                     "trans_err": float(e["trans_err"][0]), "valid": True,
+                     "sampson": sampson_rms(s.pts1, s.pts2, F)})
+    return rows
+
+
+def summarize(rows: list[dict], configs=("stereo", "small", "medium", "large")) -> list[dict]:
+    """Median / mean of each metric per (method, configuration) and over all configurations.
+
+    Sampson statistics are over the pairs where the method produced an F (``solved`` says how many);
+    a method that fails is not given an error, as the study counts failures separately.
+    """
+    out = []
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for m in methods:
+        for c in list(configs) + ["all"]:
+            sel = [r for r in rows if r["method"] == m and (c == "all" or r["config"] == c)]
+            if not sel:
+                continue
+            row = {"method": m, "config": c, "n": len(sel), "solved": sum(r["valid"] for r in sel)}
+            for key in ("rot_err", "trans_err", "sampson"):
+                v = np.array([r.get(key, np.nan) for r in sel], dtype=float)
+                v = v[np.isfinite(v)]
+                row[f"{key}_med"] = float(np.median(v)) if len(v) else float("nan")
+                row[f"{key}_mean"] = float(v.mean()) if len(v) else float("nan")
+            out.append(row)
     return out
 
 
-def displaced_rows(targets: np.ndarray, grid: tuple[int, int], min_patches: int = 2) -> np.ndarray:
-    """Bool ``(P,)``: source patches all of whose matches are at least ``min_patches`` (Chebyshev) from
-    the source's own grid position, i.e. where the "same position" guess cannot hit."""
-    gh, gw = grid
-    r, c = np.divmod(np.arange(gh * gw), gw)
-    dist = np.maximum(np.abs(r[:, None] - r[None]), np.abs(c[:, None] - c[None]))
-    has = targets.any(1)
-    near = (targets & (dist < min_patches)).any(1)
-    return has & ~near
+def format_table(summary: list[dict], digits: int = 3) -> str:
+    """A plain-text table of :func:`summarize` output (rounded to ``digits`` significant digits)."""
+    from tabulate import tabulate
+
+    def f(x):
+        return "-" if not np.isfinite(x) else f"{x:.{digits}g}"
+
+    head = ["method", "config", "n", "solved", "rot med", "rot mean", "t-dir med", "t-dir mean",
+            "Sampson med", "Sampson mean"]
+    body = [[r["method"], r["config"], r["n"], r["solved"], f(r["rot_err_med"]), f(r["rot_err_mean"]),
+             f(r["trans_err_med"]), f(r["trans_err_mean"]), f(r["sampson_med"]), f(r["sampson_mean"])]
+            for r in summary]
+    return tabulate(body, head, tablefmt="simple")
 
 
-def head_correspondence_accuracy(pattern_block, targets: np.ndarray, grid: tuple[int, int],
-                                 min_patches: int = 2) -> dict[str, np.ndarray]:
-    """Exact-hit accuracy of each head: is the argmax key patch one of the query patch's matches?
+# ----------------------------------------------------------------------------------------------
+# Correspondence accuracy of attention heads (the study's QK-argmax test, via helpers.correspondence)
 
-    Args:
-        pattern_block: ``(heads, P_src, P_dst)`` post-softmax attention of source patches to target
-            patches (``AttentionSite.patch_block``), one pair.
-        targets: bool ``(P_src, P_dst)`` from :func:`patch_targets`.
-    Returns: ``acc (heads,)``, ``acc_displaced (heads,)``, ``n``, ``n_displaced``, ``chance``
-        (mean fraction of target patches that are hits, over the rows scored), ``chance_displaced``,
-        ``same_position`` (accuracy of guessing the query's own grid position).
+
+def head_summary(acc, direction: str = "12") -> dict:
+    """The headline numbers of a :class:`helpers.correspondence.HeadAccuracy`: best head overall and
+    on the displaced subset, as multiples of chance, and the same-position guess."""
+    k = acc.directions.index(direction)
+    a, d = acc.acc[..., k], acc.disp_acc[..., k]
+    ia, id_ = int(torch.nan_to_num(a, -1).argmax()), int(torch.nan_to_num(d, -1).argmax())
+    nh = a.shape[1]
+    return {"best_head": (acc.layers[ia // nh], ia % nh), "best_acc": float(a.flatten()[ia]),
+            "chance": float(acc.chance[k]), "best_over_chance": float(a.flatten()[ia] / acc.chance[k]),
+            "best_disp_head": (acc.layers[id_ // nh], id_ % nh), "best_disp_acc": float(d.flatten()[id_]),
+            "disp_chance": float(acc.disp_chance[k]),
+            "best_disp_over_chance": float(d.flatten()[id_] / acc.disp_chance[k]),
+            "same_position": float(acc.same_position[k]), "n": int(acc.counts[k]),
+            "n_displaced": int(acc.disp_counts[k])}
+
+
+# ----------------------------------------------------------------------------------------------
+# The whole of chapter 3's evaluation (issue item 3) in one call
+
+
+def evaluate(model, test, train, control=None, sift: bool = True, batch_size: int = 8, device="cpu",
+             heads: bool = True) -> dict:
+    """Cameras of ``model`` on ``test`` pairs beside SIFT + RANSAC and the fixed-pose baseline fitted on
+    ``train``, and the correspondence accuracy of its cross-view heads (and of ``control``, e.g.
+    the untrained model).
+
+    Returns ``{"rows": per-pair rows, "summary": summarize(...), "table": str, "fixed": FixedPoseBaseline,
+    "heads": HeadAccuracy | None, "heads_summary": dict, "control_heads": ..., "control_summary": ...}``.
     """
-    att = _np(pattern_block)
-    rows = targets.any(1)
-    disp = displaced_rows(targets, grid, min_patches)
-    arg = att.argmax(-1)                                           # (heads, P)
-    hit = targets[np.arange(targets.shape[0])[None], arg]          # (heads, P)
-    same = targets[np.arange(targets.shape[0]), np.arange(targets.shape[0])]
-    frac = targets.sum(1) / targets.shape[1]
+    test, train = list(test), list(train)
+    rows = camera_rows(model, test, batch_size, device, label="organism")
+    base = FixedPoseBaseline.fit(train)
+    rows += fixed_pose_rows(base, test)
+    if sift:
+        srows = sift_rows(test)
+        rows += srows
+        solved = [r["valid"] for r in srows]
+        rows += [dict(r, method="organism, SIFT-solved pairs") for r, ok in
+                 zip([r for r in rows if r["method"] == "organism"], solved) if ok]
+        rows += [dict(r, method="fixed pose, SIFT-solved pairs") for r, ok in
+                 zip([r for r in rows if r["method"] == "fixed pose"], solved) if ok]
+    summary = summarize(rows)
+    out = {"rows": rows, "summary": summary, "table": format_table(summary), "fixed": base}
+    if heads:
+        from helpers.correspondence import attention_accuracy
 
-    def mean(x, m):
-        return x[..., m].mean(-1) if m.any() else np.full(x.shape[:-1], np.nan)
+        acc = attention_accuracy(model, test, batch_size=batch_size, label="trained")
+        out.update(heads=acc, heads_summary=head_summary(acc))
+        if control is not None:
+            cacc = attention_accuracy(control, test, batch_size=batch_size, label="untrained")
+            out.update(control_heads=cacc, control_summary=head_summary(cacc))
+    return out
 
-    return {"acc": mean(hit, rows), "acc_displaced": mean(hit, disp), "n": int(rows.sum()),
-            "n_displaced": int(disp.sum()), "chance": float(frac[rows].mean()) if rows.any() else np.nan,
-            "chance_displaced": float(frac[disp].mean()) if disp.any() else np.nan,
-            "same_position": float(same[rows].mean()) if rows.any() else np.nan}
+
+def format_heads(res: dict, digits: int = 3) -> str:
+    """The head-accuracy lines of :func:`evaluate` (trained vs untrained, all vs displaced)."""
+    lines = []
+    for key, label in (("heads_summary", "trained"), ("control_summary", "untrained")):
+        h = res.get(key)
+        if h is None:
+            continue
+        lines.append(
+            f"{label:9s} best head L{h['best_head'][0]}H{h['best_head'][1]}: {h['best_acc']:.{digits}g} "
+            f"({h['best_over_chance']:.{digits}g}x chance {h['chance']:.{digits}g}); displaced subset "
+            f"L{h['best_disp_head'][0]}H{h['best_disp_head'][1]}: {h['best_disp_acc']:.{digits}g} "
+            f"({h['best_disp_over_chance']:.{digits}g}x chance {h['disp_chance']:.{digits}g}); "
+            f"same-position guess {h['same_position']:.{digits}g}; {h['n']} source patches, "
+            f"{h['n_displaced']} displaced")
+    return "\n".join(lines)

@@ -96,15 +96,17 @@ def test_data_ground_truth_is_consistent():
     assert 40 <= p.meta["angle_deg"] <= 80
 
 
-def test_fixed_pose_baseline_and_head_accuracy():
+def test_fixed_pose_baseline_and_camera_rows():
     pairs = [od.pair(i, config="small", size=48) for i in range(4)]
     base = ev.FixedPoseBaseline.fit(pairs, candidates=4, points=50)
     assert np.isfinite(base.train_median_px) and base.fundamental().shape == (3, 3)
-    p = pairs[0]
-    tg = ev.patch_targets(*p.correspondences(), patch=16, grid=(3, 3))
-    perfect = np.where(tg, 1.0, 0.0)[None] + 1e-3
-    acc = ev.head_correspondence_accuracy(perfect, tg, (3, 3))
-    assert acc["acc"][0] == 1.0 and 0 < acc["chance"] < 1
+    rows = ev.fixed_pose_rows(base, pairs)
+    summ = ev.summarize(rows)
+    assert summ[-1]["config"] == "all" and summ[-1]["n"] == 4
+    assert "fixed pose" in ev.format_table(summ)
+    m = Organism(OrganismConfig.tiny()).eval()
+    crow = ev.camera_rows(m, pairs, batch_size=2)
+    assert all(np.isfinite(r["rot_err"]) for r in crow)
 
 
 def test_training_smoke(tmp_path):

@@ -10,7 +10,11 @@ It has VGGT's shape (Wang et al. 2025) at a size a laptop CPU runs in millisecon
 * ``aggregator.frame_blocks.{i}`` / ``aggregator.global_blocks.{i}``: alternating attention. A frame
   block attends within one view; a global block attends over the tokens of all views. Blocks are
   VGGT's (pre-norm, q/k LayerNorm, 2D RoPE on patch positions, LayerScale), with the same module
-  names, so the organism's state dict reads like a small VGGT's.
+  names, so the organism's state dict reads like a small VGGT's. The blocks, the 2D RoPE and the
+  pose-encoding conversions *are* VGGT's code (:mod:`helpers.models.vggt`); what differs is the
+  stem (no DINOv2), the width of what the camera head reads (the last global block's camera token,
+  ``C``, not VGGT's frame+global concatenation ``2C``) and the heads (an MLP camera head instead
+  of VGGT's iterative trunk; linear point and track heads instead of DPT).
 * ``camera_head``: an MLP on each view's final camera token -> VGGT's 9-d pose encoding
   ``absT_quaR_FoV`` = ``[t (3), quaternion xyzw (4), fov_h, fov_w]`` -> extrinsics (camera-from-world,
   OpenCV axes, world = view 0's camera) and intrinsics.
@@ -38,7 +42,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
+from .hooks import AttentionSite, HookedModel, LayerHooks, Prediction, check_views
+from .vggt import Block, patch_positions, quat_to_mat, mat_to_quat  # noqa: F401  (re-exported)
+from .vggt import extri_intri_to_pose_encoding as _vggt_cams_to_enc
+from .vggt import pose_encoding_to_extri_intri as _vggt_enc_to_cams
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 FINAL = "final"
@@ -69,91 +76,13 @@ class OrganismConfig:
 
 
 # ----------------------------------------------------------------------------------------------
-# 2D rotary position embedding, VGGT's convention (see ../shared/fixtures/README.md, "RoPE")
+# Blocks: VGGT's own (helpers/models/vggt.py), at the organism's width
 
 
-def rope_positions(rows: int, cols: int, num_special: int, device=None) -> Tensor:
-    """``(num_special + rows*cols, 2)`` integer (y, x) positions: specials at (0, 0), patches (r+1, c+1)."""
-    r, c = torch.meshgrid(torch.arange(rows, device=device), torch.arange(cols, device=device), indexing="ij")
-    patches = torch.stack([r.flatten() + 1, c.flatten() + 1], dim=-1)
-    return torch.cat([patches.new_zeros(num_special, 2), patches])
-
-
-def _rope_1d(x: Tensor, pos: Tensor, base: float) -> Tensor:
-    """Rotate-half RoPE of ``x (..., N, D)`` by integer positions ``pos (N,)``."""
-    d = x.shape[-1]
-    inv = base ** (-torch.arange(0, d, 2, device=x.device, dtype=torch.float32) / d)  # (D/2,)
-    ang = pos.to(torch.float32)[:, None] * inv[None]                                   # (N, D/2)
-    cos = torch.cat([ang.cos(), ang.cos()], dim=-1).to(x.dtype)
-    sin = torch.cat([ang.sin(), ang.sin()], dim=-1).to(x.dtype)
-    x1, x2 = x.chunk(2, dim=-1)
-    return x * cos + torch.cat([-x2, x1], dim=-1) * sin
-
-
-def apply_rope_2d(x: Tensor, pos: Tensor, base: float) -> Tensor:
-    """First half of the head dim rotated by the row (y), second half by the column (x)."""
-    xy, xx = x.chunk(2, dim=-1)
-    return torch.cat([_rope_1d(xy, pos[:, 0], base), _rope_1d(xx, pos[:, 1], base)], dim=-1)
-
-
-# ----------------------------------------------------------------------------------------------
-# Blocks (VGGT's Block: pre-norm attention + MLP with LayerScale; qk-norm; RoPE)
-
-
-class Attention(nn.Module):
-    def __init__(self, dim: int, num_heads: int, rope_freq: float) -> None:
-        super().__init__()
-        self.num_heads = num_heads
-        self.head_dim = dim // num_heads
-        self.rope_freq = rope_freq
-        self.qkv = nn.Linear(dim, dim * 3)
-        self.q_norm = nn.LayerNorm(self.head_dim)
-        self.k_norm = nn.LayerNorm(self.head_dim)
-        self.proj = nn.Linear(dim, dim)
-        self.hook_pattern = HookPoint()
-
-    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
-        b, n, c = x.shape
-        qkv = self.qkv(x).reshape(b, n, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        q, k, v = qkv.unbind(0)
-        q, k = self.q_norm(q), self.k_norm(k)
-        q, k = apply_rope_2d(q, pos, self.rope_freq), apply_rope_2d(k, pos, self.rope_freq)
-        out = attention(q, k, v, self.hook_pattern)
-        return self.proj(out.transpose(1, 2).reshape(b, n, c))
-
-
-class LayerScale(nn.Module):
-    def __init__(self, dim: int, init: float) -> None:
-        super().__init__()
-        self.gamma = nn.Parameter(torch.full((dim,), init))
-
-    def forward(self, x: Tensor) -> Tensor:
-        return x * self.gamma
-
-
-class Mlp(nn.Module):
-    def __init__(self, dim: int, hidden: int) -> None:
-        super().__init__()
-        self.fc1 = nn.Linear(dim, hidden)
-        self.fc2 = nn.Linear(hidden, dim)
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.fc2(F.gelu(self.fc1(x)))
-
-
-class Block(nn.Module):
-    def __init__(self, cfg: OrganismConfig) -> None:
-        super().__init__()
-        self.norm1 = nn.LayerNorm(cfg.dim)
-        self.attn = Attention(cfg.dim, cfg.num_heads, cfg.rope_freq)
-        self.ls1 = LayerScale(cfg.dim, cfg.init_values)
-        self.norm2 = nn.LayerNorm(cfg.dim)
-        self.mlp = Mlp(cfg.dim, int(cfg.dim * cfg.mlp_ratio))
-        self.ls2 = LayerScale(cfg.dim, cfg.init_values)
-
-    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
-        x = x + self.ls1(self.attn(self.norm1(x), pos))
-        return x + self.ls2(self.mlp(self.norm2(x)))
+def make_block(cfg: OrganismConfig) -> Block:
+    """VGGT's aggregator block (pre-norm, q/k LayerNorm, 2D RoPE base 100, LayerScale, eps 1e-5)."""
+    return Block(cfg.dim, cfg.num_heads, mlp_ratio=cfg.mlp_ratio, init_values=cfg.init_values,
+                 qk_norm=True, rope_freq=cfg.rope_freq)
 
 
 class PatchEmbed(nn.Module):
@@ -183,8 +112,8 @@ class Aggregator(nn.Module):
         self.patch_embed = PatchEmbed(cfg)
         self.camera_token = nn.Parameter(torch.randn(1, 2, 1, cfg.dim) * 0.02)
         self.register_token = nn.Parameter(torch.randn(1, 2, cfg.num_register_tokens, cfg.dim) * 0.02)
-        self.frame_blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.depth))
-        self.global_blocks = nn.ModuleList(Block(cfg) for _ in range(cfg.depth))
+        self.frame_blocks = nn.ModuleList(make_block(cfg) for _ in range(cfg.depth))
+        self.global_blocks = nn.ModuleList(make_block(cfg) for _ in range(cfg.depth))
         self.patch_start_idx = 1 + cfg.num_register_tokens
 
 
@@ -199,56 +128,22 @@ def _expand_slots(token: Tensor, b: int, s: int) -> Tensor:
 # Pose encoding (VGGT's absT_quaR_FoV), OpenCV camera-from-world
 
 
-def quat_to_mat(q: Tensor) -> Tensor:
-    """``(*, 4)`` quaternions xyzw (need not be unit) -> ``(*, 3, 3)`` rotations."""
-    x, y, z, w = q.unbind(-1)
-    two_s = 2.0 / (q * q).sum(-1).clamp_min(1e-12)
-    m = torch.stack([
-        1 - two_s * (y * y + z * z), two_s * (x * y - z * w), two_s * (x * z + y * w),
-        two_s * (x * y + z * w), 1 - two_s * (x * x + z * z), two_s * (y * z - x * w),
-        two_s * (x * z - y * w), two_s * (y * z + x * w), 1 - two_s * (x * x + y * y)], dim=-1)
-    return m.reshape(*q.shape[:-1], 3, 3)
-
-
-def mat_to_quat(R: Tensor) -> Tensor:
-    """``(*, 3, 3)`` rotations -> ``(*, 4)`` unit quaternions xyzw with w >= 0."""
-    m = R.reshape(-1, 3, 3).to(torch.float64)
-    tr = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    cands = torch.stack([
-        torch.stack([m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1], 1 + tr], -1),
-        torch.stack([1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2], m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0],
-                     m[:, 2, 1] - m[:, 1, 2]], -1),
-        torch.stack([m[:, 0, 1] + m[:, 1, 0], 1 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], m[:, 1, 2] + m[:, 2, 1],
-                     m[:, 0, 2] - m[:, 2, 0]], -1),
-        torch.stack([m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1], 1 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1],
-                     m[:, 1, 0] - m[:, 0, 1]], -1)], dim=1)                     # (N, 4, 4)
-    best = torch.stack([1 + tr, 1 + m[:, 0, 0] - m[:, 1, 1] - m[:, 2, 2],
-                        1 + m[:, 1, 1] - m[:, 0, 0] - m[:, 2, 2], 1 + m[:, 2, 2] - m[:, 0, 0] - m[:, 1, 1]], -1)
-    q = cands[torch.arange(len(m)), best.argmax(-1)]
-    q = q / q.norm(dim=-1, keepdim=True)
-    q = torch.where(q[:, 3:] < 0, -q, q)
-    return q.reshape(*R.shape[:-2], 4).to(R.dtype)
-
-
 def pose_encoding_to_extri_intri(enc: Tensor, image_hw: tuple[int, int]) -> tuple[Tensor, Tensor]:
-    """``(*, 9)`` -> extrinsics ``(*, 3, 4)``, intrinsics ``(*, 3, 3)`` (principal point ``((W-1)/2, (H-1)/2)``)."""
-    h, w = image_hw
-    t, q, fov_h, fov_w = enc[..., :3], enc[..., 3:7], enc[..., 7], enc[..., 8]
-    ext = torch.cat([quat_to_mat(q), t[..., None]], dim=-1)
-    fy = (h / 2) / torch.tan(fov_h / 2)
-    fx = (w / 2) / torch.tan(fov_w / 2)
-    K = torch.zeros(*enc.shape[:-1], 3, 3, dtype=enc.dtype, device=enc.device)
-    K[..., 0, 0], K[..., 1, 1] = fx, fy
-    K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = (w - 1) / 2, (h - 1) / 2, 1.0
+    """``(*, 9)`` -> extrinsics ``(*, 3, 4)``, intrinsics ``(*, 3, 3)`` in the book's pixel convention.
+
+    VGGT's conversion (:func:`helpers.models.vggt.pose_encoding_to_extri_intri`), with the principal
+    point moved from VGGT's ``(W/2, H/2)`` (pixel-corner origin) to ``((W-1)/2, (H-1)/2)``.
+    """
+    ext, K = _vggt_enc_to_cams(enc, image_hw)
+    K = K.clone()
+    K[..., 0, 2] -= 0.5
+    K[..., 1, 2] -= 0.5
     return ext, K
 
 
 def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, int]) -> Tensor:
     """Inverse of :func:`pose_encoding_to_extri_intri` (quaternion made unit, w >= 0)."""
-    h, w = image_hw
-    fov_h = 2 * torch.atan((h / 2) / K[..., 1, 1])
-    fov_w = 2 * torch.atan((w / 2) / K[..., 0, 0])
-    return torch.cat([ext[..., :3, 3], mat_to_quat(ext[..., :3, :3]), fov_h[..., None], fov_w[..., None]], -1)
+    return _vggt_cams_to_enc(ext, K, image_hw)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -305,8 +200,8 @@ class Organism(HookedModel):
         special = torch.cat([_expand_slots(agg.camera_token, b, s), _expand_slots(agg.register_token, b, s)], 2)
         x = torch.cat([special.to(patches.dtype), patches], dim=2)          # (B, S, T, C)
         t = x.shape[2]
-        pos = rope_positions(rows, cols, agg.patch_start_idx, views.device)
-        pos_global = pos.repeat(s, 1)
+        pos = patch_positions(b * s, rows, cols, agg.patch_start_idx, views.device)      # (B*S, T, 2)
+        pos_global = pos.reshape(b, s * t, 2)
         for i in range(cfg.depth):
             x = agg.frame_blocks[i](x.reshape(b * s, t, cfg.dim), pos).reshape(b, s, t, cfg.dim)
             x = agg.global_blocks[i](x.reshape(b, s * t, cfg.dim), pos_global).reshape(b, s, t, cfg.dim)

@@ -1,0 +1,82 @@
+"""Evaluate the model organism as issue 4 / chapter 3 asks (the table of "Quality that must be measured").
+
+On the synthetic test split (helpers.datasets.synthetic_split, rendered at the organism's
+resolution), per camera configuration: rotation and translation-direction error (deg) of the
+predicted relative pose; median and mean Sampson error (px) of the F from the predicted cameras
+against the ground-truth correspondences; beside it SIFT + RANSAC and the best single fixed
+relative pose fitted on the train split; and the QK-argmax correspondence accuracy of every global
+attention head vs chance, vs the untrained model ("init" snapshot), vs the same-position guess,
+on all and on displaced matches.
+
+    python data_scripts/eval_organism.py                      # shipped final checkpoint, ci scale
+    python data_scripts/eval_organism.py --checkpoint step-500 --scale full --json out.json
+
+ci scale: 40 test pairs, about a minute on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from helpers import evaluation as ev  # noqa: E402
+from helpers.models import load  # noqa: E402
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", default=None, help="shipped snapshot name or path (default: final)")
+    ap.add_argument("--scale", default="ci", choices=["ci", "full"])
+    ap.add_argument("--resolution", type=int, default=None, help="default: the organism's training size")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--data", default="scenes", choices=["scenes", "own"],
+                    help="scenes: helpers.scenes splits; own: organism_data's primitive scenes")
+    ap.add_argument("--own-per-config", type=int, default=10)
+    ap.add_argument("--no-sift", action="store_true")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    t0 = time.time()
+    model = load("organism", a.checkpoint)
+    try:
+        control = load("organism", "init")
+    except FileNotFoundError:
+        from helpers.correspondence import random_weights_like
+        control = random_weights_like(model)
+    res = a.resolution or model.cfg.image_size
+    if a.data == "scenes":
+        from helpers.datasets import synthetic_split
+        test = synthetic_split(a.split, a.scale, resolution=res)
+        train = synthetic_split("train", a.scale, resolution=res)
+    else:
+        from helpers.models import organism_data as od
+        test = od.split("test", a.own_per_config, size=res)
+        train = od.split("train", a.own_per_config, size=res)
+    out = ev.evaluate(model, test, train, control=control, sift=not a.no_sift)
+    step = getattr(model, "checkpoint_meta", {}).get("step")
+    print(f"organism checkpoint {a.checkpoint or 'final'} (step {step}), {a.data} {a.split} split, "
+          f"scale {a.scale}, {res} px, {len(test)} pairs; fixed pose fitted on {len(train)} train pairs "
+          f"(train median {out['fixed'].train_median_px:.3g} px)")
+    print(out["table"])
+    print(ev.format_heads(out))
+    print(f"({time.time() - t0:.0f} s)")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        keep = {"summary": out["summary"], "heads": out.get("heads_summary"),
+                "control_heads": out.get("control_summary"), "checkpoint": a.checkpoint, "step": step,
+                "scale": a.scale, "resolution": res, "data": a.data, "n_test": len(test)}
+        a.json.write_text(json.dumps(keep, indent=1, default=lambda x: x if not isinstance(x, np.generic) else x.item()))
+    return out
+
+
+if __name__ == "__main__":
+    main()
