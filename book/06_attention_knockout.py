@@ -55,26 +55,24 @@ import torch
 
 from helpers import knockout as ko
 from helpers.correspondence import attention_accuracy
-from helpers.datasets import synthetic_split
+from helpers.datasets.synthetic import render_spec
 from helpers.models import load
+from helpers.scenes import split_specs
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
 model = load(MODEL, CHECKPOINT).to(DEVICE)
+BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size models hold big masks)
 
-
-def focal_is(sample, mm):
-    return bool(np.all(np.asarray(sample.meta.get("focal_mm", mm)) == mm))
-
-
-test = list(synthetic_split("test", SCALE))
-pairs = [s for s in test if focal_is(s, 50)]
-if not pairs:  # a reduced split may not hold 50 mm pairs; say so rather than fail
-    print(f"no 50 mm pairs in the {SCALE!r} test split: using all {len(test)} test pairs")
-    pairs = test
-configs = sorted({str(s.meta.get("config", "?")) for s in pairs})
-print(f"{MODEL}: {len(pairs)} test pairs at 50 mm, configurations {configs}, "
-      f"images {tuple(np.asarray(pairs[0].images).shape[1:3])}")
+# The study's setting: every test scene, in every camera configuration, at a 50 mm focal length.
+# `split_specs` lists the test split's pairs; we render each at 50 mm (seconds at SCALE="ci").
+specs = split_specs("test", SCALE, seed=SEED)
+pairs = [render_spec(dict(spec, focal_mm=50)) for spec in specs]
+configs = sorted({p.meta["config"] for p in pairs})
+counts = ", ".join(f"{c}: {sum(p.meta['config'] == c for p in pairs)}" for c in configs)
+n_scenes = len({p.meta["scene_id"] for p in pairs})
+print(f"{MODEL}: {len(pairs)} test pairs at 50 mm ({counts}) from {n_scenes} scenes, "
+      f"images {pairs[0].images.shape[1:3]}")
 
 # %% [markdown]
 # ## Four localities of knockout
@@ -113,11 +111,11 @@ fig = ko.show_localities(pairs[0], patch_size)
 # * **matching (one layer)**: several of the best heads of the single best layer;
 # * **matching (spread)**: fewer heads, the best head of each of the best layers;
 # * **random early / random late**: as many random heads as the one-layer set, drawn (seeded)
-#   from the first / last third of the layers.
+#   from the first / last third of the layers (leaving out the matching heads themselves).
 
 # %%
 # NBVAL_CHECK_OUTPUT
-acc = attention_accuracy(model, pairs, label=MODEL)
+acc = attention_accuracy(model, pairs, batch_size=BATCH, label=MODEL)
 n_layers, n_heads_per_layer = acc.acc.shape[:2]
 n_heads = max(2, min(4, n_heads_per_layer - 1))  # the study knocks out 4 of VGGT's 16 heads per layer
 head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED)
@@ -138,7 +136,7 @@ for name, heads in head_sets.items():
 
 # %%
 # NBVAL_CHECK_OUTPUT
-clean = ko.clean_run(model, pairs)
+clean = ko.clean_run(model, pairs, batch_size=BATCH)
 print(f"clean median Sampson error {clean.median:.3g} px over {int(clean.valid.sum())} valid of {len(pairs)} pairs")
 for c in configs:
     sel = clean.valid & np.array([x == c for x in clean.configs])
@@ -153,7 +151,7 @@ for c in configs:
 
 # %%
 # NBVAL_CHECK_OUTPUT
-tables = ko.knockout_grid(model, pairs, head_sets, clean=clean)
+tables = ko.knockout_grid(model, pairs, head_sets, clean=clean, batch_size=BATCH)
 print(ko.format_effects(tables))
 
 # %%
@@ -235,7 +233,7 @@ patch_sets["all matching heads"] = sorted(set(sum((head_sets[n] for n in matchin
 for k in range(3):
     patch_sets[f"random ({len(patch_sets['all matching heads'])} heads, seed {SEED + k})"] = \
         ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)
-results = [ko.patching_effect(model, pairs, hs, name=n) for n, hs in patch_sets.items()]
+results = ko.patching_effects(model, pairs, patch_sets, batch_size=BATCH)
 print(ko.format_patching(results))
 
 # %% [markdown]

@@ -38,7 +38,8 @@ Public API
 ``clean_run(model, samples)`` -> :class:`CleanRun`
 ``knockout_effect(model, samples, head_set, locality, direction, clean=None)`` -> :class:`EffectTable`
 ``knockout_grid(model, samples, head_sets, ...)`` -> ``list[EffectTable]``; ``format_effects``, ``plot_effects``
-``corrupt_pairs(samples)``, ``patching_effect(model, samples, head_set, ...)`` -> :class:`PatchingResult`
+``corrupt_partners(samples)``, ``patching_effects(model, samples, head_sets)`` -> ``list[PatchingResult]``
+(``patching_effect`` for one set)
 """
 
 from __future__ import annotations
@@ -188,7 +189,8 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     Returns:
         ``{"random early": ..., "matching (one layer)": ..., "matching (spread)": ..., "random late": ...}``
         (the order of :data:`HEAD_SET_ORDER`), each a sorted list of ``(layer, head)``. The random sets
-        are drawn from the first / last third of the layers, without replacement.
+        are drawn from the first / last third of the layers, without replacement and without the
+        heads of the two matching sets (where a matching layer lies in that third).
     """
     arr, layers = _acc_array(acc, subset)
     with warnings.catch_warnings():
@@ -210,8 +212,10 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     rng = np.random.default_rng(seed)
     third = max(1, math.ceil(n_layers / 3))
 
+    chosen = set(one_layer) | set(spread)
+
     def draw(layer_idx: Sequence[int]) -> list[tuple[int, int]]:
-        pool = [(layers[i], h) for i in layer_idx for h in range(n_h)]
+        pool = [(layers[i], h) for i in layer_idx for h in range(n_h) if (layers[i], h) not in chosen]
         pick = rng.choice(len(pool), size=min(n_heads, len(pool)), replace=False)
         return sorted(pool[i] for i in pick)
 
@@ -622,43 +626,66 @@ class PatchingResult:
 
 
 @torch.no_grad()
-def patching_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, *, name: str = "",
-                    partners: Sequence[int] | None = None, batch_size: int = 8) -> PatchingResult:
-    """Patch the clean attention patterns of ``head_set`` into the corrupted run of each pair.
+def patching_effects(model: HookedModel, samples: Sequence, head_sets: Mapping[str, HeadSet], *,
+                     partners: Sequence[int] | None = None, batch_size: int = 8) -> list[PatchingResult]:
+    """Patch the clean attention patterns of each head set into the corrupted run of each pair.
 
     For pair i: the clean run sees (view 1, view 2); the corrupted run (view 1, view 2 of pair
-    ``partners[i]``, an unrelated scene); the patched run is the corrupted run with the whole
-    post-softmax pattern of every head in ``head_set`` (at every cross-view site of its layer)
-    replaced by the clean run's. The patterns carry *where* each token looks (the correspondences);
-    the values still come from the unrelated view. Errors are against pair i's GT matches.
+    ``partners[i]``, an unrelated scene, :func:`corrupt_partners`); the patched run is the corrupted
+    run with the whole post-softmax pattern of every head of the set (at every cross-view site of its
+    layer) replaced by the clean run's. The patterns carry *where* each token looks (the
+    correspondences); the values still come from the unrelated view. All three are scored against
+    pair i's ground truth. The clean and corrupted runs are shared by all sets (one traced clean run
+    records every needed head), so each set costs one forward pass.
+
+    Returns:
+        one :class:`PatchingResult` per head set, in order.
     """
     samples = list(samples)
     partners = corrupt_partners(samples) if partners is None else list(partners)
     device = next(model.parameters()).device
-    groups = _group_heads(head_set)
-    c_err, x_err, p_err, valid = [], [], [], []
+    sets = {n: [(int(a), int(b)) for a, b in hs] for n, hs in head_sets.items()}
+    union = _group_heads([lh for hs in sets.values() for lh in hs])
+    c_err, x_err, c_val, x_val = [], [], [], []
+    p_err: dict[str, list] = {n: [] for n in sets}
+    p_val: dict[str, list] = {n: [] for n in sets}
     for sl in _batches(len(samples), batch_size):
         batch = samples[sl]
         clean_views = views_from_samples(batch, device)
-        # partner views may lie outside this batch: build the corrupted batch from the whole list
-        idx = list(range(len(samples)))[sl]
-        bad = views_from_samples([samples[partners[i]] for i in idx], device)
+        # partner views may lie outside this batch: take them from the whole list
         bad_views = clean_views.clone()
-        bad_views[:, 1] = bad[:, 1]
-        sites = model.attention_sites(clean_views.shape[1], tuple(clean_views.shape[-2:]))
-        names = [s.name for s in sites if s.layer in groups]
-        heads_of = {s.name: groups[s.layer] for s in sites if s.layer in groups}
-        # keep only the selected heads' clean patterns (a full VGGT pattern is ~0.5 GB per layer)
-        reduce = {n: (lambda x, n, h=heads_of[n]: x[:, h].detach().clone()) for n in names}
-        pred, trace = model.run_with_trace(clean_views, names, reduce=reduce) if names else (model(clean_views), {})
-        ce, cv = pair_errors(pred, batch)
-        xe, xv = pair_errors(model(bad_views), batch)
-        edits = [HeadPatch(n, heads_of[n], trace[n]) for n in names]
-        with model.intervene(*edits):
-            pe, pv = pair_errors(model(bad_views), batch)
-        c_err.append(ce), x_err.append(xe), p_err.append(pe), valid.append(cv & xv & pv)
-    return PatchingResult(name, [(int(a), int(b)) for a, b in head_set], np.concatenate(c_err),
-                          np.concatenate(x_err), np.concatenate(p_err), np.concatenate(valid))
+        bad_views[:, 1] = views_from_samples([samples[partners[i]] for i in range(len(samples))[sl]], device)[:, 1]
+        sites = [st for st in model.attention_sites(clean_views.shape[1], tuple(clean_views.shape[-2:]))
+                 if st.layer in union]
+        # keep only the needed heads' clean patterns (a full VGGT pattern is ~0.5 GB per layer)
+        reduce = {st.name: (lambda x, n, h=union[st.layer]: x[:, h].detach().clone()) for st in sites}
+        if sites:
+            pred, trace = model.run_with_trace(clean_views, list(reduce), reduce=reduce)
+        else:
+            pred, trace = model(clean_views), {}
+        e, v = pair_errors(pred, batch)
+        c_err.append(e), c_val.append(v)
+        e, v = pair_errors(model(bad_views), batch)
+        x_err.append(e), x_val.append(v)
+        for n, hs in sets.items():
+            groups = _group_heads(hs)
+            edits = []
+            for st in sites:
+                if st.layer in groups:
+                    cols = [union[st.layer].index(h) for h in groups[st.layer]]
+                    edits.append(HeadPatch(st.name, groups[st.layer], trace[st.name][:, cols]))
+            with model.intervene(*edits):
+                e, v = pair_errors(model(bad_views), batch)
+            p_err[n].append(e), p_val[n].append(v)
+    ce, xe, cv, xv = map(np.concatenate, (c_err, x_err, c_val, x_val))
+    return [PatchingResult(n, sets[n], ce, xe, np.concatenate(p_err[n]), cv & xv & np.concatenate(p_val[n]))
+            for n in sets]
+
+
+def patching_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, *, name: str = "",
+                    partners: Sequence[int] | None = None, batch_size: int = 8) -> PatchingResult:
+    """:func:`patching_effects` for one head set."""
+    return patching_effects(model, samples, {name: head_set}, partners=partners, batch_size=batch_size)[0]
 
 
 def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
@@ -673,7 +700,7 @@ def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
 __all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "locality_mask", "knockout_edits",
            "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
            "CleanRun", "clean_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
-           "plot_effects", "corrupt_partners", "corrupted_views", "HeadPatch", "PatchingResult", "patching_effect",
+           "plot_effects", "corrupt_partners", "corrupted_views", "HeadPatch", "PatchingResult", "patching_effect", "patching_effects",
            "format_patching", "show_localities"]
 
 

@@ -146,6 +146,12 @@ def test_select_head_sets():
     assert len(sets["random early"]) == len(sets["random late"]) == 3
     assert all(l in (10, 11, 12) for l, _ in sets["random early"])
     assert all(l in (16, 17, 18) for l, _ in sets["random late"])
+    # a matching layer inside the late third: its heads are not drawn as "random"
+    late = np.zeros((6, 2, 2))
+    late[5, :] = 1.0
+    s2 = select_head_sets(late, n_heads=2, seed=0)
+    assert s2["matching (one layer)"] == [(5, 0), (5, 1)]
+    assert s2["random late"] and not set(s2["random late"]) & {(5, 0), (5, 1)}
     assert select_head_sets(acc, 3, seed=0) == sets  # seeded
     assert len(random_head_set(acc, 5, seed=0)) == 5
 
@@ -298,3 +304,15 @@ def test_head_patch_equals_patch_with_head_selector():
     ref = Patch("x", clean, where)(bad, "x")
     got = HeadPatch("x", [1, 3], clean[:, [1, 3]])(bad, "x")
     assert torch.equal(ref, got) and torch.equal(got[:, 0], bad[:, 0])
+
+
+def test_patching_effects_share_runs(tiny):
+    from helpers.knockout import patching_effect, patching_effects
+
+    model, _ = tiny
+    pairs = _pairs()
+    sets = {"a": [(0, 1)], "b": [(0, 0), (1, 1)], "none": []}
+    many = patching_effects(model, pairs, sets, batch_size=2)
+    for r in many:
+        one = patching_effect(model, pairs, sets[r.head_set], name=r.head_set, batch_size=2)
+        np.testing.assert_allclose(r.patched, one.patched, rtol=1e-6)
