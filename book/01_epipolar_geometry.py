@@ -374,6 +374,7 @@ ax.set(xscale="log", yscale="log", xticks=NOISE[1:], xticklabels=[str(v) for v i
        xlabel="pixel noise sigma (px)",
        ylabel="error of F: median Sampson of true matches (px)",
        title=f"8-point under noise ({TRIALS} scenes x 100 matches; median, quartiles)")
+ax.xaxis.set_minor_locator(plt.NullLocator())
 ax.legend()
 plt.tight_layout()
 plt.show()
