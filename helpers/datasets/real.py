@@ -22,7 +22,8 @@ from .pairs import PairSample, camera_angle_np, dense_correspondences, fundament
 
 __all__ = ["ANGLE_BINS", "PAIRS_PER_BIN", "Views", "pair_angles", "bin_pairs_by_angle",
            "sample_pairs_by_angle", "load_colmap", "load_middlebury", "read_dtu_cam", "write_dtu_cam",
-           "read_pfm", "write_pfm", "load_dtu", "pair_angle_histogram"]
+           "read_pfm", "write_pfm", "load_dtu", "pair_angle_histogram", "export_pairs",
+           "dtu_cam_image_size", "DTU_VAL", "DTU_TEST"]
 
 ANGLE_BINS = (15, 30, 45, 60, 75, 90, 105, 120)
 PAIRS_PER_BIN = {"dtu": 75, "mipnerf360": 100}
@@ -291,14 +292,15 @@ def write_pfm(path, img):
         np.flipud(img).astype("<f4").tofile(f)
 
 
-def load_dtu(root, scan: int | str, light: int = 3, cam_image_size=(512, 640)) -> Views:
+def load_dtu(root, scan: int | str, light: int = 3, cam_image_size="auto") -> Views:
     """One DTU scan (MVSNet layout under ``root``) as Views with dense depth.
 
     Cameras: ``root/Cameras/{v:08d}_cam.txt`` (or ``Cameras/train/``); depth:
     ``root/Depths/scan{N}[_train]/depth_map_{v:04d}.pfm``; images:
     ``root/Rectified/scan{N}[_train]/rect_{v+1:03d}_{light}_r5000.png``. ``cam_image_size``: the
-    ``(H, W)`` the cameras' intrinsics refer to (MVSNet: 512 x 640); the pair's working
-    resolution is the depth map's (K rescaled).
+    ``(H, W)`` the cameras' intrinsics refer to (``"auto"``: the DTU/MVSNet size whose centre is
+    nearest the principal point, see ``dtu_cam_image_size``); the pair's working resolution is
+    the depth map's (K rescaled).
     """
     root = Path(root)
     scan = f"scan{scan}" if not str(scan).startswith("scan") else str(scan)
@@ -329,6 +331,59 @@ def load_dtu(root, scan: int | str, light: int = 3, cam_image_size=(512, 640)) -
         ipaths.append(str(idir / f"rect_{v + 1:03d}_{light}_r5000.png"))
     if not names:
         raise FileNotFoundError(f"no depth maps in {ddir}: expected {DTU_HINT}")
+    if cam_image_size == "auto":
+        cam_image_size = dtu_cam_image_size(Ks[0])
     sizes = np.array([cam_image_size] * len(names))
     return Views(names, np.stack(Ks), np.stack(Ts), sizes, ipaths, lambda k: read_pfm(dpaths[k]), None,
                  {"dataset": "dtu", "scene": scan})
+
+
+# --------------------------------------------------------------------------------------------
+# writing converted pairs (data_scripts/convert_*.py)
+# --------------------------------------------------------------------------------------------
+
+DTU_SIZES = ((128, 160), (512, 640), (600, 800), (1200, 1600))
+
+#: the MVSNet split of DTU's scans (lists/dtu/{val,test}.txt of github.com/YoYo000/MVSNet);
+#: training is every other scan
+DTU_VAL = (3, 5, 17, 21, 28, 35, 37, 38, 40, 43, 56, 59, 66, 67, 82, 86, 106, 117)
+DTU_TEST = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118)
+
+
+def dtu_cam_image_size(K) -> tuple:
+    """The DTU/MVSNet image size ``(H, W)`` a camera's intrinsics refer to (nearest principal point)."""
+    cx = float(np.asarray(K)[0, 2])
+    return min(DTU_SIZES, key=lambda s: abs(s[1] / 2 - cx))
+
+
+def export_pairs(views: Views, pairs, out_dir, max_side: int | None = None, progress: bool = True) -> dict:
+    """Write ``views.pair(i, j)`` for each pair to ``out_dir/<i>_<j>.npz`` (atomic, resumable)
+    with ``out_dir/manifest.json`` (sha256 of every file, the scene's meta)."""
+    import json
+    import os
+
+    from .synthetic import sha256
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mpath = out / "manifest.json"
+    manifest = json.loads(mpath.read_text()) if mpath.is_file() else {"files": {}}
+    manifest.update(meta=views.meta, max_side=max_side, num_pairs=len(pairs))
+    it = pairs
+    if progress:
+        from tqdm.auto import tqdm
+        it = tqdm(pairs, desc=str(views.meta.get("scene", "")), unit="pair")
+    for n, (i, j) in enumerate(it):
+        name = f"{views.names[i].replace('/', '_')}__{views.names[j].replace('/', '_')}.npz"
+        if name in manifest["files"] and (out / name).is_file():
+            continue
+        views.pair(i, j, max_side=max_side).to_npz(out / name)
+        manifest["files"][name] = sha256(out / name)
+        if n % 20 == 19:
+            tmp = mpath.with_name(".manifest.tmp")
+            tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str))
+            os.replace(tmp, mpath)
+    tmp = mpath.with_name(".manifest.tmp")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str))
+    os.replace(tmp, mpath)
+    return manifest
