@@ -260,44 +260,29 @@ def correspondence_maps(samples: Sequence, patch_size: int, direction: str) -> T
                         .bool() for s in samples])
 
 
-def _fundamental_from_cameras(K1: Tensor, T1: Tensor, K2: Tensor, T2: Tensor) -> Tensor:
-    from .geometry import fundamental_from_cameras
-
-    return fundamental_from_cameras(K1, T1, K2, T2)
-
-
-def _sampson(pts1: Tensor, pts2: Tensor, Fm: Tensor) -> Tensor:
-    from .geometry import sampson_distance
-
-    return sampson_distance(pts1, pts2, Fm, squared=False)
-
-
 def pair_errors(pred: Prediction, samples: Sequence) -> tuple[np.ndarray, np.ndarray]:
     """Sampson error (px) of the F from the predicted cameras of views 1, 2 on each pair's GT matches.
 
-    The error of one pair is the mean root Sampson distance over its ground-truth correspondences
-    (``pts1 -> pts2``). Returns ``(errors (B,), valid (B,))``; a pair is invalid where the model flags
-    its cameras invalid (``pred.valid``; DUSt3R's failed pose recovery), where the predicted cameras
-    define no F (coincident centres) or where the error is not finite.
+    The book's score of one pair (:func:`helpers.evaluation.sampson_rms`, as chapter 3): the mean
+    root Sampson distance over its ground-truth correspondences (``pts1 -> pts2``), with F from
+    :func:`helpers.evaluation.pose_fundamental`. Returns ``(errors (B,), valid (B,))``; a pair is
+    invalid where the model flags its cameras invalid (``pred.valid``; DUSt3R's failed pose
+    recovery), where the predicted cameras define no F (coincident centres) or where the error is
+    not finite.
     """
-    K = pred.intrinsics.detach().double().cpu()
-    T = pred.extrinsics.detach().double().cpu()
+    from .evaluation import pose_fundamental, sampson_rms
+
+    K = pred.intrinsics.detach().double().cpu().numpy()
+    T = pred.extrinsics.detach().double().cpu().numpy()
+    Fs = pose_fundamental(K[:, 0], T[:, 0], K[:, 1], T[:, 1])  # NaN where no F
     errs = np.full(len(samples), np.nan)
     valid = pred.valid.detach().cpu().numpy().astype(bool).copy()
     for b, s in enumerate(samples):
-        if not valid[b] or len(s.pts1) == 0:
+        if not valid[b] or not np.isfinite(Fs[b]).all() or len(s.pts1) == 0:
             valid[b] = False
             continue
-        try:
-            Fm = _fundamental_from_cameras(K[b, 0], T[b, 0], K[b, 1], T[b, 1])
-        except ValueError:  # e.g. coincident predicted camera centres: no epipolar geometry
-            valid[b] = False
-            continue
-        d = _sampson(torch.as_tensor(np.asarray(s.pts1), dtype=torch.float64),
-                     torch.as_tensor(np.asarray(s.pts2), dtype=torch.float64), Fm)
-        e = float(d.mean())
-        errs[b] = e
-        valid[b] = bool(np.isfinite(e))
+        errs[b] = sampson_rms(np.asarray(s.pts1), np.asarray(s.pts2), Fs[b])
+        valid[b] = bool(np.isfinite(errs[b]))
     return errs, valid
 
 

@@ -316,3 +316,22 @@ def test_patching_effects_share_runs(tiny):
     for r in many:
         one = patching_effect(model, pairs, sets[r.head_set], name=r.head_set, batch_size=2)
         np.testing.assert_allclose(r.patched, one.patched, rtol=1e-6)
+
+
+def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
+    from helpers.knockout import pair_errors
+
+    rng = np.random.default_rng(0)
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 15.5], [0, 0, 1]])
+    a = 0.2
+    R = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    T = np.stack([np.eye(3, 4), np.concatenate([R, [[-0.5], [0.1], [0.0]]], 1)])
+    X = rng.uniform([-1, -1, 4], [1, 1, 6], (30, 3))
+    pts = [((K @ (X @ t[:, :3].T + t[:, 3]).T).T) for t in T]
+    pts = [p[:, :2] / p[:, 2:] for p in pts]
+    sample = SimpleNamespace(pts1=pts[0], pts2=pts[1])
+    ext = torch.as_tensor(np.stack([T, T.copy()]))
+    ext[1, 1, :, 3] = 0.0  # second "prediction": both centres at the origin, no F
+    pred = Prediction(ext, torch.as_tensor(K).expand(2, 2, 3, 3), torch.ones(2, dtype=torch.bool), (32, 32))
+    err, valid = pair_errors(pred, [sample, sample])
+    assert valid.tolist() == [True, False] and err[0] < 1e-6 and np.isnan(err[1])
