@@ -1,10 +1,14 @@
 # ---
 # jupyter:
 #   jupytext:
+#     cell_metadata_filter: tags,-all
 #     formats: ipynb,py:percent
+#     notebook_metadata_filter: kernelspec,jupytext
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -211,8 +215,10 @@ print("best head per layer on displaced matches, x chance:",
 fig, ax = plt.subplots(figsize=(4, 4))
 for r, marker in ((acc_rnd, "x"), (acc, "o")):
     ax.scatter(r.acc[..., 0].flatten(), r.acc[..., 1].flatten(), marker=marker, s=14, label=r.label)
-lim = float(torch.nan_to_num(acc.acc, nan=0).max()) * 1.05 + 1e-3
+lim = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc]), nan=0).max()) * 1.05 + 1e-3
 ax.plot([0, lim], [0, lim], "k:", lw=1)
+ax.axvline(float(acc.chance[0]), color="gray", lw=0.8, ls="--")
+ax.axhline(float(acc.chance[1]), color="gray", lw=0.8, ls="--", label="chance")
 ax.set_xlabel("forward accuracy (1→2)")
 ax.set_ylabel("reverse accuracy (2→1)")
 ax.legend(fontsize=8)
@@ -233,13 +239,8 @@ layer = best_layer
 heads_here = [h for (l, h) in acc.top(len(acc.heads) * len(acc.layers)) if l == layer][:4]
 sample = next((p for p in pairs if p.meta.get("config") == "medium"), pairs[0])
 attn = C.patch_attention(model, sample, layer)
-m12 = C.patch_maps_for(sample, model.patch_size, grid)["12"]
-disp = C.displaced_sources(m12, grid)
-candidates = torch.nonzero(disp if disp.any() else m12.any(-1)).flatten().tolist()
-best_head = heads_here[0]
-hits = [i for i in candidates if m12[i, attn["12"][best_head, i].argmax()]]
-src = (hits or candidates)[0]
-C.plot_patch_attention(sample, attn, divmod(src, grid[1]), heads_here, model.patch_size, "12", layer)
+src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0])
+C.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer)
 plt.show()
 if C.is_interactive():
     from IPython.display import display
@@ -325,16 +326,18 @@ plt.show()
 # NBVAL_CHECK_OUTPUT
 sem_feat, sem_rnd = feature_scores(model, sem, MODEL), feature_scores(control, sem, "random weights")
 report_features(sem_feat, sem_rnd, "semantic, ")
-sem_qk = C.attention_accuracy(model, sem, label=MODEL + " (semantic)")
+sem_qk = C.attention_accuracy(model, sem, label=MODEL)
+sem_qk_rnd = C.attention_accuracy(control, sem, label="random weights")
 print(f"semantic QK: best head {sem_qk.top(1)[0]} at {float(sem_qk.acc.nanmean(-1).max()):.3f} "
       f"(chance {float(sem_qk.chance.mean()):.3f}, same-position {float(sem_qk.same_position.mean()):.3f}); "
-      f"displaced {float(sem_qk.disp_acc.nanmean(-1).max()):.3f} (chance {float(sem_qk.disp_chance.mean()):.3f})")
+      f"displaced {float(sem_qk.disp_acc.nanmean(-1).max()):.3f} (chance {float(sem_qk.disp_chance.mean()):.3f}); "
+      f"random weights {float(sem_qk_rnd.acc.nanmean(-1).max()):.3f} / displaced {float(sem_qk_rnd.disp_acc.nanmean(-1).max()):.3f}")
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(15, 3.4), constrained_layout=True)
 for ax, (name, (r, subset)) in zip(axes, RULES.items()):
     C.plot_feature_curves(ax, {MODEL: sem_feat[r], "random": sem_rnd[r]}, f"semantic: {name}", subset)
-C.plot_layer_curves(axes[2], {MODEL: sem_qk}, "12", "displaced")
+C.plot_layer_curves(axes[2], {MODEL: sem_qk, "random weights": sem_qk_rnd}, "12", "displaced")
 axes[2].set_title("semantic: best QK head per layer (F, displaced)", fontsize=9)
 axes[0].legend(fontsize=7, ncol=2)
 plt.show()

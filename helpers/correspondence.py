@@ -976,3 +976,31 @@ def model_resolution(model, default: int = 224) -> int:
     size = int(size[0] if isinstance(size, (tuple, list)) else size)
     p = int(getattr(model, "patch_size", 1) or 1)
     return max(p, size // p * p)
+
+
+def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: Mapping[str, Tensor] | None = None,
+                         head: int | None = None, direction: str = "12") -> tuple[int, int]:
+    """A telling source patch ``(row, col)`` for :func:`plot_patch_attention`.
+
+    Preference, in order: a valid source, displaced (matches >= 2 patches away), on the object
+    (``sample.ids >= 2`` on most of its pixels, when the pair has ids), where ``head`` of ``attn``
+    hits; ties go to the patch most covered by the object, then the lowest index.
+    """
+    m = patch_maps_for(sample, patch_size, grid)[direction]
+    valid = m.any(-1)
+    score = valid.float() * 8 + displaced_sources(m, grid).float() * 4
+    ids = getattr(sample, "ids", None)
+    cover = torch.zeros(len(valid))
+    if ids is not None:
+        src = DIRECTIONS[direction][0]
+        obj = torch.from_numpy(np.asarray(ids[src]) >= 2).float()
+        rows, cols = grid
+        cover = obj[: rows * patch_size, : cols * patch_size].reshape(rows, patch_size, cols, patch_size)
+        cover = cover.mean((1, 3)).flatten()
+        score = score + (cover > 0.5).float() * 2
+    if attn is not None and head is not None:
+        best = attn[direction][head].argmax(-1)
+        score = score + m[torch.arange(len(best)), best].float()
+    score = score + cover * 0.5
+    i = int(torch.argmax(score))  # first maximum
+    return divmod(i, grid[1])
