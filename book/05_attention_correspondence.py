@@ -88,7 +88,7 @@ try:  # the organism ships its untrained initial weights as the "init" snapshot
     control = load(MODEL, "init").to(DEVICE) if MODEL == "organism" and not note else None
 except (FileNotFoundError, ValueError, KeyError):
     control = None
-control = control if control is not None else C.random_weights_like(model, seed=SEED)
+control = control if control is not None else C.random_weights_like(model, seed=SEED + 1)
 
 RES = C.model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
 sites = model.attention_sites(2, (RES, RES))
@@ -180,6 +180,24 @@ for ax, (d, subset) in zip(axes, [("12", "all"), ("21", "all"), ("12", "displace
     C.plot_layer_curves(ax, both, d, subset)
 axes[0].legend(fontsize=7)
 plt.show()
+
+# %% [markdown]
+# The study averages over its camera configurations. Split by configuration, the wider the
+# baseline, the fewer patches stay at the same grid position, and the more a head has to
+# *find* the match:
+
+# %%
+# NBVAL_CHECK_OUTPUT
+print(f"{'config':>8} {'pairs':>5} {'sources':>7} {'chance':>7} {'same pos':>8} {'best head':>9} {'(l, h)':>8} {'random':>7}")
+for config in ("stereo", "small", "medium", "large"):
+    sub = [p for p in pairs if p.meta.get("config") == config]
+    if not sub:
+        continue
+    a, ar = C.attention_accuracy(model, sub), C.attention_accuracy(control, sub)
+    (l, h), = a.top(1)
+    print(f"{config:>8} {len(sub):>5} {int(a.counts.sum()):>7} {float(a.chance.mean()):7.3f} "
+          f"{float(a.same_position.mean()):8.3f} {float(a.acc.nanmean(-1).max()):9.3f} {str((l, h)):>8} "
+          f"{float(ar.acc.nanmean(-1).max()):7.3f}")
 
 # %% [markdown]
 # ## Where the matching heads are, and whether they precede the probing transition

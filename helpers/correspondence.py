@@ -439,6 +439,14 @@ class HeadAccuracy:
             cb.set_label("argmax hit rate")
         return im
 
+    def save(self, path) -> None:
+        """Write the table to ``path`` (``torch.save`` of a plain dict of tensors and tuples)."""
+        torch.save({k: getattr(self, k) for k in self.__dataclass_fields__}, path)
+
+    @classmethod
+    def load(cls, path) -> "HeadAccuracy":
+        return cls(**torch.load(path, weights_only=False))
+
     def summary(self, k: int = 5, direction: str = "mean", subset: str = "all") -> str:
         """Text table of the top ``k`` heads with both directions and the chance levels."""
         lines = [f"{self.label or 'model'}: {self.num_pairs} pairs, scored sources "

@@ -287,3 +287,10 @@ def test_synthetic_semantic_pairs_are_visible_and_deterministic():
     assert np.all((p.kps1 > -0.5) & (p.kps1 < 47.5)) and np.all((p.kps2 > -0.5) & (p.kps2 < 47.5))
     np.testing.assert_array_equal(p.kps1, b[0].kps1)
     assert p.meta["instances"][0] != p.meta["instances"][1]
+
+
+def test_head_accuracy_save_load(tmp_path):
+    acc = C.attention_accuracy(toy(), semantic_pairs(2))
+    acc.save(tmp_path / "acc.pt")
+    back = C.HeadAccuracy.load(tmp_path / "acc.pt")
+    assert torch.equal(back.hits, acc.hits) and back.layers == acc.layers and back.top(3) == acc.top(3)
