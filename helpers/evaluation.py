@@ -208,7 +208,8 @@ def sift_rows(samples, method: str = "ransac", threshold: float = 1.0, upsample:
         if upsample > 1:  # pixel centres: x_small = (x_big + 0.5) / u - 0.5
             p1, p2 = (p1 + 0.5) / upsample - 0.5, (p2 + 0.5) / upsample - 0.5
         F, _ = estimate_fundamental(p1, p2, method=method, threshold=threshold)
-        rows.append({"method": f"SIFT+{method.upper()}", "config": _config(s), "matches": int(len(p1)),
+        label = f"SIFT+{method.upper()}" + (f" ({upsample}x upsampled)" if upsample > 1 else "")
+        rows.append({"method": label, "config": _config(s), "matches": int(len(p1)),
                      "valid": F is not None, "sampson": sampson_rms(s.pts1, s.pts2, F) if F is not None else float("nan")})
     return rows
 
@@ -287,8 +288,9 @@ def head_summary(acc, direction: str = "12") -> dict:
 
 
 def evaluate(model, test, train, control=None, sift: bool = True, batch_size: int = 8, device="cpu",
-             heads: bool = True) -> dict:
-    """Cameras of ``model`` on ``test`` pairs beside SIFT + RANSAC and the fixed-pose baseline fitted on
+             heads: bool = True, sift_upsample: tuple[int, ...] = (1, 4)) -> dict:
+    """Cameras of ``model`` on ``test`` pairs beside SIFT + RANSAC (on the images and on ``sift_upsample``
+    times upsampled copies) and the fixed-pose baseline fitted on
     ``train``, and the correspondence accuracy of its cross-view heads (and of ``control``, e.g.
     the untrained model).
 
@@ -300,9 +302,11 @@ def evaluate(model, test, train, control=None, sift: bool = True, batch_size: in
     base = FixedPoseBaseline.fit(train)
     rows += fixed_pose_rows(base, test)
     if sift:
-        srows = sift_rows(test)
-        rows += srows
-        solved = [r["valid"] for r in srows]
+        srows = []
+        for u in sift_upsample:
+            srows.append(sift_rows(test, upsample=u))
+            rows += srows[-1]
+        solved = [any(r[k]["valid"] for r in srows) for k in range(len(test))]
         rows += [dict(r, method="organism, SIFT-solved pairs") for r, ok in
                  zip([r for r in rows if r["method"] == "organism"], solved) if ok]
         rows += [dict(r, method="fixed pose, SIFT-solved pairs") for r, ok in
@@ -335,3 +339,171 @@ def format_heads(res: dict, digits: int = 3) -> str:
             f"same-position guess {h['same_position']:.{digits}g}; {h['n']} source patches, "
             f"{h['n_displaced']} displaced")
     return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------------------------
+# Chapter 3's descriptive pieces: the model zoo, training logs, cameras and epipolar lines
+
+
+def model_summaries(organism=None) -> list[dict]:
+    """Sizes and layer layouts of VGGT-1B, DUSt3R (512 DPT), DA3 (small, large) and the organism.
+
+    Parameters are counted on models built on the ``meta`` device (no memory, no weights): the
+    parts implemented in ``helpers.models`` (VGGT: aggregator + camera head; the official
+    checkpoint's dense and track heads add ~0.13 B). A model whose code is unavailable is skipped.
+    """
+    rows = []
+    try:
+        from helpers.models import vggt
+        with torch.device("meta"):
+            m = vggt.VGGT(vggt.PRESETS["1b"])
+        c = vggt.PRESETS["1b"]
+        rows.append({"model": "VGGT-1B", "params_M": sum(p.numel() for p in m.parameters()) / 1e6,
+                     "layers": c.depth, "width": c.embed_dim, "heads": c.num_heads, "patch": c.patch_size,
+                     "input": c.img_size, "layout": f"DINOv2 ViT-L encoder, then {c.depth} x (frame block + "
+                     "global block); camera token + 4 registers per view; camera head (4-block trunk, 4 iterations)"})
+    except Exception as err:  # pragma: no cover - optional
+        rows.append({"model": "VGGT-1B", "layout": f"unavailable ({err})"})
+    try:
+        from helpers.models import dust3r
+        cfg = dust3r.CONFIGS["DUSt3R_ViTLarge_BaseDecoder_512_dpt"]
+        with torch.device("meta"):
+            m = dust3r.DUSt3R(cfg)
+        rows.append({"model": "DUSt3R 512 DPT", "params_M": sum(p.numel() for p in m.parameters()) / 1e6,
+                     "layers": cfg.dec_depth, "width": cfg.dec_embed_dim, "heads": cfg.dec_num_heads,
+                     "patch": cfg.patch_size, "input": cfg.img_size[0],
+                     "layout": f"shared ViT-L encoder ({cfg.enc_depth} blocks), two decoders of {cfg.dec_depth} "
+                     "blocks (self-attention + cross-attention to the other view); point maps, no camera token"})
+    except Exception as err:  # pragma: no cover
+        rows.append({"model": "DUSt3R 512 DPT", "layout": f"unavailable ({err})"})
+    for preset in ("da3-small", "da3-large"):
+        try:
+            from helpers.models import da3
+            net = da3.build_da3_net(preset, device="meta")
+            vit = net.backbone.pretrained
+            n = len(vit.blocks)
+            rows.append({"model": preset.upper(), "params_M": sum(p.numel() for p in net.parameters()) / 1e6,
+                         "layers": n, "width": vit.embed_dim, "heads": vit.blocks[0].attn.num_heads,
+                         "patch": 14, "input": 504,
+                         "layout": f"one DINOv2 ViT; from block {vit.alt_start} on, odd blocks attend across "
+                         "views (global), even ones within a view; camera decoder on the camera token"})
+        except Exception as err:  # pragma: no cover
+            rows.append({"model": preset.upper(), "layout": f"unavailable ({type(err).__name__})"})
+    if organism is not None:
+        c = organism.cfg
+        rows.append({"model": "organism", "params_M": organism.num_parameters() / 1e6, "layers": c.depth,
+                     "width": c.dim, "heads": c.num_heads, "patch": c.patch_size, "input": c.image_size,
+                     "layout": f"conv stem, then {c.depth} x (frame block + global block) (VGGT's blocks); "
+                     f"camera token + {c.num_register_tokens} registers per view; MLP camera head, "
+                     "point and track heads"})
+    return rows
+
+
+def format_models(rows: list[dict]) -> str:
+    from tabulate import tabulate
+
+    body = [[r["model"], f"{r['params_M']:.4g}" if "params_M" in r else "-", r.get("layers", "-"),
+             r.get("width", "-"), r.get("heads", "-"), r.get("patch", "-"), r.get("input", "-")] for r in rows]
+    return tabulate(body, ["model", "params (M)", "layers", "width", "heads", "patch", "input px"])
+
+
+def read_log(path) -> list[dict]:
+    """Rows of a training log written by ``data_scripts/train_organism.py`` (jsonl)."""
+    import json
+    from pathlib import Path
+
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+def plot_training(rows: list[dict], axes=None):
+    """Training losses (smoothed) and validation metrics against the step."""
+    import matplotlib.pyplot as plt
+
+    if axes is None:
+        _, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+    train = [r for r in rows if "loss" in r]
+    steps = np.array([r["step"] for r in train])
+
+    def smooth(v, k=5):
+        v = np.asarray(v, float)
+        return np.convolve(v, np.ones(k) / k, mode="valid") if len(v) > k else v
+
+    for key, label in (("quat", "rotation (quaternion L1)"), ("trans", "translation (Huber)"),
+                       ("points0", "point map, view 1"), ("points1", "point map, view 2"),
+                       ("track", "track (cross-entropy)")):
+        v = smooth([r[key] for r in train])
+        axes[0].plot(steps[len(steps) - len(v):], v, label=label)
+    axes[0].set(xlabel="step", ylabel="training loss", yscale="log", title="training losses")
+    axes[0].legend(fontsize=7)
+    val = [r for r in rows if "val_rot_med" in r]
+    vs = [r["step"] for r in val]
+    for prefix, name in (("val_", "primitives val"), ("sval_", "scenes val (ci)")):
+        if val and f"{prefix}rot_med" in val[0]:
+            axes[1].plot(vs, [r[f"{prefix}rot_med"] for r in val], "o-", label=f"rotation, {name}")
+            axes[1].plot(vs, [r[f"{prefix}trans_med"] for r in val], "s--", label=f"t direction, {name}")
+            axes[2].plot(vs, [r[f"{prefix}track_acc"] for r in val], "o-", label=name)
+    axes[1].set(xlabel="step", ylabel="median error (deg)", title="validation pose error")
+    axes[1].legend(fontsize=7)
+    axes[2].set(xlabel="step", ylabel="exact patch hit rate", title="validation track-head accuracy")
+    axes[2].legend(fontsize=7)
+    return axes
+
+
+def _centres_and_axes(ext: np.ndarray):
+    R, t = ext[..., :3], ext[..., 3]
+    C = -(np.swapaxes(R, -1, -2) @ t[..., None])[..., 0]
+    return C, R[..., 2, :]
+
+
+def plot_cameras(ax, ext_gt, ext_pred, title: str = "", scale_to_gt: bool = True):
+    """Top view (x-z plane of view 1's camera) of both cameras, ground truth vs predicted.
+
+    Both in view 1's frame; the prediction's baseline is rescaled to the ground truth's (the
+    organism's translation has its own scale), which leaves its direction and the rotation as predicted.
+    """
+    gt = np.stack([_rel(ext_gt, i) for i in range(2)])
+    pr = np.stack([_rel(ext_pred, i) for i in range(2)])
+    cg, zg = _centres_and_axes(gt)
+    cp, zp = _centres_and_axes(pr)
+    if scale_to_gt and np.linalg.norm(cp[1]) > 1e-9:
+        cp = cp * np.linalg.norm(cg[1]) / np.linalg.norm(cp[1])
+    L = 0.4 * max(np.linalg.norm(cg[1]), 1e-3)
+    for c, z, col, lab in ((cg, zg, "k", "ground truth"), (cp, zp, "tab:red", "predicted")):
+        ax.plot(c[:, 0], c[:, 2], "o", color=col, label=lab)
+        for i in range(2):
+            ax.annotate("", xy=(c[i, 0] + L * z[i, 0], c[i, 2] + L * z[i, 2]), xytext=(c[i, 0], c[i, 2]),
+                        arrowprops=dict(arrowstyle="->", color=col))
+            ax.text(c[i, 0], c[i, 2], f" {i + 1}", color=col, fontsize=8)
+    ax.set(aspect="equal", xlabel="x (view-1 camera)", ylabel="z (forward)", title=title)
+
+
+def _rel(ext, i):
+    ext = _np(ext)
+    R, t = relative_pose(ext[0], ext[i])
+    return np.concatenate([R, t[:, None]], 1)
+
+
+def plot_epipolar(axes, sample, F_pred, n: int = 8, seed: int = 0):
+    """View 1 with ``n`` ground-truth points; view 2 with their true matches, the epipolar lines of
+    the true F (dashed) and of the predicted F (solid)."""
+    rng = np.random.default_rng(seed)
+    pts1, pts2 = np.asarray(sample.pts1), np.asarray(sample.pts2)
+    idx = rng.choice(len(pts1), size=min(n, len(pts1)), replace=False)
+    F_gt = pose_fundamental(sample.K[0], sample.extrinsics[0], sample.K[1], sample.extrinsics[1])
+    h, w = sample.images.shape[1:3]
+    axes[0].imshow(sample.images[0])
+    axes[1].imshow(sample.images[1])
+    colors = [f"C{i % 10}" for i in range(len(idx))]
+    xs = np.array([-0.5, w - 0.5])
+    for c, i in zip(colors, idx):
+        axes[0].plot(*pts1[i], "o", color=c, ms=5)
+        axes[1].plot(*pts2[i], "o", color=c, ms=5)
+        x1 = np.array([*pts1[i], 1.0])
+        for F, style in ((F_gt, "--"), (F_pred, "-")):
+            if F is None or not np.isfinite(F).all():
+                continue
+            a, b, cc = F @ x1
+            if abs(b) > 1e-12:
+                axes[1].plot(xs, -(a * xs + cc) / b, style, color=c, lw=1)
+    for ax in axes:
+        ax.set(xlim=(-0.5, w - 0.5), ylim=(h - 0.5, -0.5), xticks=[], yticks=[])

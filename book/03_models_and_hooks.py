@@ -1,0 +1,384 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: tags,-all
+#     formats: ipynb,py:percent
+#     notebook_metadata_filter: kernelspec,jupytext
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 3. Feed-forward models and the hook interface
+#
+# Chapters 1 and 2 built the classical side: a fundamental matrix from eight or more
+# correspondences, and scenes whose every correspondence we know. This chapter meets the other
+# side: **feed-forward reconstruction models**, transformers that take a few images and return the
+# cameras (and a point map) in one forward pass, with no matching and no RANSAC in sight.
+#
+# Three real models are studied in the book (DUSt3R, VGGT, Depth Anything 3). None of them runs on a
+# laptop CPU in the time a chapter has, and no weights can be downloaded here, so every chapter
+# runs by default on a **model organism**: a VGGT with the same kind of pieces at a tiny size,
+# trained on the book's synthetic scenes, whose weights ship with the book. This chapter
+#
+# 1. compares the four models (sizes, layer layouts);
+# 2. shows how the organism was trained (its loss curves, read from the shipped log);
+# 3. scores its cameras as the study scores a model: the Sampson error of the $F$ implied by the
+#    predicted cameras, beside SIFT + RANSAC and beside a baseline that never looks at the images;
+# 4. introduces the **hook interface** every later chapter uses to read and edit a model's
+#    internals, and takes a first look at one attention map across the two views.
+#
+# Set `MODEL` and `CHECKPOINT` to run the same cells on a real model (chapter 0 says how).
+
+# %% tags=["parameters"]
+MODEL = "organism"      # "organism" | "vggt" | "dust3r" | "da3"
+CHECKPOINT = None       # None: the shipped organism ("final"); a snapshot name ("step-500") or a local path
+SCALE = "ci"            # "ci": the reduced test split (40 pairs); "full": the study's counts
+DEVICE = "cpu"
+SEED = 0
+
+# %%
+import numpy as np
+import torch
+import matplotlib.pyplot as plt
+
+from helpers import evaluation as ev
+from helpers.models import Knockout, load
+from helpers.models.organism import WEIGHTS_DIR, available_checkpoints
+
+torch.manual_seed(SEED)
+np.random.seed(SEED)
+torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
+
+model = load(MODEL, CHECKPOINT).to(DEVICE)
+meta = getattr(model, "checkpoint_meta", {})
+print(f"{MODEL} loaded: {getattr(model, 'checkpoint_path', CHECKPOINT)}; trained steps: {meta.get('step', 'n/a')}")
+
+# %% [markdown]
+# ## Four feed-forward models
+#
+# All four are vision transformers that turn every image into a grid of **patch tokens** (one per
+# 14 x 14 or 16 x 16 pixel patch) and let tokens of different views attend to each other:
+#
+# * **DUSt3R** encodes each view on its own (a ViT-L), then runs two *decoders*, one per view, whose
+#   blocks alternate self-attention with **cross-attention** to the other view's tokens. It returns a
+#   point map per view in view 1's frame; cameras are recovered from the point maps afterwards.
+# * **VGGT** prepends a **camera token** and four register tokens to every view's patches (one set for
+#   the reference view, another for all the others) and alternates **frame attention** (within a
+#   view) with **global attention** (over all tokens of all views), 24 times. A camera head reads the
+#   camera tokens and returns a *pose encoding* (translation, quaternion, fields of view).
+# * **DA3** uses one DINOv2 ViT whose later odd blocks attend globally across views, and a camera
+#   decoder on the camera token.
+# * The **organism** is VGGT's recipe at a tiny size: a convolutional stem instead of DINOv2, six
+#   layers of (frame block, global block) built from VGGT's own block code, a camera token and
+#   registers per view, a small MLP camera head, a point-map head and a *track head* (below).
+#
+# The parameter counts below are computed from the model definitions in `helpers.models` (built on
+# PyTorch's `meta` device: no memory, no weights).
+
+# %%
+# NBVAL_CHECK_OUTPUT
+zoo = ev.model_summaries(model if MODEL == "organism" else None)
+print(ev.format_models(zoo))
+
+# %%
+for r in zoo:
+    print(f"{r['model']:>15}: {r['layout']}")
+
+# %% [markdown]
+# The organism is about 400 times smaller than VGGT, and its input is 128 pixels, not 518: an
+# 8 x 8 grid of patches per view instead of 37 x 37. What it shares with VGGT is the *shape of the
+# computation*: per-view camera tokens, alternating frame/global attention with 2D rotary position
+# embeddings and q/k normalisation, and a camera read out of the camera token. That is what the
+# study's questions are about (where does epipolar geometry become readable, which heads match
+# patches, what breaks when they are knocked out), so the organism lets every chapter ask them on a
+# CPU. Its answers are the organism's, not VGGT's; the book says where they differ.
+#
+# ## How the organism was trained
+#
+# `data_scripts/train_organism.py` trains it from scratch on pairs rendered on the fly: half from
+# the book's scene generator (chapter 2; *training* instances only, random camera configuration,
+# focal lengths and lighting), half from a faster renderer of textured primitives
+# (`helpers.models.organism_data`), at 112 and 128 px. The losses are VGGT's, minus what we could
+# not afford:
+#
+# * **camera**: L1 on the quaternion, Huber on the translation and L1 on the fields of view of both
+#   views' pose encodings (world = view 1's camera, scale: view 1's points have mean distance 1);
+# * **point map**: L1 on both views' 3D points in view 1's frame (at 1/4 resolution);
+# * **track**: VGGT is also trained to *track* points across views. Our stand-in: a linear head on
+#   the last patch tokens gives each patch a descriptor, and a cross-entropy asks the descriptor of
+#   each view-1 patch to be most similar to the view-2 patch that shows the same surface point (and
+#   the reverse). This gives the network a direct signal to match patches across views.
+#
+# The log of the shipped run is in `helpers/weights/organism_log.jsonl`.
+
+# %%
+log_path = WEIGHTS_DIR / "organism_log.jsonl"
+if MODEL == "organism" and log_path.exists():
+    rows = ev.read_log(log_path)
+    ev.plot_training(rows)
+    plt.tight_layout()
+    plt.show()
+    last = [r for r in rows if "val_rot_med" in r][-1]
+    print(f"{rows[-1]['step']} steps in {rows[-1]['time'] / 60:.0f} min (batch {meta.get('batch')}); "
+          f"last validation: median rotation error {last['val_rot_med']:.1f} deg (primitives), "
+          f"{last.get('sval_rot_med', float('nan')):.1f} deg (book scenes); "
+          f"track-head hit rate {last.get('sval_track_acc', float('nan')):.2f}")
+    print("shipped snapshots:", ", ".join(available_checkpoints()))
+else:
+    print("no training log for", MODEL)
+
+# %% [markdown]
+# ## Cameras, and the F they imply
+#
+# A model's two cameras $(K_1, [R_1|t_1])$, $(K_2, [R_2|t_2])$ fix a fundamental matrix
+# (chapter 1): $F = K_2^{-\top} [t]_\times R\, K_1^{-1}$ with $(R, t)$ the pose of camera 2 relative to
+# camera 1. The study scores a model by the **Sampson error** of that $F$ on the pair's ground-truth
+# correspondences, in pixels: it is zero only if every true match lies on its epipolar line. It needs
+# no scale (the organism's translation has its own), and it mixes rotation, translation direction and
+# focal length into one number about the geometry of the *pair*.
+#
+# The test pairs are chapter 2's test split (instances the organism never saw) rendered at the
+# organism's input size.
+
+# %%
+from helpers.datasets import synthetic_split
+
+RES = int(getattr(getattr(model, "cfg", None), "image_size", 128))
+test = synthetic_split("test", SCALE, resolution=RES)
+train = synthetic_split("train", SCALE, resolution=RES)
+print(f"{len(test)} test pairs and {len(train)} train pairs at {RES} px; configurations:",
+      sorted({s.meta['config'] for s in test}))
+
+# %% [markdown]
+# Predicted against true cameras for one pair of each configuration, seen from above (view 1's
+# x-z plane; arrows are optical axes; the predicted baseline is scaled to the true one):
+
+# %%
+cams = ev.predict_cameras(model, test, device=DEVICE)
+picks = [next(i for i, s in enumerate(test) if s.meta["config"] == c) for c in ("stereo", "small", "medium", "large")]
+fig, axes = plt.subplots(1, 4, figsize=(16, 4))
+for ax, i in zip(axes, picks):
+    e = ev.pose_errors(cams["extrinsics"][i:i + 1], test[i].extrinsics[None])
+    ev.plot_cameras(ax, test[i].extrinsics, cams["extrinsics"][i],
+                    title=f"{test[i].meta['config']} ({test[i].meta['category']}): "
+                          f"R err {e['rot_err'][0]:.0f}°, t err {e['trans_err'][0]:.0f}°")
+axes[0].legend(fontsize=8)
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# And the epipolar lines: points in view 1 (left), their true matches in view 2 (right), the lines
+# of the true $F$ (dashed) and of the $F$ from the predicted cameras (solid). A good prediction puts
+# every solid line through its dot.
+
+# %%
+fig, axes = plt.subplots(2, 4, figsize=(16, 8))
+for k, i in enumerate(picks[1:3]):
+    F = ev.pose_fundamental(cams["intrinsics"][i, 0], cams["extrinsics"][i, 0],
+                            cams["intrinsics"][i, 1], cams["extrinsics"][i, 1])
+    ev.plot_epipolar(axes[k, :2], test[i], F, seed=SEED)
+    axes[k, 0].set_title(f"{test[i].meta['config']}: view 1")
+    axes[k, 1].set_title(f"view 2: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, F):.2f} px")
+base = ev.FixedPoseBaseline.fit(train)
+for k, i in enumerate(picks[1:3]):
+    ev.plot_epipolar(axes[k, 2:], test[i], base.fundamental(), seed=SEED)
+    axes[k, 2].set_title("fixed-pose baseline: view 1")
+    axes[k, 3].set_title(f"view 2: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, base.fundamental()):.2f} px")
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## The table: organism vs SIFT + RANSAC vs a blind baseline
+#
+# Three methods on the same test pairs, per camera configuration:
+#
+# * **organism**: $F$ from its predicted cameras; also its rotation error and the angle between the
+#   predicted and true translation directions;
+# * **SIFT + RANSAC**: chapter 1's classical pipeline (OpenCV SIFT, Lowe's ratio test, RANSAC with a
+#   1 px threshold). At 128 px few keypoints survive, so it often finds no $F$ at all ("solved" counts
+#   the pairs where it does; its errors are over those pairs only). A second row runs it on 4x
+#   upsampled images (bicubic; points mapped back), which gives SIFT's detector more scales to
+#   work with; the rows "SIFT-solved pairs" restrict the organism and the fixed pose to the pairs
+#   where either SIFT run found an $F$;
+# * **fixed pose**: *one* relative pose and *one* pair of intrinsics for every pair, chosen as the one
+#   that minimises the median Sampson error over the train split. It never looks at the images.
+#
+# The last baseline matters. Our scenes always look at an object from similar distances, so one
+# "typical" relative pose already puts the epipolar lines within a few pixels of the truth at this
+# image size: an absolute error in pixels proves nothing by itself. A model has learned something
+# about the *pair* only where it beats the fixed pose.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+res = ev.evaluate(model, test, train, control=None, sift=True, device=DEVICE, heads=False)
+print(res["table"])
+
+# %% [markdown]
+# What the issue that commissioned the organism asked of it, checked on the numbers above
+# (small and medium configurations):
+
+# %%
+S = {(r["method"], r["config"]): r for r in res["summary"]}
+for c in ("small", "medium"):
+    o, f = S[("organism", c)], S[("fixed pose", c)]
+    s = min((S[k] for k in S if k[1] == c and k[0].startswith("SIFT") and S[k]["solved"]),
+            key=lambda r: r["sampson_med"], default=None)
+    os_ = S.get(("organism, SIFT-solved pairs", c))
+    print(f"{c:>6}: median rotation error {o['rot_err_med']:.1f} deg (target <= 5: "
+          f"{'met' if o['rot_err_med'] <= 5 else 'NOT met'}); median Sampson {o['sampson_med']:.2f} px vs "
+          f"fixed pose {f['sampson_med']:.2f} px = {o['sampson_med'] / f['sampson_med']:.2f}x (target <= 0.5x: "
+          f"{'met' if o['sampson_med'] <= 0.5 * f['sampson_med'] else 'NOT met'})"
+          + (f"; on the {s['solved']} pairs SIFT solves: {os_['sampson_med']:.2f} px vs SIFT {s['sampson_med']:.2f} px"
+             if s and s["solved"] and os_ else "; SIFT solves none"))
+
+# %% [markdown]
+# ## The hook interface
+#
+# Everything later chapters do to a model goes through one small interface
+# (`helpers/models/hooks.py`, modelled on TransformerLens): identity modules called **hook points**
+# sit at the activations we want to read or edit, each with a predictable name. The same names
+# exist in every model of the book:
+#
+# | name | shape | what |
+# |---|---|---|
+# | `layers.{i}.hook_camera_token` | `(B, S, C)` | the camera token of every view after layer *i* |
+# | `layers.{i}.hook_features` | `(B, S, P, C)` | the patch tokens of every view after layer *i* |
+# | `<block>.attn.hook_pattern` | `(B, heads, N_q, N_k)` | post-softmax attention of one block |
+#
+# ("layer *i*" is one frame block followed by one global block, as in the study.) Here is the full
+# list for the loaded model:
+
+# %%
+names = model.hook_names()
+print(len(names), "hook points:")
+print("\n".join(names[:8] + ["..."] + names[-3:]))
+sites = model.attention_sites(2, (RES, RES))
+s0 = sites[0]
+print(f"\ncross-view attention sites: {len(sites)} (one per global block), e.g. {s0.name}: "
+      f"{s0.tokens_per_view} tokens per view (camera, {s0.patch_start - 1} registers, {s0.grid[0]}x{s0.grid[1]} patches)")
+
+# %% [markdown]
+# Three operations use them:
+#
+# * `model.run_with_trace(views, names, reduce=None)` runs the model and records the activations at
+#   `names` (names or patterns like `"layers.*.hook_camera_token"`). An attention pattern is computed
+#   explicitly only where a hook asks for it (otherwise the fused kernel runs), and `reduce` is applied
+#   inside the hook, so a chapter can score every head of full-size VGGT without storing one full map.
+# * `with model.intervene(Knockout(name, heads, mask)):` zeroes chosen post-softmax attention entries
+#   (without renormalising, as the study does) for chosen heads and query/key positions.
+# * `with model.intervene(Patch(name, value, where)):` replaces an activation by another (e.g. one
+#   cached from a different input).
+#
+# Tracing does not change the outputs, and knocking out every global attention head does:
+
+# %%
+# NBVAL_CHECK_OUTPUT
+views = ev.views_of(test[picks[2]:picks[2] + 1]).to(DEVICE)
+with torch.no_grad():
+    plain = model(views)
+traced, trace = model.run_with_trace(views, ["layers.*.hook_camera_token", s0.name])
+print("trace:", {k: tuple(v.shape) for k, v in list(trace.items())[:3]}, "...")
+print("max |change| of the extrinsics from tracing:", f"{(traced.extrinsics - plain.extrinsics).abs().max().item():.1e}")
+with torch.no_grad(), model.intervene(*[Knockout(s.name) for s in sites]):
+    knocked = model(views)
+e0 = ev.pose_errors(plain.extrinsics, test[picks[2]].extrinsics[None])["rot_err"][0]
+e1 = ev.pose_errors(knocked.extrinsics, test[picks[2]].extrinsics[None])["rot_err"][0]
+print(f"rotation error: {e0:.1f} deg as predicted, {e1:.1f} deg with all global attention knocked out")
+
+# %% [markdown]
+# ## A first look at attention across views
+#
+# In a global block every patch of view 1 attends to every token of both views. Chapter 5 asks
+# whether some heads attend to *the patch of view 2 that shows the same 3D point*. Here is the
+# study's test for one pair: for each view-1 patch with a visible match, is the view-2 patch with
+# the highest attention one of the true matches? We show, for each layer, the best head's hit rate,
+# against chance (a random view-2 patch) and against the *same-position guess* (the patch at the
+# same grid position in view 2, which is right surprisingly often for small baselines), for the
+# trained organism and for its untrained initial weights.
+
+# %%
+from helpers.correspondence import attention_accuracy, random_weights_like
+
+try:
+    control = load("organism", "init").to(DEVICE) if MODEL == "organism" else random_weights_like(model)
+except FileNotFoundError:
+    control = random_weights_like(model)
+acc = attention_accuracy(model, test, label="trained")
+acc0 = attention_accuracy(control, test, label="untrained")
+
+# %%
+# NBVAL_CHECK_OUTPUT
+h, h0 = ev.head_summary(acc), ev.head_summary(acc0)
+print(ev.format_heads({"heads_summary": h, "control_summary": h0}))
+best = acc.per_layer("max")[:, 0].numpy()
+best_d = acc.per_layer("max", "displaced")[:, 0].numpy()
+best0 = acc0.per_layer("max")[:, 0].numpy()
+for i, (a, d, a0) in enumerate(zip(best, best_d, best0)):
+    print(f"layer {i}: best head {a:.3f} (displaced {d:.3f}); untrained {a0:.3f}; "
+          f"chance {h['chance']:.3f} / displaced {h['disp_chance']:.3f}")
+
+# %% [markdown]
+# And one map: the best head of the trained model, one view-1 patch (the red square), and where in
+# view 2 that head looks (brighter = more attention; the green squares are the true matches).
+
+# %%
+layer, head = h["best_disp_head"]
+site = sites[layer]
+sample = test[picks[2]]
+_, tr = model.run_with_trace(ev.views_of([sample]).to(DEVICE), site.name)
+block = site.patch_block(tr[site.name], 0, 1)[0, head]                 # (P1, P2)
+from helpers.datasets import patch_correspondences
+pm = patch_correspondences(sample, RES // site.grid[0], direction="12")
+rows_with_match = np.flatnonzero(pm.any(1))
+src = int(rows_with_match[len(rows_with_match) // 2])
+ps = RES // site.grid[0]
+gh, gw = site.grid
+fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
+axes[0].imshow(sample.images[0])
+r, c = divmod(src, gw)
+axes[0].add_patch(plt.Rectangle((c * ps - 0.5, r * ps - 0.5), ps, ps, fill=False, ec="red", lw=2))
+axes[1].imshow(sample.images[1])
+axes[1].imshow(block[src].reshape(gh, gw).numpy(), extent=(-0.5, RES - 0.5, RES - 0.5, -0.5), alpha=0.55, cmap="magma")
+for j in np.flatnonzero(pm[src]):
+    rj, cj = divmod(int(j), gw)
+    axes[1].add_patch(plt.Rectangle((cj * ps - 0.5, rj * ps - 0.5), ps, ps, fill=False, ec="lime", lw=2))
+axes[0].set_title(f"view 1, source patch {src}")
+axes[1].set_title(f"view 2: layer {layer}, head {head} attention")
+for ax in axes:
+    ax.set(xticks=[], yticks=[])
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## Geometry over training
+#
+# The shipped snapshots let later chapters watch the organism's geometry appear. The same two
+# numbers for each: median rotation error, and the best head's hit rate on displaced matches.
+
+# %%
+if MODEL == "organism":
+    for name in available_checkpoints():
+        m = load("organism", name).to(DEVICE)
+        rot = ev.pose_errors(ev.predict_cameras(m, test)["extrinsics"], np.stack([s.extrinsics for s in test]))["rot_err"]
+        hs = ev.head_summary(attention_accuracy(m, test))
+        print(f"{name:>10} (step {m.checkpoint_meta.get('step')}): median rotation error {np.median(rot):5.1f} deg, "
+              f"best displaced head {hs['best_disp_acc']:.3f} ({hs['best_disp_over_chance']:.1f}x chance)")
+
+# %% [markdown]
+# ## Where the organism stands
+#
+# The numbers above are computed from the shipped checkpoint each time this chapter runs; the
+# design note of the run that produced it (in `helpers/weights/README.md`) records what was tried.
+# Read the table with the fixed-pose row in mind: where the organism's Sampson error is not clearly
+# below the blind baseline, its cameras carry little information about the pair beyond "a typical
+# pair of this dataset", and later chapters' findings on the organism are about a model that has
+# only begun to learn geometry. The real models, run on a GPU with `MODEL="vggt"` and a local
+# checkpoint, are where the study's claims are tested at full strength.
