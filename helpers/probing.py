@@ -91,7 +91,7 @@ __all__ = [
     "extract_layer_features", "cache_features", "load_features", "parse_shard", "shard_chunks",
     "probe_inputs", "make_targets", "sampson_px", "decode_F", "rotation_6d",
     "train_probes", "evaluate_probes", "shuffled_inputs", "fit_constant_F", "reinitialize",
-    "transition_layer", "summarize",
+    "transition_layer", "summarize", "run_probes", "constant_probe",
 ]
 
 
@@ -145,7 +145,8 @@ def correspondences_from_depth(depth_i: np.ndarray, K_i: np.ndarray, T_i: np.nda
 def sample_pairs(sample: Any) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
     """``[(i, j, pts_i, pts_j), ...]`` for a sample: the one pair (0, 1) of a PairSample (its
     ``pts1``/``pts2``), or every pair ``i < j`` of a multi-view sample (its ``pairs`` attribute if
-    it has one, as ``{(i, j): (pts_i, pts_j)}``, else from depth)."""
+    it has one, as ``{(i, j): (pts_i, pts_j)}``, else its ``pair(i, j)`` PairSample, else from
+    depth)."""
     if getattr(sample, "pts1", None) is not None and getattr(sample, "pts2", None) is not None:
         return [(0, 1, _np(sample.pts1).astype(np.float32), _np(sample.pts2).astype(np.float32))]
     given = getattr(sample, "pairs", None) or getattr(sample, "correspondences", None)
@@ -156,6 +157,9 @@ def sample_pairs(sample: Any) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
             if isinstance(given, dict) and (i, j) in given:
                 pi, pj = given[(i, j)]
                 out.append((i, j, _np(pi).astype(np.float32), _np(pj).astype(np.float32)))
+            elif callable(getattr(sample, "pair", None)):        # helpers.scenes.TripletSample
+                p = sample.pair(i, j)
+                out.append((i, j, _np(p.pts1).astype(np.float32), _np(p.pts2).astype(np.float32)))
             else:
                 depth, K, T = _np(sample.depth), _np(sample.K), _np(sample.extrinsics)
                 pi, pj = correspondences_from_depth(depth[i], K[i], T[i], depth[j], K[j], T[j])
@@ -629,7 +633,8 @@ def _eval_loss(probe: nn.Module, X: Tensor, tg: Targets, head: str, batch: int =
 def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Targets, *,
                  kind: str = "mlp", head: str = "F", epochs: int = 30, lr: float = 1e-4,
                  step_size: int = 10, gamma: float = 0.5, batch_size: int = 32, hidden: int = 512,
-                 gauge: float = 1.0, optimizer: str = "adam", seed: int = 0, device: str | torch.device = "cpu",
+                 gauge: float = 1.0, optimizer: str = "adam", init_F: Tensor | None = None,
+                 init_scale: float = 0.1, seed: int = 0, device: str | torch.device = "cpu",
                  progress: bool = False) -> TrainedProbes:
     """Train G probes at once (one per layer, or per layer x control) as the study does.
 
@@ -642,6 +647,10 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
         gauge: weight of the scale-pinning term of :func:`_pair_loss` (not in the study; it leaves
             the Sampson minimisers unchanged and makes Adam converge several times faster on the
             toy problem of the tests). 0 trains on the pure study loss.
+        init_F: start every probe at this constant F_n (the output bias; e.g. from
+            :func:`fit_constant_F`) with its last layer's weights scaled by ``init_scale``, so a
+            probe starts at the constant-F baseline and only has to learn what the features add.
+            Not in the study; it matters where few steps are taken (the book's ci scale).
         optimizer: ``"adam"`` (the study) or ``"lbfgs"`` (full batch, ``epochs`` outer steps of 20
             iterations; probes are then coupled through the shared line search). L-BFGS shows what
             the probe *can* reach on a problem where Adam at lr 1e-4 is far from converged.
@@ -659,6 +668,12 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
     probe = StackedProbe(G, D, hidden if kind == "mlp" else 0, 9, seed).to(device)
     X, X_val = X.float().to(device), X_val.float().to(device)
     targets, val_targets = targets.to(device), val_targets.to(device)
+    if init_F is not None:
+        if head != "F":
+            raise ValueError("init_F applies to head='F' only")
+        with torch.no_grad():
+            probe.weights[-1].mul_(init_scale)
+            probe.biases[-1].copy_(decode_F(init_F.reshape(9).float())[0].reshape(1, 1, 9).to(device))
     probe.mean.copy_(X.mean(1, keepdim=True))
     probe.std.copy_(X.std(1, keepdim=True).clamp_min(1e-6) if N > 1 else torch.ones_like(probe.std))
     if optimizer == "lbfgs":
@@ -760,16 +775,19 @@ def shuffled_inputs(X: Tensor, seed: int = 0) -> Tensor:
     return X[:, perm]
 
 
-def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, restarts: int = 16,
-                   steps: int = 600, lr: float = 0.05, seed: int = 0) -> tuple[Tensor, float]:
+def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, restarts: int = 8,
+                   steps: int = 300, lr: float = 0.05, max_points: int = 64, seed: int = 0) -> tuple[Tensor, float]:
     """Control: the single F_n (normalised coordinates) that minimises the same loss on ``targets``.
 
     The loss is non-convex in a scale-free F, so ``restarts`` random starts are optimised with
     full-batch Adam (``lr``, ``steps``) and the best on ``val_targets`` (or the training set) is
-    kept. Returns ``(F_n (3, 3), its training loss)``; evaluate it with :func:`evaluate_probes` on a
+    kept (the fit uses the first ``max_points`` correspondences of each pair, a random subsample).
+    Returns ``(F_n (3, 3), its training loss)``; evaluate it with :func:`evaluate_probes` on a
     probe that outputs it (see :func:`constant_probe`).
     """
     gen = torch.Generator().manual_seed(seed)
+    fit = Targets(*(getattr(targets, k)[:, :max_points] if k in ("x1", "x2", "w") else getattr(targets, k)
+                    for k in Targets.__dataclass_fields__))
     F = nn.Parameter(torch.randn(restarts, 9, generator=gen))
     opt = torch.optim.Adam([F], lr=lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
@@ -781,7 +799,7 @@ def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, rest
 
     for _ in range(steps):
         opt.zero_grad(set_to_none=True)
-        loss_of(targets).sum().backward()
+        loss_of(fit).sum().backward()
         opt.step()
         sched.step()
     with torch.no_grad():
@@ -854,3 +872,54 @@ def summarize(results: dict[str, dict[str, Tensor]], digits: int = 3) -> list[di
                          "mean_px": r(res["mean"][layer]),
                          "sv_ratio": r(res["sv_ratio"][layer].median())})
     return rows
+
+
+# ============================================================================ the whole experiment
+def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: int = 0, inputs: str = "auto",
+               epochs: int = 30, lr: float = 1e-4, batch_size: int = 32, hidden: int = 512,
+               random_weights: tuple[FeatureSet, FeatureSet, FeatureSet] | None = None,
+               variants: Sequence[str] = ("mlp", "linear", "mlp_1epoch", "shuffled", "pose"),
+               init_constant: bool = True, seed: int = 0, device="cpu", progress: bool = False) -> dict:
+    """Every probe and control of chapter 4 for one pair of the samples, all layers at once.
+
+    Returns ``{name: evaluate_probes(...) dict (+ "best_epoch", "seconds")}`` for ``"mlp"``,
+    ``"linear"``, ``"mlp_1epoch"``, ``"shuffled"`` (labels permuted in train and val),
+    ``"random_weights"`` (if its features are given), ``"pose"`` (the constrained probe) and
+    ``"constant"`` (the best constant F, one value). The MLP, shuffled and random-weights probes
+    are trained in one stacked pass (3L probes).
+    """
+    X = [probe_inputs(f, pair, inputs) for f in (train, val, test)]
+    T = [make_targets(f, pair) for f in (train, val, test)]
+    L = X[0].shape[0]
+    Fc, _ = fit_constant_F(T[0], T[1], seed=seed)
+    out = {"constant": evaluate_probes(constant_probe(Fc), torch.zeros(1, len(T[2]), 1), T[2])}
+    init = Fc if init_constant else None
+    kw = dict(lr=lr, batch_size=batch_size, hidden=hidden, seed=seed, device=device, progress=progress)
+    stack_tr, stack_va, stack_te, names = [X[0]], [X[1]], [X[2]], ["mlp"]
+    if "shuffled" in variants:
+        stack_tr.append(shuffled_inputs(X[0], seed))
+        stack_va.append(shuffled_inputs(X[1], seed + 1))
+        stack_te.append(X[2])
+        names.append("shuffled")
+    if random_weights is not None:
+        R = [probe_inputs(f, pair, inputs) for f in random_weights]
+        stack_tr.append(R[0]); stack_va.append(R[1]); stack_te.append(R[2])
+        names.append("random_weights")
+    trained = train_probes(torch.cat(stack_tr), T[0], torch.cat(stack_va), T[1], kind="mlp", epochs=epochs,
+                           init_F=init, **kw)
+    res = evaluate_probes(trained, torch.cat(stack_te), T[2])
+    for k, name in enumerate(names):
+        sl = slice(k * L, (k + 1) * L)
+        out[name] = {key: v[sl] for key, v in res.items()}
+        out[name]["best_epoch"] = trained.best_epoch[sl]
+        out[name]["seconds"] = trained.seconds
+    if "linear" in variants:
+        t = train_probes(X[0], T[0], X[1], T[1], kind="linear", epochs=epochs, init_F=init, **kw)
+        out["linear"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+    if "mlp_1epoch" in variants:
+        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", epochs=1, init_F=init, **kw)
+        out["mlp_1epoch"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+    if "pose" in variants:
+        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", head="pose", epochs=epochs, **kw)
+        out["pose"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+    return out
