@@ -551,7 +551,9 @@ def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0
     ``k = log(1 - confidence) / log(1 - w^8)``. Finally F is refit on all inliers (8-point), the
     inliers are recounted with it, and it is refit once more.
 
-    Hypotheses are drawn ``batch_size`` at a time and solved as one batch.
+    Hypotheses are drawn ``batch_size`` at a time and solved as one batch. The batches are small,
+    so the loop runs on one torch thread (restored afterwards): intra-op threads only add
+    synchronisation there, which costs 10x on a busy machine.
 
     Args:
         pts1, pts2: ``(N, 2)`` pixels, ``N >= 8``; threshold: inlier Sampson distance in px.
@@ -572,12 +574,25 @@ def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0
     _check_finite(x2, "pts2")
     if not 0 < confidence < 1:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    if max_iters < 1 or batch_size < 1:
+        raise ValueError(f"max_iters and batch_size must be >= 1, got {max_iters} and {batch_size}")
     x1 = (x1[:, :2] / x1[:, 2:]).detach()
     x2 = (x2[:, :2] / x2[:, 2:]).detach()
     if generator is None:
         generator = torch.Generator(device="cpu")
         generator.manual_seed(0 if seed is None else seed)
-    thr2 = float(threshold) ** 2
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        F, inl = _ransac_loop(x1, x2, float(threshold) ** 2, confidence, max_iters, batch_size, generator)
+    finally:
+        torch.set_num_threads(threads)
+    return _to_numpy((F, inl)) if is_np else (F, inl)
+
+
+def _ransac_loop(x1: Tensor, x2: Tensor, thr2: float, confidence: float, max_iters: int,
+                 batch_size: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+    n = x1.shape[0]
     best_count, best_F = -1, None
     needed, it = max_iters, 0
     while it < min(needed, max_iters):
@@ -601,8 +616,7 @@ def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0
         if int(inl.sum()) < 8:
             break
         F = _eight_point(x1[inl], x2[inl], None, True)
-    inl = sampson_distance(x1, x2, F) < thr2
-    return _to_numpy((F, inl)) if is_np else (F, inl)
+    return F, sampson_distance(x1, x2, F) < thr2
 
 
 # ----------------------------------------------------------------------------- angles
