@@ -31,7 +31,7 @@ from .render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_vi
 
 __all__ = ["CONFIGS", "TRIPLET_CONFIGS", "TRIPLET_POSITIONS", "FOCALS_MM", "LIGHTINGS", "SPLITS",
            "SceneSpec", "TripletSample", "build_scene", "sample_pair_cameras", "render_views",
-           "render_pair", "render_triplet", "split_specs", "triplet_specs", "intrinsics",
+           "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles", "triplet_specs", "intrinsics",
            "look_at_np"]
 
 CONFIGS = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
@@ -261,6 +261,24 @@ def make_pair(images, K, T, depth, normals, ids, meta) -> PairSample:
                       normals.astype(np.float16), ids)
 
 
+def pair_cameras(category: str, instance: int = 0, config: str = "small", seed: int = 0,
+                 pair_index: int = 0, *, copies: int = 1, floor: bool = True):
+    """The scene and cameras :func:`render_pair` uses, without rendering (cheap: for angle
+    statistics of a whole split). Returns ``(SceneSpec, (T1, T2), light_azimuth_deg)``."""
+    rs = _rng("scene", category, instance, copies, seed)
+    spec = _scene_spec(category, instance, copies, rs, floor)
+    light_az = float(rs.uniform(0, 360))
+    rc = _rng("pair", category, instance, copies, seed, config, pair_index)
+    return spec, sample_pair_cameras(config, rc, spec.target, 4.0 * spec.extent), light_az
+
+
+def split_angles(split: str, scale: str = "ci", seed: int = 0) -> np.ndarray:
+    """Angles (deg) between the optical axes of every pair of ``split``, without rendering."""
+    keys = ("category", "instance", "config", "seed", "pair_index", "copies")
+    return np.array([camera_angle_np(*pair_cameras(**{k: s[k] for k in keys})[1])
+                     for s in split_specs(split, scale, seed)])
+
+
 def render_pair(category: str, instance: int = 0, config: str = "small", focal_mm=50,
                 resolution=224, lighting="three_point", seed: int = 0, pair_index: int = 0, *,
                 copies: int = 1, floor: bool = True, pair_id: str | None = None) -> PairSample:
@@ -273,11 +291,8 @@ def render_pair(category: str, instance: int = 0, config: str = "small", focal_m
     azimuth); pair_index: which of the scene's camera pairs. copies: > 1 makes a repetition
     scene (``copies`` instances on a circle). Deterministic in all arguments.
     """
-    rs = _rng("scene", category, instance, copies, seed)
-    spec = _scene_spec(category, instance, copies, rs, floor)
-    light_az = float(rs.uniform(0, 360))
-    rc = _rng("pair", category, instance, copies, seed, config, pair_index)
-    T1, T2 = sample_pair_cameras(config, rc, spec.target, 4.0 * spec.extent)
+    spec, (T1, T2), light_az = pair_cameras(category, instance, config, seed, pair_index,
+                                            copies=copies, floor=floor)
     views = render_views(spec, [T1, T2], focal_mm, resolution, lighting, light_az)
     f = [float(focal_mm)] * 2 if np.isscalar(focal_mm) else [float(x) for x in focal_mm]
     meta = dict(scene_id=f"{category}-{instance:03d}-r{copies}-s{seed}", category=category,
