@@ -1,11 +1,13 @@
 """Train the model organism (a tiny VGGT, helpers/models/organism.py) on synthetic pairs rendered on the fly.
 
-How long it takes: the shipped checkpoint is about 3,000 steps of batch 16 at 128 x 128 px; on 2 CPU
-cores (shared) that is ~45-60 minutes, ~0.6-1 s a step; a GPU does it in a few minutes (--device cuda).
-The book never retrains: it loads helpers/weights/organism_final.safetensors.
+How long it takes: the shipped checkpoint is the defaults below, 1,500 steps of batch 8 at 112/128 px
+(~0.5 s of one CPU core a step for the model plus ~0.3 s for rendering in a second process): about
+25 minutes on 2 free cores, 45-75 minutes on 2 busy shared ones; a GPU makes the model part
+negligible (--device cuda), rendering then dominates. The book never retrains: it loads
+helpers/weights/organism_final.safetensors.
 
-    python data_scripts/train_organism.py --out /tmp/organism_run --steps 3000          # train
-    python data_scripts/train_organism.py --out /tmp/organism_run --steps 3000 --resume # continue
+    python data_scripts/train_organism.py --out /tmp/organism_run                  # train (defaults = shipped run)
+    python data_scripts/train_organism.py --out /tmp/organism_run --resume         # continue after an interruption
     python data_scripts/train_organism.py --out /tmp/organism_run --export helpers/weights  # ship
 
 Every ``--ckpt-every`` steps ``state.pt`` (model, optimiser, RNG, step) is written atomically, so an
@@ -211,7 +213,9 @@ def export(run: Path, dest: Path, snapshots: list[str]) -> None:
     shutil.copy(final, dest / "organism_final.safetensors")
     for name in snapshots:
         shutil.copy(run / "snapshots" / f"organism_{name}.safetensors", dest / f"organism_{name}.safetensors")
-    rows = [json.loads(line) for line in open(run / "log.jsonl")]
+    from helpers.evaluation import read_log
+
+    rows = read_log(run / "log.jsonl")
     keep = [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()} for r in rows
             if "val_rot_med" in r or r.get("step", 0) % 20 == 0]
     with open(dest / "organism_log.jsonl", "w") as f:
@@ -223,31 +227,32 @@ def export(run: Path, dest: Path, snapshots: list[str]) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, required=True, help="run directory (state, log, snapshots)")
-    ap.add_argument("--steps", type=int, default=3000)
-    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--size", type=int, default=128, help="nominal size (validation)")
     ap.add_argument("--sizes", type=str, default="112,128", help="training sizes, alternating by step")
     ap.add_argument("--scenes-frac", type=float, default=0.5,
                     help="fraction of fresh pairs from helpers.scenes (the rest: organism_data primitives)")
     ap.add_argument("--lr", type=float, default=6e-4)
-    ap.add_argument("--warmup", type=int, default=150)
+    ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--tiny", action="store_true", help="tiny config (tests)")
     ap.add_argument("--val-per-config", type=int, default=8)
     ap.add_argument("--val-every", type=int, default=100)
     ap.add_argument("--ckpt-every", type=int, default=50)
-    ap.add_argument("--snapshots", type=str, default="250,1000,2000", help="steps at which to keep fp16 snapshots")
+    ap.add_argument("--snapshots", type=str, default="150,500,1000", help="steps at which to keep fp16 snapshots")
     ap.add_argument("--stop-after", type=int, default=None, help="stop (resumably) after this many steps in this call")
     ap.add_argument("--finalize", action="store_true", help="write organism_final from the current state and exit")
     ap.add_argument("--export", type=Path, default=None, help="copy final + snapshots + log to this folder and exit")
-    ap.add_argument("--export-snapshots", type=str, default="step-250,step-1000,step-2000")
-    ap.add_argument("--fresh", type=int, default=4, help="newly rendered pairs per step (into the replay pool)")
-    ap.add_argument("--pool", type=int, default=1200, help="replay pool size (pairs)")
+    ap.add_argument("--export-snapshots", type=str, default="init,step-500,step-1000")
+    ap.add_argument("--fresh", type=int, default=2, help="newly rendered pairs per step (into the replay pool)")
+    ap.add_argument("--pool", type=int, default=800, help="replay pool size (pairs)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1, help="data-rendering processes")
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--w-camera", type=float, default=1.0)
+    ap.add_argument("--w-camera", type=float, default=4.0, help="camera-loss weight from --w-camera-from on")
+    ap.add_argument("--w-camera-from", type=int, default=200, help="steps before it use camera weight 1")
     ap.add_argument("--w-points", type=float, default=1.0)
     ap.add_argument("--w-track", type=float, default=0.5)
     a = ap.parse_args(argv)
@@ -307,6 +312,7 @@ def main(argv=None) -> None:
         for g in opt.param_groups:
             g["lr"] = lr_at(step, a.steps, a.lr, a.warmup)
         batch = {k: (v.to(a.device) if torch.is_tensor(v) else v) for k, v in batch.items()}
+        w["camera"] = a.w_camera if step >= a.w_camera_from else 1.0
         pred = model(batch["views"])
         ls = losses(model, pred, batch, w)
         opt.zero_grad(set_to_none=True)

@@ -408,11 +408,19 @@ def format_models(rows: list[dict]) -> str:
 
 
 def read_log(path) -> list[dict]:
-    """Rows of a training log written by ``data_scripts/train_organism.py`` (jsonl)."""
+    """Rows of a training log written by ``data_scripts/train_organism.py`` (jsonl), one per step.
+
+    A resumed run re-logs the steps after its last checkpoint; the later row of a step wins.
+    """
     import json
     from pathlib import Path
 
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    rows = {}
+    for line in Path(path).read_text().splitlines():
+        if line.strip():
+            r = json.loads(line)
+            rows[r["step"]] = r
+    return [rows[k] for k in sorted(rows)]
 
 
 def plot_training(rows: list[dict], axes=None):
@@ -474,7 +482,10 @@ def plot_cameras(ax, ext_gt, ext_pred, title: str = "", scale_to_gt: bool = True
             ax.annotate("", xy=(c[i, 0] + L * z[i, 0], c[i, 2] + L * z[i, 2]), xytext=(c[i, 0], c[i, 2]),
                         arrowprops=dict(arrowstyle="->", color=col))
             ax.text(c[i, 0], c[i, 2], f" {i + 1}", color=col, fontsize=8)
-    ax.set(aspect="equal", xlabel="x (view-1 camera)", ylabel="z (forward)", title=title)
+    pts = np.concatenate([cg, cp, cg + L * zg, cp + L * zp])[:, [0, 2]]
+    mid, half = (pts.max(0) + pts.min(0)) / 2, (pts.max(0) - pts.min(0)).max() / 2 * 1.15 + 1e-3
+    ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half), aspect="equal",
+           xlabel="x (view-1 camera)", ylabel="z (forward)", title=title)
 
 
 def _rel(ext, i):
