@@ -49,6 +49,8 @@ DATA = None             # a folder written by data_scripts/make_synthetic; None 
 SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.datasets.spair)
 
 # %%
+from pathlib import Path
+
 import numpy as np
 import torch
 import matplotlib.pyplot as plt
@@ -84,12 +86,23 @@ model, note = load_model(MODEL, CHECKPOINT)
 model = model.to(DEVICE)
 if note:
     print(note)
-try:  # the organism ships its untrained initial weights as the "init" snapshot
-    control = load(MODEL, "init").to(DEVICE) if MODEL == "organism" and not note else None
-except (FileNotFoundError, ValueError, KeyError):
-    control = None
-control = control if control is not None else C.random_weights_like(model, seed=SEED + 1)
 
+
+def load_control(model):
+    """The organism's own untrained snapshot where there is one, else a re-initialised copy."""
+    if MODEL == "organism" and not note:
+        beside = None if CHECKPOINT is None else Path(CHECKPOINT).with_name("organism_init.safetensors")
+        try:
+            return load(MODEL, beside if beside is not None and beside.is_file() else "init"), \
+                "the untrained initial weights of the training run"
+        except (FileNotFoundError, ValueError):
+            pass
+    return C.random_weights_like(model, seed=SEED + 1), "a re-initialised copy (C.random_weights_like)"
+
+
+control, control_note = load_control(model)
+control = control.to(DEVICE)
+print("random-weights control:", control_note)
 RES = C.model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
 sites = model.attention_sites(2, (RES, RES))
 print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention sites, "
@@ -134,7 +147,7 @@ toy_attn = torch.tensor([[[.1, .1, .6, .1, .1],   # argmax 2: hit
                           [.1, .1, .1, .5, .2],   # argmax 3: hit (any valid target counts)
                           [.9, .0, .0, .0, .1]]])  # not scored
 print("hits:", C.qk_hits(toy_attn, toy_map).item(), "of", C.num_sources(toy_map).item(),
-      "scored sources; chance level:", C.chance_level(toy_map), "= mean(1/5, 2/5)")
+      "scored sources; chance level:", round(C.chance_level(toy_map), 3), "= mean(1/5, 2/5)")
 
 # %% [markdown]
 # Two baselines keep us honest. Neighbouring views of one object overlap, so many patches match
@@ -210,15 +223,14 @@ for config in ("stereo", "small", "medium", "large"):
 # %%
 # NBVAL_CHECK_OUTPUT
 L = model.num_layers
-best_layer_curve = acc.per_layer("max").nanmean(-1)
-best_layer = acc.layers[int(best_layer_curve.argmax())]
+best_layer, best_head, best_score = acc.best()          # heads ranked by their mean over F and R
 third = ["early", "middle", "late"][min(2, 3 * best_layer // L)]
-top = acc.top(5)
-print(f"top heads (layer, head): {top}")
-print(f"best layer: {best_layer} of 0..{L - 1} ({third} third of the network)")
-ratio = acc.per_layer("max", "displaced").nanmean(-1) / acc.disp_chance.mean()
-print("best head per layer on displaced matches, x chance:",
-      " ".join(f"{l}:{r:.1f}" for l, r in zip(acc.layers, ratio.tolist())))
+print(f"top heads (layer, head): {acc.top(5)}")
+print(f"best head: layer {best_layer}, head {best_head} of layers 0..{L - 1} ({third} third of the network)")
+for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance.mean())):
+    ratio = acc.layer_scores(subset) / chance
+    print(f"best head per layer, {subset} sources, x chance:",
+          " ".join(f"{l}:{r:.1f}" for l, r in zip(acc.layers, ratio.tolist())))
 
 # %% [markdown]
 # ## Forward and reverse
@@ -368,17 +380,19 @@ plt.show()
 
 # %%
 # NBVAL_CHECK_OUTPUT
-best = acc.per_layer("max").nanmean(-1)
-best_rnd = acc_rnd.per_layer("max").nanmean(-1)
-disp_best = acc.per_layer("max", "displaced").nanmean(-1)
-learned = float(best.max()) > 2 * float(best_rnd.max())
+best = acc.layer_scores()
+best_rnd = acc_rnd.layer_scores()
+disp_best = acc.layer_scores("displaced")
+disp_rnd = acc_rnd.layer_scores("displaced")
+learned = float(best.max()) > 1.5 * float(best_rnd.max()) and float(disp_best.max()) > 1.5 * float(disp_rnd.max())
 print(f"1. Matching heads exist: best head {float(best.max()):.3f} vs chance {float(acc.chance.mean()):.3f} "
       f"({float(best.max() / acc.chance.mean()):.1f}x), random weights {float(best_rnd.max()):.3f}, "
       f"same-position guess {float(acc.same_position.mean()):.3f}; on displaced matches "
       f"{float(disp_best.max()):.3f} vs chance {float(acc.disp_chance.mean()):.3f} "
-      f"({float(disp_best.max() / acc.disp_chance.mean()):.1f}x). "
-      + ("Learned matching: yes." if learned else "Not clearly above the random twin."))
-print(f"2. Where: the best layer is {best_layer} of {L} ({third} third). "
+      f"({float(disp_best.max() / acc.disp_chance.mean()):.1f}x; random weights {float(disp_rnd.max()):.3f}). "
+      + ("Learned matching: yes (>= 1.5x the random twin on both)." if learned
+         else "Not clearly above the random twin (< 1.5x on all or displaced sources)."))
+print(f"2. Where: the best head is in layer {best_layer} of 0..{L - 1} ({third} third). "
       "Study: VGGT layers ~10-16 of 24 (middle), DA3 middle layers, DUSt3R from the first decoder block.")
 beats_same = float(best.max()) > float(acc.same_position.mean())
 print(f"3. Beats the same-position guess: {'yes' if beats_same else 'no'} "

@@ -398,12 +398,22 @@ class HeadAccuracy:
                 for i in order.tolist()]
 
     def value(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> float:
+        """Accuracy of one head; direction "12", "21", "mean" or "min"."""
         return float(self._scores(direction, subset)[self.layers.index(layer), self.heads.index(head)])
 
     def per_layer(self, reduce: str = "max", subset: str = "all") -> Tensor:
         """``(layers, 2)``: the best ("max") or average ("mean") head of each layer."""
         t = self._table(subset)
         return t.amax(1) if reduce == "max" else t.nanmean(1)
+
+    def layer_scores(self, subset: str = "all", direction: str = "mean") -> Tensor:
+        """``(layers,)``: the best head of each layer, heads ranked as in :meth:`top`."""
+        return torch.nan_to_num(self._scores(direction, subset), nan=-1.0).amax(1)
+
+    def best(self, subset: str = "all", direction: str = "mean") -> tuple[int, int, float]:
+        """``(layer, head, score)`` of the best head (score as :meth:`top` ranks it)."""
+        (layer, head), = self.top(1, direction, subset)
+        return layer, head, self.value(layer, head, direction, subset)
 
     def symmetry(self, subset: str = "all") -> float:
         """Pearson correlation of forward and reverse accuracy over all (layer, head) cells."""
