@@ -370,10 +370,19 @@ for ax, (name, (r, subset)) in zip(axes, RULES.items()):
 C.plot_layer_curves(axes[2], {MODEL: sem_qk, "random weights": sem_qk_rnd}, "12", "displaced")
 axes[2].set_title("semantic: best QK head per layer (F, displaced)", fontsize=9)
 axes[0].legend(fontsize=7, ncol=2)
+axes[2].legend(fontsize=7)
 plt.show()
 
 # %% [markdown]
 # ## What reproduces
+#
+# Before the verdicts, what differs from the study's setting. The organism sees 128 px images as
+# an 8x8 grid of patches (VGGT: 37x37), so one patch is an eighth of the image, a random guess
+# is right a few percent of the time, and a 3-patch radius covers most of the image. It has 6
+# layers of 4 heads (VGGT: 24 x 16) and was trained for hours on one CPU, on a few thousand
+# synthetic pairs. Our test split at `SCALE = "ci"` has a few hundred scored patches per direction,
+# so differences of a few points between heads are noise; `acc.counts` gives the numbers to
+# judge by.
 #
 # The study's findings, and ours on this model (the verdicts below are computed from the numbers
 # above, not written in advance):
