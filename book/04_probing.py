@@ -1,0 +1,361 @@
+# ---
+# jupyter:
+#   jupytext:
+#     cell_metadata_filter: tags,-all
+#     formats: ipynb,py:percent
+#     notebook_metadata_filter: kernelspec,jupytext
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 4. Probing for the fundamental matrix
+#
+# Does a feed-forward reconstruction model *compute* two-view geometry on its way to the cameras
+# it outputs, and if so, **where**? The study (its section 4.1 and appendix B) answers with
+# *probes*. A probe is a small network trained, with the model frozen, to read one quantity out of
+# one layer's representation. Here the quantity is the fundamental matrix $F$ of the input pair
+# (chapter 1), which no model is ever trained to output. If a probe on layer $i$ predicts an $F$
+# that puts ground-truth correspondences on their epipolar lines for pairs it never saw, the
+# information that fixes the epipolar geometry is present at layer $i$; if it fails at layer
+# $i-1$, the model built it in between.
+#
+# What is probed is the study's choice per architecture: the **camera token of the second view**
+# after each layer for VGGT, DA3 and our organism (the world frame is view 0's camera, so view 1's
+# token is where the relative pose must live), and the **patch-averaged features after each
+# decoder block** for DUSt3R. The probe is a two-layer MLP (hidden width 512) or a linear map; its
+# 9 outputs are read as $F$ (normalised to unit Frobenius norm, since $F$ is only defined up to
+# scale) and it is trained on the **squared Sampson distance** of the ground-truth correspondences,
+# with Adam (lr $10^{-4}$, step decay ×0.5 every 10 epochs), 30 epochs, early stopping on a
+# validation split, and reported on the test split as the root Sampson error in pixels. No rank-2
+# constraint is imposed, so whether the predicted $F$ is (close to) rank 2 is a second, free check.
+#
+# **Why controls matter.** A probe's error means little on its own. An MLP with 512 hidden units is
+# a capable learner: it can map *anything* that varies across pairs (image brightness, the object's
+# category) to whatever $F$ fits best on average. And the Sampson distance can be gamed: a single
+# constant $3\times3$ matrix, fitted once for all pairs, already scores a few pixels, because the
+# camera configurations of a dataset are alike and a near-degenerate $F$ (epipoles far away, lines
+# through the image centre) is "roughly right" everywhere. So every curve in this chapter is drawn
+# next to four controls the study does not show:
+#
+# * the **best constant F** (fitted with the same loss): what a probe that ignores its input can do;
+# * **shuffled labels**: the same probe trained with the pairs' features and targets mismatched;
+# * **random weights**: the same probe on the same architecture before training;
+# * a **pose-constrained probe** that predicts a rotation and a translation direction and builds
+#   $F = K_2^{-\top}[t]_\times R K_1^{-1}$ with the known intrinsics: it cannot game the metric with
+#   a degenerate $F$, and its errors are in degrees.
+#
+# Everything is in `helpers.probing`; the heavy full-scale feature caching and probe training are
+# `data_scripts/cache_features.py` and `data_scripts/train_probes.py`, whose output this chapter
+# reads when `FEATURES` points at it.
+
+# %% tags=["parameters"]
+MODEL = "organism"      # "organism" | "vggt" | "dust3r" | "da3"
+CHECKPOINT = None       # None: the shipped organism; a local path for the real models
+SCALE = "ci"            # "ci" (about a minute on a laptop) | "full" (the study's scale)
+DEVICE = "cpu"
+SEED = 0
+FEATURES = None         # a folder written by data_scripts/cache_features.py (ROOT/{train,val,test}, ...)
+EPOCHS = None           # None: the study's 30
+DATA = None             # a folder written by data_scripts/make_synthetic.py; None renders here
+
+# %%
+import numpy as np
+import torch
+import matplotlib.pyplot as plt
+from pathlib import Path
+
+from helpers import probing as P
+from helpers.datasets import synthetic_split, synthetic_triplets
+from helpers.models import load
+
+torch.manual_seed(SEED)
+np.random.seed(SEED)
+torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
+
+EPOCHS = P.STUDY["epochs"] if EPOCHS is None else EPOCHS
+BATCH = 32 if SCALE == "full" else 8     # the study gives none; ci has 40 training pairs
+print(f"{EPOCHS} epochs, batch {BATCH}, lr {P.STUDY['lr']}, StepLR({P.STUDY['step_size']}, "
+      f"{P.STUDY['gamma']}), MLP hidden {P.STUDY['hidden']}")
+
+# %% [markdown]
+# ## The model and its random-weights twin
+
+# %%
+def load_model(name, checkpoint):
+    try:
+        return load(name, checkpoint), ""
+    except FileNotFoundError as err:
+        if name != "organism":
+            raise
+        from helpers.models.organism import load_organism
+        return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
+
+
+def random_twin(model, name, note):
+    if name == "organism" and not note:
+        try:
+            return load(name, "init")           # the organism's own untrained snapshot
+        except (FileNotFoundError, ValueError):
+            pass
+    return P.reinitialize(model, seed=SEED + 1)
+
+
+features_root = Path(FEATURES) if FEATURES else None
+if features_root is None:
+    model, note = load_model(MODEL, CHECKPOINT)
+    model = model.to(DEVICE)
+    twin = random_twin(model, MODEL, note).to(DEVICE)
+    if note:
+        print(note)
+    RES = getattr(getattr(model, "cfg", None), "image_size", None)
+    print(f"{MODEL}: {model.num_layers} layers; probing {P._hook_kind(model, 'auto')} "
+          f"at {RES or 'native'} px")
+
+# %% [markdown]
+# ## Features and targets
+#
+# For each pair we keep one vector per layer and view (`helpers.probing.extract_layer_features`
+# reads the standard hooks `layers.{i}.hook_camera_token`, or averages `layers.{i}.hook_features`
+# for DUSt3R) and, as targets, 256 ground-truth correspondences subsampled from chapter 2's dense
+# visibility-checked ones, plus $K$, the cameras and the ground-truth $F$. At `SCALE="ci"` the
+# splits have one instance per category (40 pairs each); at full scale the study's 15/2/2.
+
+# %%
+if features_root is not None:
+    feats = {s: P.load_features(features_root / s) for s in ("train", "val", "test")}
+    rand_dir = features_root / "random"
+    rand = {s: P.load_features(rand_dir / s) for s in ("train", "val", "test")} if rand_dir.is_dir() else None
+    print(f"read features of {feats['train'].info.get('model')} from {features_root}")
+else:
+    feats, rand = {}, {}
+    for split in ("train", "val", "test"):
+        samples = synthetic_split(split, SCALE, root=DATA, resolution=RES, seed=SEED)
+        feats[split] = P.FeatureSet.from_samples(model, samples, num_points=256, seed=SEED, device=DEVICE)
+        rand[split] = P.FeatureSet.from_samples(twin, samples, num_points=256, seed=SEED, device=DEVICE)
+L = feats["train"].num_layers
+print({s: len(f) for s, f in feats.items()}, "pairs;", L, "layers;",
+      tuple(feats["train"].feats.shape[2:]), "(views, channels) per layer")
+
+# %% [markdown]
+# ## The loss, checked on the ground truth
+#
+# The probe predicts $F_n$ in *normalised* coordinates ($x_n = (x - c)\,s$ with the image centre
+# $c$ and $s = 2/\max(H, W)$, Hartley's conditioning), but the loss and every reported number are
+# the Sampson distance **in pixels** of $F = N^\top F_n N$. The ground-truth $F$ must score zero,
+# and the best single constant $F$ is the first baseline.
+
+# %%
+# NBVAL_CHECK_OUTPUT
+tg = {s: P.make_targets(f) for s, f in feats.items()}
+Fn_gt = tg["test"].Nm.transpose(-1, -2).inverse() @ tg["test"].F_px @ tg["test"].Nm.inverse()
+d = P.sampson_px(Fn_gt / Fn_gt.flatten(1).norm(dim=1)[:, None, None], tg["test"].x1, tg["test"].x2, tg["test"].s)
+per_pair = (d.sqrt() * tg["test"].w).sum(1) / tg["test"].w.sum(1)
+print(f"{len(per_pair)} test pairs; ground-truth F scores below 1e-3 px on all: {bool(per_pair.max() < 1e-3)}")
+Fc, _ = P.fit_constant_F(tg["train"], tg["val"], seed=SEED)
+const = P.evaluate_probes(P.constant_probe(Fc), torch.zeros(1, len(tg["test"]), 1), tg["test"])
+print(f"best constant F (fitted on train): test median {const['median'][0]:.2f} px, "
+      f"mean {const['mean'][0]:.2f} px")
+
+# %% [markdown]
+# A constant matrix scores a few pixels on these images. That is the floor a probe must beat
+# before its curve says anything about the model.
+#
+# ## All layers' probes in one pass
+#
+# `helpers.probing.train_probes` stacks the weights of all probes on a leading axis and applies
+# them with one batched matrix product, so the 3L MLP probes below (the model's layers, the
+# shuffled-label control and the random-weights control) train together; Adam updates every
+# parameter element-wise, so this is exactly the computation of training each probe alone (a test
+# checks it; `benchmarks/bench_probing.py` measures the speed-up). Two choices of ours the study
+# does not state: inputs are standardised with the training split's statistics, and every probe
+# starts at the best constant $F$ (its output bias; last-layer weights ×0.1), so it only has to
+# learn what the features add. A small term pins the scale of the raw output, which the
+# scale-free loss does not see.
+
+# %%
+results = P.run_probes(feats["train"], feats["val"], feats["test"], epochs=EPOCHS, batch_size=BATCH,
+                       random_weights=None if not rand else (rand["train"], rand["val"], rand["test"]),
+                       seed=SEED, device=DEVICE)
+names = [n for n in ("mlp", "linear", "mlp_1epoch", "shuffled", "random_weights", "pose") if n in results]
+print("layer " + " ".join(f"{n:>14s}" for n in names) + "   (median root Sampson, px, test split)")
+for layer in range(L):
+    print(f"{layer:5d} " + " ".join(f"{float(results[n]['median'][layer]):14.2f}" for n in names))
+print(f"constant F: {float(results['constant']['median'][0]):.2f} px")
+
+# %%
+fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+x = np.arange(L)
+style = {"mlp": ("C0", "-", "MLP probe"), "linear": ("C1", "-", "linear probe"),
+         "mlp_1epoch": ("C0", ":", "MLP, 1 epoch"), "shuffled": ("C3", "--", "shuffled labels"),
+         "random_weights": ("C7", "--", "random weights"), "pose": ("C2", "-.", "pose-constrained")}
+for stat, ax in zip(("median", "mean"), axes):
+    for n in names:
+        c, ls, lab = style[n]
+        ax.plot(x, results[n][stat].numpy(), color=c, ls=ls, marker="o", ms=3, label=lab)
+    ax.axhline(float(results["constant"][stat][0]), color="k", lw=1, ls=":", label="best constant F")
+    ax.set(xlabel="layer", ylabel=f"{stat} root Sampson error (px)", title=f"{MODEL}: {stat} over test pairs")
+axes[0].legend(fontsize=7)
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## The transition layer
+#
+# The study reads its curves as "a sudden improvement within a few layers": for VGGT and DA3 at
+# layers 12-14 of 24, for DUSt3R already in the first decoder blocks. We locate the layer where
+# the median error drops most from the previous layer, and ask whether the drop is larger than
+# what the controls show.
+
+# %%
+mlp = results["mlp"]["median"]
+t_layer = P.transition_layer(mlp)
+drop = float(mlp[t_layer - 1] - mlp[t_layer]) if t_layer > 0 else 0.0
+best_layer = int(mlp.argmin())
+ctrl_best = min(float(results["constant"]["median"][0]),
+                *(float(results[n]["median"].min()) for n in ("shuffled", "random_weights") if n in results))
+print(f"transition layer {t_layer} of {L} (drop {drop:.2f} px); best layer {best_layer}: "
+      f"{float(mlp[best_layer]):.2f} px; best control {ctrl_best:.2f} px")
+
+# %% [markdown]
+# ## Is the predicted F rank 2?
+#
+# A fundamental matrix has rank 2: its smallest singular value is zero. The probe is not told so;
+# if the representation really encodes epipolar geometry, the probe's $F$ should come out close
+# to rank 2 anyway. The study reports $\sigma_3/\sigma_1$ reaching its minimum, about
+# $2.5\times10^{-4}$, in the same layers as the error drop. We show the median over test pairs,
+# in normalised coordinates (where a random $3\times3$ matrix has a ratio of order 0.1) and for the
+# pixel-space $F$ (where the coordinate scaling alone makes the ratio small: the study does not say
+# which it used). The pose-constrained probe is rank 2 by construction.
+
+# %%
+fig, ax = plt.subplots(figsize=(6, 3.5))
+for n in ("mlp", "linear", "shuffled", "random_weights"):
+    if n in results:
+        c, ls, lab = style[n]
+        ax.semilogy(x, results[n]["sv_ratio"].median(1).values.numpy(), color=c, ls=ls, marker="o", ms=3, label=lab)
+        if n == "mlp":
+            ax.semilogy(x, results[n]["sv_ratio_px"].median(1).values.numpy(), color=c, ls=":",
+                        label="MLP, pixel-space F")
+ax.set(xlabel="layer", ylabel="median σ3/σ1", title="rank-2 check of the predicted F")
+ax.legend(fontsize=7)
+plt.show()
+sv = results["mlp"]["sv_ratio"].median(1).values
+print(f"MLP σ3/σ1 (normalised coords): min {float(sv.min()):.2e} at layer {int(sv.argmin())}; "
+      f"pixel-space min {float(results['mlp']['sv_ratio_px'].median(1).values.min()):.2e}")
+
+# %% [markdown]
+# ## What the pose-constrained probe implies
+#
+# The constrained probe predicts a rotation (6D representation) and a translation direction and
+# builds $F$ from them with the known $K$. An epipolar geometry fixes $R$ only up to the "twisted
+# pair" and $t$ only up to sign, so the errors below take the nearer of the two.
+
+# %%
+pose = results["pose"]
+for layer in range(L):
+    print(f"layer {layer:2d}: {float(pose['median'][layer]):6.2f} px, rotation "
+          f"{float(pose['rot_err'][layer].median()):6.1f}°, translation direction "
+          f"{float(pose['trans_err'][layer].median()):5.1f}°")
+
+# %% [markdown]
+# ## Triplets: every pair of three views
+#
+# With three views, the token of view $j$ sees the other two; we probe the $F$ of each of the
+# three pairs (0,1), (0,2) and (1,2) per layer (for a pair without the reference view, the probe
+# reads both views' tokens). The study found comparable performance for all pairs. At ci scale we
+# train on the training split's triplets and split the validation triplets into validation and
+# test halves, to keep the run short.
+
+# %%
+tri_root = features_root / "triplets" if features_root is not None else None
+if tri_root is not None and tri_root.is_dir():
+    tri = {s: P.load_features(tri_root / s) for s in ("train", "val", "test")}
+elif features_root is None:
+    tri_tr = P.FeatureSet.from_samples(model, synthetic_triplets("train", SCALE, resolution=RES, seed=SEED),
+                                       num_points=128, seed=SEED, device=DEVICE)
+    tri_va = P.FeatureSet.from_samples(model, synthetic_triplets("val", SCALE, resolution=RES, seed=SEED),
+                                       num_points=128, seed=SEED, device=DEVICE)
+    half = len(tri_va) // 2
+    tri = {"train": tri_tr, "val": tri_va.subset(range(0, len(tri_va), 2)),
+           "test": tri_va.subset(range(1, len(tri_va), 2))}
+else:
+    tri = None
+if tri is not None:
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    tri_res = {}
+    for q, (i, j) in enumerate(tri["train"].pairs):
+        r = P.run_probes(tri["train"], tri["val"], tri["test"], pair=q, variants=("mlp",), epochs=EPOCHS,
+                         batch_size=BATCH, seed=SEED, device=DEVICE)
+        tri_res[(i, j)] = r
+        ax.plot(np.arange(L), r["mlp"]["median"].numpy(), marker="o", ms=3, label=f"F of views ({i},{j})")
+        ax.axhline(float(r["constant"]["median"][0]), color=f"C{q}", ls=":", lw=1)
+    ax.set(xlabel="layer", ylabel="median root Sampson (px)", title="triplets (dotted: constant F)")
+    ax.legend(fontsize=7)
+    plt.show()
+    for (i, j), r in tri_res.items():
+        print(f"pair ({i},{j}): best layer {int(r['mlp']['median'].argmin())}, "
+              f"{float(r['mlp']['median'].min()):.2f} px (constant F {float(r['constant']['median'][0]):.2f} px)")
+
+# %% [markdown]
+# ## The study's numbers beside ours
+#
+# | | study (VGGT, DA3) | study (DUSt3R) | ours (this run) |
+# |---|---|---|---|
+# | where F becomes readable | layers 12-14 of 24, sudden drop | early decoder blocks | printed below |
+# | trend after it | refined to the last layer | slight divergence at the end | printed below |
+# | min σ3/σ1 | ≈ 2.5e-4, at the drop | — | printed below |
+# | MLP vs linear | same trend, MLP lower and smoother | same | printed below |
+# | 1 epoch | same trend, higher error | same | printed below |
+# | controls | not reported | not reported | constant F, shuffled, random weights |
+
+# %%
+def verdict():
+    lin = results["linear"]["median"]
+    one = results["mlp_1epoch"]["median"]
+    margin = ctrl_best - float(mlp.min())
+    lines = [
+        f"model: {MODEL} ({feats['train'].info.get('checkpoint', CHECKPOINT) if features_root else CHECKPOINT or 'shipped'}), "
+        f"{L} layers, {len(feats['train'])} training pairs, {EPOCHS} epochs",
+        f"MLP: {float(mlp[0]):.2f} px at layer 0 -> {float(mlp.min()):.2f} px at layer {best_layer}; "
+        f"largest drop at layer {t_layer} ({t_layer / max(L - 1, 1):.0%} of the depth; the study: 12-14 of 24, ~50-60%)",
+        f"best control {ctrl_best:.2f} px: the best probe is {'better' if margin > 0 else 'NOT better'} "
+        f"by {abs(margin):.2f} px",
+        f"linear probe best {float(lin.min()):.2f} px vs MLP {float(mlp.min()):.2f} px "
+        f"({'MLP lower, as the study' if float(mlp.min()) < float(lin.min()) else 'linear not worse: differs from the study'})",
+        f"1-epoch MLP best {float(one.min()):.2f} px "
+        f"({'higher than 30 epochs, as the study' if float(one.min()) > float(mlp.min()) else 'not higher: differs from the study'})",
+        f"σ3/σ1 min {float(sv.min()):.1e} at layer {int(sv.argmin())} "
+        f"({'within 1 layer of the drop' if abs(int(sv.argmin()) - t_layer) <= 1 else 'not at the drop'}; the study ≈2.5e-4)",
+    ]
+    return lines
+
+
+for line in verdict():
+    print("-", line)
+
+# %% [markdown]
+# **What reproduces and what does not.** The printout above is the honest summary of this run; read
+# it with the scale in mind. At `SCALE="ci"` the probes see 40 training pairs and take a few hundred
+# Adam steps at the study's learning rate of $10^{-4}$: they barely leave their starting point (the
+# best constant $F$), so the ci curves show the *machinery* and the controls, not the study's
+# finding. The study's claim is about large models trained on millions of images and probes trained
+# on thousands of pairs; the claim we can test with the organism is weaker: whether a tiny
+# VGGT-shaped model trained on our synthetic scenes also carries its relative pose in the second
+# camera token from some layer on. The controls change how the study's curves should be read: a
+# probe's error must be compared with the constant-$F$ floor (a few pixels at these image sizes),
+# not with zero, and the random-weights curve shows how much of any "emergence" a probe finds in an
+# untrained network of the same shape. Run `data_scripts/cache_features.py` and
+# `data_scripts/train_probes.py` at `--scale full`, then this chapter with `FEATURES=` that folder,
+# for the full-scale numbers; on VGGT, DA3 or DUSt3R with `MODEL`/`CHECKPOINT` on a GPU.
+#
+# We did not probe the study's real-data splits (ETH3D, DTU, MipNeRF360): the sample data in
+# `../shared/data` has too few views of one scene to train a probe without leaking scenes between
+# splits.
