@@ -376,13 +376,13 @@ plt.show()
 # %% [markdown]
 # ## What reproduces
 #
-# Before the verdicts, what differs from the study's setting. The organism sees 128 px images as
-# an 8x8 grid of patches (VGGT: 37x37), so one patch is an eighth of the image, a random guess
-# is right a few percent of the time, and a 3-patch radius covers most of the image. It has 6
-# layers of 4 heads (VGGT: 24 x 16) and was trained for hours on one CPU, on a few thousand
-# synthetic pairs. Our test split at `SCALE = "ci"` has a few hundred scored patches per direction,
-# so differences of a few points between heads are noise; `acc.counts` gives the numbers to
-# judge by.
+# Before the verdicts, what differs from the study's setting. The organism sees small images as
+# a coarse grid of patches (printed at the top; VGGT: 37x37 at 518 px), so one patch is a large
+# piece of the image, a random guess is right a few percent of the time, and a 3-patch radius
+# covers most of the image. It has far fewer layers and heads than VGGT (24 layers x 16 heads)
+# and was trained on a CPU, on synthetic pairs only. At `SCALE = "ci"` the test split has a few
+# hundred scored patches per direction (`acc.counts`), so differences of a few points between
+# heads are within the noise.
 #
 # The study's findings, and ours on this model (the verdicts below are computed from the numbers
 # above, not written in advance):
