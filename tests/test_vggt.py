@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -95,6 +94,42 @@ def test_full_size_keys_match_official_minus_unimplemented_heads(shared_dir):
     assert ours == expected
     assert len(ours) == 1279
     assert sum(int(np.prod(s)) for _, s in ours) == 1_125_286_930
+
+
+def test_full_size_keys_with_dense_heads_match_official_minus_track_head(shared_dir):
+    official = fw.read_keys(shared_dir / "fixtures" / "vggt_1b_keys.json")
+    with torch.device("meta"):
+        model = VGGT(replace(PRESETS["1b"], dense_heads=True))
+    ours = [(k, list(v.shape)) for k, v in model.state_dict().items()]
+    assert ours == [(e["key"], e["shape"]) for e in official if not e["key"].startswith("track_head.")]
+    assert [fw.rule_of(model, k, s) for k, s in ours] == [e["rule"] for e in official
+                                                          if not e["key"].startswith("track_head.")]
+
+
+SMALL_DPT = dict(dense_heads=True, dense_layers=(0, 1, 1, 1), dense_features=16, dense_out_channels=(8, 16, 32, 32))
+
+
+def test_dense_heads_run_and_load_strictly(tmp_path, images, tiny_sd):
+    model = VGGT(replace(PRESETS["tiny"], **SMALL_DPT)).eval()
+    dense = {k: torch.from_numpy(fw.rule_tensor(k, v.shape, fw.rule_of(model, k, v.shape)))
+             for k, v in model.state_dict().items() if k.startswith(("depth_head.", "point_head."))}
+    model.load_state_dict({**tiny_sd, **dense}, strict=True)
+    with torch.no_grad():
+        pred = model(images)
+    assert pred.extras["depth"].shape == (1, 2, 56, 70) and pred.extras["world_points"].shape == (1, 2, 56, 70, 3)
+    assert (pred.extras["depth"] > 0).all() and (pred.extras["depth_conf"] > 1).all()
+    torch.save({**tiny_sd, **dense, "track_head.x": torch.zeros(1)}, tmp_path / "dense.pt")
+    again = load_vggt(tmp_path / "dense.pt", preset="tiny", **SMALL_DPT)
+    assert again.ignored_keys == ["track_head.x"]
+    with torch.no_grad():
+        torch.testing.assert_close(again(images).extras["depth"], pred.extras["depth"])
+
+
+def test_checkpoint_dense_keys_are_ignored_without_dense_heads(tmp_path, tiny_sd):
+    extra = {"point_head.norm.weight": torch.ones(768), "depth_head.norm.weight": torch.ones(768)}
+    torch.save({**tiny_sd, **extra}, tmp_path / "model.pt")
+    model = load_vggt(tmp_path / "model.pt", preset="tiny")
+    assert sorted(model.ignored_keys) == sorted(extra)
 
 
 # ------------------------------------------------------------------ equivalence with the official outputs

@@ -22,11 +22,16 @@ model organism at a small config):
 * :class:`VGGT` (:class:`~helpers.models.hooks.HookedModel`): ``forward(views) -> Prediction`` in the
   book's conventions, and :func:`load_vggt`, the ``helpers.models.load("vggt", ...)`` entry point.
 
+* :class:`DPTHead` (optional, ``VGGTConfig(dense_heads=True)``): the depth and point heads.
+
 State-dict keys, shapes and order equal the official ``facebookresearch/vggt`` ones (commit
-44b3afb) for ``aggregator.*`` and ``camera_head.*``. The official checkpoint also holds the
-``depth_head.*``, ``point_head.*`` and ``track_head.*`` DPT / tracking heads, which are not
-implemented here: :func:`load_vggt` checks every aggregator and camera-head tensor strictly and
-reports the head keys it ignores (``model.ignored_keys``).
+44b3afb) for ``aggregator.*`` and ``camera_head.*`` and, with ``dense_heads=True``,
+``point_head.*`` and ``depth_head.*`` (tested: the full 1B key list minus ``track_head.*``). The
+aggregator, camera head and pose conversions are checked against the official outputs stored in
+``../shared/fixtures``; the DPT heads only by their keys and shapes (no fixture holds their
+outputs). The tracking head is not implemented. :func:`load_vggt` loads every tensor of the
+modules it builds strictly and reports the checkpoint keys of heads it did not build
+(``model.ignored_keys``).
 
 Hook points (``model.hook_names()`` lists them all)::
 
@@ -58,7 +63,7 @@ from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction
 
 __all__ = [
     "VGGTConfig", "PRESETS", "rope_2d", "patch_positions", "Attention", "Mlp", "LayerScale", "Block",
-    "PatchEmbed", "DinoVisionTransformer", "Aggregator", "CameraHead", "activate_pose", "quat_to_mat",
+    "PatchEmbed", "DinoVisionTransformer", "Aggregator", "CameraHead", "DPTHead", "activate_pose", "quat_to_mat",
     "mat_to_quat", "pose_encoding_to_extri_intri", "extri_intri_to_pose_encoding", "VGGT", "load_vggt",
     "CheckpointError", "HEAD_PREFIXES", "DOWNLOAD_HINT",
 ]
@@ -96,6 +101,10 @@ class VGGTConfig:
     camera_trunk_depth: int = 4
     camera_num_heads: int = 16
     camera_iterations: int = 4
+    dense_heads: bool = False  # the DPT depth and point heads (checkpoint keys depth_head.*, point_head.*)
+    dense_layers: tuple[int, ...] = (4, 11, 17, 23)  # the aggregator layers the DPT heads read
+    dense_features: int = 256
+    dense_out_channels: tuple[int, ...] = (256, 512, 1024, 1024)
 
 
 PRESETS = {
@@ -407,6 +416,126 @@ class CameraHead(nn.Module):
         return out
 
 
+# ----------------------------------------------------------------------------- DPT dense heads
+
+def uv_grid(width: int, height: int, aspect_ratio: float, dtype=None, device=None) -> Tensor:
+    """``(height, width, 2)`` normalised view-plane coordinates: the image diagonal spans [-1, 1] (MoGe)."""
+    diag = (aspect_ratio ** 2 + 1.0) ** 0.5
+    sx, sy = aspect_ratio / diag, 1.0 / diag
+    x = torch.linspace(-sx * (width - 1) / width, sx * (width - 1) / width, width, dtype=dtype, device=device)
+    y = torch.linspace(-sy * (height - 1) / height, sy * (height - 1) / height, height, dtype=dtype, device=device)
+    uu, vv = torch.meshgrid(x, y, indexing="xy")
+    return torch.stack((uu, vv), dim=-1)
+
+
+def _sincos(dim: int, pos: Tensor, omega_0: float = 100.0) -> Tensor:
+    omega = torch.arange(dim // 2, dtype=torch.double, device=pos.device) / (dim / 2.0)
+    out = pos.reshape(-1)[:, None] * (1.0 / omega_0 ** omega)[None]
+    return torch.cat([out.sin(), out.cos()], dim=1).float()
+
+
+def grid_embedding(x: Tensor, W: int, H: int, ratio: float = 0.1) -> Tensor:
+    """``x (N, C, h, w)`` plus ``ratio`` x a sin-cos embedding of the uv grid (x in the first C/2 channels)."""
+    h, w, c = x.shape[-2], x.shape[-1], x.shape[1]
+    uv = uv_grid(w, h, W / H, dtype=x.dtype, device=x.device).reshape(-1, 2)
+    emb = torch.cat([_sincos(c // 2, uv[:, 0]), _sincos(c // 2, uv[:, 1])], dim=-1).view(h, w, c)
+    return x + (emb * ratio).permute(2, 0, 1)[None].to(x.dtype)
+
+
+class ResidualConvUnit(nn.Module):
+    """``conv2(relu(conv1(relu(x)))) + relu(x)``: the official unit applies an in-place ReLU to its
+    input, so its skip connection carries ``relu(x)``; we write that out."""
+
+    def __init__(self, features: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(features, features, 3, padding=1)
+        self.conv2 = nn.Conv2d(features, features, 3, padding=1)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = F.relu(x)
+        return self.conv2(F.relu(self.conv1(x))) + x
+
+
+class FeatureFusionBlock(nn.Module):
+    """``out_conv(upsample(rcu2(x + rcu1(skip))))`` (bilinear, align_corners), as DPT's RefineNet."""
+
+    def __init__(self, features: int, has_residual: bool = True) -> None:
+        super().__init__()
+        self.out_conv = nn.Conv2d(features, features, 1)
+        if has_residual:
+            self.resConfUnit1 = ResidualConvUnit(features)
+        self.has_residual = has_residual
+        self.resConfUnit2 = ResidualConvUnit(features)
+
+    def forward(self, x: Tensor, skip: Tensor | None = None, size=None) -> Tensor:
+        if self.has_residual:
+            x = x + self.resConfUnit1(skip)
+        x = self.resConfUnit2(x)
+        if size is None:
+            x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=True)
+        else:
+            x = F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=True)
+        return self.out_conv(x)
+
+
+class DPTHead(nn.Module):
+    """VGGT's dense head: four aggregator layers -> a per-pixel map and a confidence.
+
+    ``forward(outputs, image_hw, patch_start_idx)`` reads ``outputs[i]`` for ``i`` in ``layers``
+    (``(B, S, T, 2C)``) and returns ``(pred (B, S, H, W, output_dim - 1), conf (B, S, H, W))``;
+    ``activation`` is ``"exp"`` for the depth head and ``"inv_log"`` for the point head, the
+    confidence is ``1 + exp``. Keys as the official ``DPTHead``.
+    """
+
+    def __init__(self, dim_in: int, patch_size: int = 14, output_dim: int = 4, activation: str = "inv_log",
+                 features: int = 256, out_channels: Sequence[int] = (256, 512, 1024, 1024),
+                 layers: Sequence[int] = (4, 11, 17, 23)) -> None:
+        super().__init__()
+        self.patch_size, self.activation, self.layers = patch_size, activation, tuple(layers)
+        self.norm = nn.LayerNorm(dim_in)
+        self.projects = nn.ModuleList(nn.Conv2d(dim_in, oc, 1) for oc in out_channels)
+        self.resize_layers = nn.ModuleList([
+            nn.ConvTranspose2d(out_channels[0], out_channels[0], kernel_size=4, stride=4),
+            nn.ConvTranspose2d(out_channels[1], out_channels[1], kernel_size=2, stride=2),
+            nn.Identity(),
+            nn.Conv2d(out_channels[3], out_channels[3], kernel_size=3, stride=2, padding=1)])
+        self.scratch = nn.Module()
+        for i, oc in enumerate(out_channels):
+            setattr(self.scratch, f"layer{i + 1}_rn", nn.Conv2d(oc, features, 3, padding=1, bias=False))
+        for i in range(1, 5):
+            setattr(self.scratch, f"refinenet{i}", FeatureFusionBlock(features, has_residual=i != 4))
+        self.scratch.output_conv1 = nn.Conv2d(features, features // 2, 3, padding=1)
+        self.scratch.output_conv2 = nn.Sequential(nn.Conv2d(features // 2, 32, 3, padding=1), nn.ReLU(),
+                                                  nn.Conv2d(32, output_dim, 1))
+
+    def forward(self, outputs: Sequence[Tensor], image_hw: tuple[int, int], patch_start_idx: int) -> tuple[Tensor, Tensor]:
+        H, W = image_hw
+        h, w = H // self.patch_size, W // self.patch_size
+        B, S = outputs[self.layers[0]].shape[:2]
+        maps = []
+        for k, layer in enumerate(self.layers):
+            x = self.norm(outputs[layer][:, :, patch_start_idx:].reshape(B * S, h * w, -1))
+            x = x.permute(0, 2, 1).reshape(B * S, -1, h, w)
+            x = grid_embedding(self.projects[k](x), W, H)
+            maps.append(self.resize_layers[k](x))
+        sc = self.scratch
+        l1, l2, l3, l4 = (getattr(sc, f"layer{i + 1}_rn")(m) for i, m in enumerate(maps))
+        x = sc.refinenet4(l4, size=l3.shape[2:])
+        x = sc.refinenet3(x, l3, size=l2.shape[2:])
+        x = sc.refinenet2(x, l2, size=l1.shape[2:])
+        x = sc.output_conv1(sc.refinenet1(x, l1))
+        x = F.interpolate(x, size=(h * self.patch_size, w * self.patch_size), mode="bilinear", align_corners=True)
+        x = sc.output_conv2(grid_embedding(x, W, H)).permute(0, 2, 3, 1)  # (B*S, H, W, output_dim)
+        pred, conf = x[..., :-1], 1 + x[..., -1].exp()
+        if self.activation == "exp":
+            pred = pred.exp()
+        elif self.activation == "inv_log":
+            pred = torch.sign(pred) * torch.expm1(pred.abs())
+        else:
+            raise ValueError(f"unknown DPT activation {self.activation!r}")
+        return pred.reshape(B, S, *pred.shape[1:]), conf.reshape(B, S, *conf.shape[1:])
+
+
 # ----------------------------------------------------------------------------- pose encodings
 
 def quat_to_mat(quat: Tensor) -> Tensor:
@@ -476,7 +605,9 @@ class VGGT(HookedModel):
       subtract 0.5 to get the book's pixel-centre convention (``cx = W/2 - 0.5``);
     * ``valid``: every camera entry finite (a FoV of exactly 0 gives an infinite focal length);
     * ``extras``: ``pose_enc (B, S, 9)`` (last iteration), ``pose_enc_iters (iters, B, S, 9)``,
-      ``extrinsics_vggt`` (the raw predicted extrinsics).
+      ``extrinsics_vggt`` (the raw predicted extrinsics); with ``config.dense_heads`` also
+      ``depth (B, S, H, W)``, ``depth_conf``, ``world_points (B, S, H, W, 3)`` (moved to view 0's
+      predicted camera frame, like ``extrinsics``) and ``world_points_conf``.
     """
 
     def __init__(self, config: VGGTConfig = VGGTConfig()) -> None:
@@ -486,6 +617,10 @@ class VGGT(HookedModel):
                                      c.num_register_tokens, c.patch_embed, c.qk_norm, c.rope_freq, c.init_values)
         self.camera_head = CameraHead(2 * c.embed_dim, c.camera_trunk_depth, c.camera_num_heads, c.mlp_ratio,
                                       init_values=c.init_values)
+        if c.dense_heads:
+            dpt = dict(features=c.dense_features, out_channels=c.dense_out_channels, layers=c.dense_layers)
+            self.point_head = DPTHead(2 * c.embed_dim, c.patch_size, 4, "inv_log", **dpt)
+            self.depth_head = DPTHead(2 * c.embed_dim, c.patch_size, 2, "exp", **dpt)
         self.layers = nn.ModuleList(LayerHooks() for _ in range(c.depth))
         self.num_layers = c.depth
         self.patch_size = c.patch_size
@@ -495,17 +630,28 @@ class VGGT(HookedModel):
     def forward(self, views: Tensor) -> Prediction:
         check_views(views, self.patch_size, "VGGT")
         H, W = views.shape[-2:]
-        outputs, ps = self.aggregator(views, layer_hooks=self.layers, keep={self.num_layers - 1})
+        keep = {self.num_layers - 1} | (set(self.config.dense_layers) if self.config.dense_heads else set())
+        outputs, ps = self.aggregator(views, layer_hooks=self.layers, keep=keep)
         encs = self.camera_head(outputs[-1][:, :, 0], self.config.camera_iterations)
+        dense = {}
+        if self.config.dense_heads:
+            depth, depth_conf = self.depth_head(outputs, (H, W), ps)
+            points, points_conf = self.point_head(outputs, (H, W), ps)
+            dense = {"depth": depth[..., 0], "depth_conf": depth_conf, "world_points": points,
+                     "world_points_conf": points_conf}
+        del outputs
         raw_E, K = pose_encoding_to_extri_intri(encs[-1], (H, W))
         K = K.clone()
         K[..., 0, 2] -= 0.5
         K[..., 1, 2] -= 0.5
         E = _relative_to_first(raw_E)
+        if "world_points" in dense:  # VGGT's world frame -> view 0's predicted camera frame, as E
+            R0, t0 = raw_E[:, 0, :, :3], raw_E[:, 0, :, 3]
+            dense["world_points"] = torch.einsum("bij,bshwj->bshwi", R0, dense["world_points"]) + t0[:, None, None, None]
         valid = torch.isfinite(E).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
         return Prediction(extrinsics=E, intrinsics=K, valid=valid, image_hw=(int(H), int(W)),
                           extras={"pose_enc": encs[-1], "pose_enc_iters": torch.stack(encs),
-                                  "extrinsics_vggt": raw_E})
+                                  "extrinsics_vggt": raw_E, **dense})
 
     def tokens_per_view(self, image_hw: tuple[int, int]) -> int:
         rows, cols = image_hw[0] // self.patch_size, image_hw[1] // self.patch_size
@@ -579,8 +725,13 @@ def read_checkpoint(path: Path, what: str = "VGGT", hint: str = DOWNLOAD_HINT) -
 
 
 def load_state_dict_checked(model: nn.Module, sd: dict[str, Tensor], path: Path, what: str = "VGGT",
-                            ignore_prefixes: Sequence[str] = HEAD_PREFIXES, hint: str = DOWNLOAD_HINT) -> list[str]:
-    """Strict load of every key of ``model``; keys under ``ignore_prefixes`` may be extra. Returns those."""
+                            ignore_prefixes: Sequence[str] = HEAD_PREFIXES, hint: str = DOWNLOAD_HINT,
+                            assign: bool = False) -> list[str]:
+    """Strict load of every key of ``model``; keys under ``ignore_prefixes`` may be extra. Returns those.
+
+    ``assign=True`` makes the loaded tensors the parameters (no copy: a model built on the meta
+    device then needs no memory beyond the checkpoint's), cast to the model's dtype.
+    """
     own = model.state_dict()
     missing = [k for k in own if k not in sd]
     extra = [k for k in sd if k not in own]
@@ -595,7 +746,8 @@ def load_state_dict_checked(model: nn.Module, sd: dict[str, Tensor], path: Path,
     if bad:
         raise CheckpointError(f"{path} has {what} keys with the wrong shapes for this config "
                               f"(key, file, model): {bad[:3]}. Check the config (preset='1b' for VGGT-1B). {hint}")
-    model.load_state_dict({k: sd[k] for k in own}, strict=True)
+    model.load_state_dict({k: sd[k] if sd[k].dtype == v.dtype else sd[k].to(v.dtype) for k, v in own.items()},
+                          strict=True, assign=assign)
     return ignored
 
 
@@ -609,8 +761,9 @@ def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, *
         preset: ``"1b"`` (default with a checkpoint) or ``"tiny"`` (default without one).
         **config: :class:`VGGTConfig` fields overriding the preset.
 
-    The aggregator and camera head load with strict key and shape matching; the checkpoint's depth,
-    point and track heads (not implemented) are listed in ``model.ignored_keys``.
+    The aggregator and camera head (and, with ``dense_heads=True``, the depth and point heads) load
+    with strict key and shape matching; the checkpoint's other heads are listed in
+    ``model.ignored_keys`` (always ``track_head.*``, not implemented).
     """
     preset = preset or ("1b" if checkpoint is not None else "tiny")
     if preset not in PRESETS:
@@ -626,15 +779,17 @@ def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, *
         return model.eval()
     path = Path(checkpoint)
     sd = read_checkpoint(path)  # read first: a missing file fails before building a 5 GB model
-    with torch.device("meta"):
+    with torch.device("meta"):  # no memory until the checkpoint's tensors are assigned
         model = VGGT(cfg)
-    model = model.to_empty(device="cpu")
-    model.ignored_keys = load_state_dict_checked(model, sd, path)
-    # to_empty leaves the non-persistent buffers uninitialised: set them again.
-    model.aggregator._resnet_mean.copy_(torch.tensor(_IMAGENET_MEAN).view(1, 1, 3, 1, 1))
-    model.aggregator._resnet_std.copy_(torch.tensor(_IMAGENET_STD).view(1, 1, 3, 1, 1))
+    skip = ("track_head.",) + (() if cfg.dense_heads else ("depth_head.", "point_head."))
+    model.ignored_keys = load_state_dict_checked(model, sd, path, ignore_prefixes=skip, assign=True)
+    # the non-persistent buffers are not in the checkpoint: create them on the CPU
+    model.aggregator.register_buffer("_resnet_mean", torch.tensor(_IMAGENET_MEAN).view(1, 1, 3, 1, 1), persistent=False)
+    model.aggregator.register_buffer("_resnet_std", torch.tensor(_IMAGENET_STD).view(1, 1, 3, 1, 1), persistent=False)
+    leftover = [n for n, t in [*model.named_parameters(), *model.named_buffers()] if t.is_meta]
+    assert not leftover, f"not loaded: {leftover[:3]}"
     if model.ignored_keys:
         heads = sorted({k.split(".")[0] for k in model.ignored_keys})
         print(f"VGGT: loaded aggregator + camera head from {path}; ignored {len(model.ignored_keys)} tensors "
-              f"of the heads not implemented here: {', '.join(heads)}")
+              f"of heads not built (track head: not implemented; depth/point: dense_heads=True): {', '.join(heads)}")
     return model.eval()
