@@ -81,7 +81,8 @@ def _check_matrix(M: Any, name: str, shape: tuple[int, int] = (3, 3)) -> Tensor:
 
 
 def _check_finite(x: Tensor, name: str) -> None:
-    if not torch.isfinite(x).all():
+    # one reduction first (NaN and inf propagate through a sum); count only when it is not finite
+    if not bool(torch.isfinite(x.detach().sum())) and not torch.isfinite(x).all():
         bad = int((~torch.isfinite(x)).sum())
         raise ValueError(f"{name} contains {bad} NaN or inf value(s)")
 
@@ -445,12 +446,16 @@ def epipoles(F) -> tuple[Tensor, Tensor]:
 
 
 # ----------------------------------------------------------------------------- 8-point and RANSAC
-def _hartley_normalisation(x: Tensor, w: Tensor) -> Tensor:
+def _hartley_normalisation(x: Tensor, w: Tensor | None) -> Tensor:
     """Similarity ``T (*, 3, 3)`` moving the (weighted) centroid of ``x (*, N, 2)`` to the origin and
     its mean distance to sqrt(2) (H&Z alg. 4.2 / sec. 11.2)."""
-    wsum = w.sum(-1, keepdim=True).clamp_min(1e-12)
-    c = (w.unsqueeze(-1) * x).sum(-2) / wsum  # (*, 2)
-    d = ((x - c.unsqueeze(-2)).norm(dim=-1) * w).sum(-1) / wsum.squeeze(-1)  # (*,)
+    if w is None:
+        c = x.mean(-2)  # (*, 2)
+        d = (x - c.unsqueeze(-2)).norm(dim=-1).mean(-1)  # (*,)
+    else:
+        wsum = w.sum(-1, keepdim=True).clamp_min(1e-12)
+        c = (w.unsqueeze(-1) * x).sum(-2) / wsum
+        d = ((x - c.unsqueeze(-2)).norm(dim=-1) * w).sum(-1) / wsum.squeeze(-1)
     s = math.sqrt(2.0) / d.clamp_min(1e-12)
     T = torch.zeros(*x.shape[:-2], 3, 3, dtype=x.dtype, device=x.device)
     T[..., 0, 0] = s
@@ -497,6 +502,38 @@ def _euclidean(pts: Any, name: str) -> Tensor:
     return pts if pts.shape[-1] == 2 else pts[..., :2] / pts[..., 2:3]
 
 
+def _smallest_eigenvector(M: Tensor, iters: int = 6, tol: float = 1e-13) -> Tensor:
+    """Unit eigenvector of the smallest eigenvalue of symmetric PSD ``M (*, n, n)`` (float64).
+
+    Fast path: shifted inverse iteration with one Cholesky factorisation per matrix (batched
+    LAPACK ``eigh`` costs ~20 us per 9 x 9 matrix on a CPU, the Cholesky path ~3 us). Matrices
+    whose factorisation fails or whose residual ``|M v - (v^T M v) v|`` stays above ``tol`` times
+    the largest eigenvalue (slow convergence: nearly equal smallest eigenvalues) fall back to
+    ``torch.linalg.eigh``. Differentiable either way.
+    """
+    n = M.shape[-1]
+    flat = M.reshape(-1, n, n)
+    scale = flat.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-300)  # trace >= lambda_max
+    shift = (1e-13 * scale)[:, None, None] * torch.eye(n, dtype=M.dtype, device=M.device)
+    L, info = torch.linalg.cholesky_ex(flat + shift)
+    ok = info == 0
+    v = torch.ones(flat.shape[0], n, 1, dtype=M.dtype, device=M.device) / math.sqrt(n)
+    v = v + 1e-3 * torch.arange(n, dtype=M.dtype, device=M.device)[None, :, None]  # generic start
+    Lsafe = torch.where(ok[:, None, None], L, torch.eye(n, dtype=M.dtype, device=M.device))
+    for _ in range(iters):
+        v = torch.cholesky_solve(v, Lsafe)
+        v = v / v.norm(dim=-2, keepdim=True).clamp_min(1e-300)
+    Mv = flat @ v
+    resid = (Mv - (v * Mv).sum(-2, keepdim=True) * v).norm(dim=(-2, -1))
+    ok = ok & (resid <= tol * scale)
+    v = v[..., 0]
+    if not bool(ok.all()):
+        bad = (~ok).nonzero()[:, 0]
+        vb = torch.linalg.eigh(flat[bad])[1][..., :, 0]
+        v = v.index_put((bad,), vb)
+    return v.reshape(M.shape[:-1])
+
+
 def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
     x1, x2 = _euclidean(pts1, "pts1"), _euclidean(pts2, "pts2")
     if x1.shape != x2.shape:
@@ -507,7 +544,7 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
     _check_finite(x1, "pts1")
     _check_finite(x2, "pts2")
     if weights is None:
-        w = torch.ones(x1.shape[:-1], dtype=x1.dtype, device=x1.device)
+        w = None
     else:
         w = _check_tensor(weights, "weights").to(x1.dtype)
         if w.shape != x1.shape[:-1]:
@@ -525,15 +562,14 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
     # i.e. (u2 u1, u2 v1, u2, v2 u1, v2 v1, v2, u1, v1, 1).
     A = (x2.unsqueeze(-1) * x1.unsqueeze(-2)).flatten(-2)
     # f = eigenvector of the smallest eigenvalue of A^T W A (9 x 9; the right singular vector of
-    # sqrt(W) A), computed in float64 whatever the input dtype: as OpenCV does, and ~10x faster
-    # than batched SVDs of the (N, 9) matrices.
+    # sqrt(W) A), computed in float64 whatever the input dtype, as OpenCV does: much faster than
+    # batched SVDs of the (N, 9) matrices.
     Ad = A.double()
     if weights is None:
         M = Ad.transpose(-1, -2) @ Ad
     else:
         M = (Ad * w.double().clamp_min(0).unsqueeze(-1)).transpose(-1, -2) @ Ad
-    _, V = torch.linalg.eigh(M)
-    f = V[..., :, 0].to(A.dtype)
+    f = _smallest_eigenvector(M).to(A.dtype)
     F = rank2_projection(f.reshape(*A.shape[:-2], 3, 3))
     if normalize:
         F = T2.transpose(-1, -2) @ F @ T1

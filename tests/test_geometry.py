@@ -290,3 +290,20 @@ def test_degenerate_inputs_raise():
         g.algebraic_error(p1[0, :, :1], p2[0, :, :1], F[0])
     with pytest.raises(TypeError, match="got list"):
         g.rank2_projection([[1, 0, 0], [0, 1, 0], [0, 0, 1]])
+
+
+def test_smallest_eigenvector_fast_path_and_fallback():
+    rng = np.random.default_rng(13)
+    Q = np.linalg.qr(rng.normal(size=(6, 9, 9)))[0]
+    lam = np.sort(rng.uniform(1, 10, (6, 9)), axis=1)
+    lam[:3, 0] = 1e-6          # well separated: the Cholesky inverse-iteration path
+    lam[3, 0] = 0.0            # exactly singular (noise-free 8 points)
+    lam[4, :2] = 1e-3          # two equal smallest eigenvalues: no unique answer, falls back to eigh
+    M = torch.tensor(Q @ (lam[..., None] * Q.transpose(0, 2, 1)))
+    v = g._smallest_eigenvector(M)
+    np.testing.assert_allclose(v.norm(dim=-1).numpy(), 1.0, rtol=1e-12)
+    Mv = (M @ v.unsqueeze(-1))[..., 0].numpy()
+    np.testing.assert_allclose(Mv, lam[:, :1] * v.numpy(), atol=1e-9)  # an eigenvector of lambda_min
+    ref = torch.linalg.eigh(M)[1][..., 0].numpy()
+    for i in (0, 1, 2, 3, 5):
+        assert min(np.abs(v[i].numpy() - ref[i]).max(), np.abs(v[i].numpy() + ref[i]).max()) < 1e-9
