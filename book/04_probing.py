@@ -255,11 +255,15 @@ print(f"MLP σ3/σ1 (normalised coords): min {float(sv.min()):.2e} at layer {int
 # ## What the pose-constrained probe implies
 #
 # The constrained probe predicts a rotation (6D representation) and a translation direction and
-# builds $F$ from them with the known $K$. An epipolar geometry fixes $R$ only up to the "twisted
-# pair" and $t$ only up to sign, so the errors below take the nearer of the two.
+# builds $F$ from them with the known $K$; it starts from the best *constant* pose, which is its
+# control. An epipolar geometry fixes $R$ only up to the "twisted pair" and $t$ only up to sign,
+# so the errors below take the nearer of the two. Compare the pixel errors with the degrees: a
+# constant pose tens of degrees off still scores a few pixels at these image sizes.
 
 # %%
-pose = results["pose"]
+pose, cpose = results["pose"], results["constant_pose"]
+print(f"best constant pose: {float(cpose['median'][0]):6.2f} px, rotation "
+      f"{float(cpose['rot_err'].median()):6.1f}°, translation direction {float(cpose['trans_err'].median()):5.1f}°")
 for layer in range(L):
     print(f"layer {layer:2d}: {float(pose['median'][layer]):6.2f} px, rotation "
           f"{float(pose['rot_err'][layer].median()):6.1f}°, translation direction "

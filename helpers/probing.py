@@ -647,8 +647,8 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
         gauge: weight of the scale-pinning term of :func:`_pair_loss` (not in the study; it leaves
             the Sampson minimisers unchanged and makes Adam converge several times faster on the
             toy problem of the tests). 0 trains on the pure study loss.
-        init_F: start every probe at this constant F_n (the output bias; e.g. from
-            :func:`fit_constant_F`) with its last layer's weights scaled by ``init_scale``, so a
+        init_F: start every probe at this constant output (the output bias): an F_n, or for
+            ``head="pose"`` a raw pose vector (from ``fit_constant_F(..., head="pose", return_raw=True)``) with its last layer's weights scaled by ``init_scale``, so a
             probe starts at the constant-F baseline and only has to learn what the features add.
             Not in the study; it matters where few steps are taken (the book's ci scale).
         optimizer: ``"adam"`` (the study) or ``"lbfgs"`` (full batch, ``epochs`` outer steps of 20
@@ -669,11 +669,12 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
     X, X_val = X.float().to(device), X_val.float().to(device)
     targets, val_targets = targets.to(device), val_targets.to(device)
     if init_F is not None:
-        if head != "F":
-            raise ValueError("init_F applies to head='F' only")
+        init = init_F.reshape(9).float()
+        if head == "F":
+            init = decode_F(init)[0].reshape(9)
         with torch.no_grad():
             probe.weights[-1].mul_(init_scale)
-            probe.biases[-1].copy_(decode_F(init_F.reshape(9).float())[0].reshape(1, 1, 9).to(device))
+            probe.biases[-1].copy_(init.reshape(1, 1, 9).to(device))
     probe.mean.copy_(X.mean(1, keepdim=True))
     probe.std.copy_(X.std(1, keepdim=True).clamp_min(1e-6) if N > 1 else torch.ones_like(probe.std))
     if optimizer == "lbfgs":
@@ -775,15 +776,18 @@ def shuffled_inputs(X: Tensor, seed: int = 0) -> Tensor:
     return X[:, perm]
 
 
-def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, restarts: int = 8,
-                   steps: int = 300, lr: float = 0.05, max_points: int = 64, seed: int = 0) -> tuple[Tensor, float]:
+def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, head: str = "F",
+                   restarts: int = 8, steps: int = 300, lr: float = 0.05, max_points: int = 64,
+                   seed: int = 0, return_raw: bool = False):
     """Control: the single F_n (normalised coordinates) that minimises the same loss on ``targets``.
 
     The loss is non-convex in a scale-free F, so ``restarts`` random starts are optimised with
     full-batch Adam (``lr``, ``steps``) and the best on ``val_targets`` (or the training set) is
     kept (the fit uses the first ``max_points`` correspondences of each pair, a random subsample).
-    Returns ``(F_n (3, 3), its training loss)``; evaluate it with :func:`evaluate_probes` on a
-    probe that outputs it (see :func:`constant_probe`).
+    ``head="pose"`` fits the best constant relative pose instead (one R and t direction for all
+    pairs, F built with each pair's K).
+    Returns ``(F_n (3, 3), its training loss)``, or the raw 9-vector (for ``train_probes(init=)``)
+    with ``return_raw``; evaluate a constant F with :func:`constant_probe`.
     """
     gen = torch.Generator().manual_seed(seed)
     fit = Targets(*(getattr(targets, k)[:, :max_points] if k in ("x1", "x2", "w") else getattr(targets, k)
@@ -793,7 +797,8 @@ def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, rest
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps)
 
     def loss_of(tg):
-        Fn, _ = decode_F(F[:, None].expand(restarts, len(tg), 9))
+        Kn = tg.Kn[None].expand(restarts, *tg.Kn.shape) if head == "pose" else None
+        Fn, _ = decode_F(F[:, None].expand(restarts, len(tg), 9), head, Kn)
         d = sampson_px(Fn, tg.x1[None], tg.x2[None], tg.s[None])
         return ((d * tg.w).sum(-1) / tg.w.sum(-1).clamp_min(1)).mean(1)
 
@@ -805,7 +810,12 @@ def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, rest
     with torch.no_grad():
         score = loss_of(val_targets if val_targets is not None else targets)
         k = int(score.argmin())
-        Fn, _ = decode_F(F[k].detach())
+        raw = F[k].detach().clone()
+        if head == "pose":
+            raw[6:9] = Fnn.normalize(raw[6:9], dim=0)
+        if return_raw:
+            return raw if head == "pose" else decode_F(raw)[0].reshape(9)
+        Fn, _ = decode_F(raw)
         return Fn, float(loss_of(targets)[k])
 
 
@@ -885,7 +895,8 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
     Returns ``{name: evaluate_probes(...) dict (+ "best_epoch", "seconds")}`` for ``"mlp"``,
     ``"linear"``, ``"mlp_1epoch"``, ``"shuffled"`` (labels permuted in train and val),
     ``"random_weights"`` (if its features are given), ``"pose"`` (the constrained probe) and
-    ``"constant"`` (the best constant F, one value). The MLP, shuffled and random-weights probes
+    ``"constant"`` (the best constant F, one value), ``"constant_pose"`` (the best constant relative
+    pose, with "pose"). The MLP, shuffled and random-weights probes
     are trained in one stacked pass (3L probes).
     """
     X = [probe_inputs(f, pair, inputs) for f in (train, val, test)]
@@ -920,6 +931,10 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
         t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", epochs=1, init_F=init, **kw)
         out["mlp_1epoch"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
     if "pose" in variants:
-        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", head="pose", epochs=epochs, **kw)
+        init_pose = fit_constant_F(T[0], T[1], head="pose", seed=seed, return_raw=True)
+        out["constant_pose"] = evaluate_probes(constant_probe(init_pose), torch.zeros(1, len(T[2]), 1), T[2],
+                                               head="pose")
+        init_pose = init_pose if init_constant else None
+        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", head="pose", epochs=epochs, init_F=init_pose, **kw)
         out["pose"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
     return out

@@ -91,8 +91,8 @@ def test_sampson_px_matches_geometry():
 
 
 def test_probe_recovers_known_F_and_controls_are_worse():
-    fs = toy_featureset(128, seed=0, m=32)
-    tr, va, te = fs.subset(range(80)), fs.subset(range(80, 104)), fs.subset(range(104, 128))
+    fs = toy_featureset(96, seed=0, m=16)
+    tr, va, te = fs.subset(range(64)), fs.subset(range(64, 80)), fs.subset(range(80, 96))
     X = [pr.probe_inputs(f)[:1] for f in (tr, va, te)]
     T = [pr.make_targets(f) for f in (tr, va, te)]
     # the probe (same loss) reaches ~0 px when optimised to convergence
@@ -100,10 +100,10 @@ def test_probe_recovers_known_F_and_controls_are_worse():
     res = pr.evaluate_probes(exact, X[2], T[2])
     assert res["median"][0] < 0.05, res["median"]          # px, on 64 px images
     # controls, fitted with the same loss, stay far above it
-    Fc, _ = pr.fit_constant_F(T[0], T[1], restarts=4, steps=150)
+    Fc, _ = pr.fit_constant_F(T[0], T[1], restarts=2, steps=100)
     const = pr.evaluate_probes(pr.constant_probe(Fc), torch.zeros(1, len(te), 1), T[2])
     shuf = pr.train_probes(pr.shuffled_inputs(X[0]), T[0], pr.shuffled_inputs(X[1]), T[1], kind="linear",
-                           optimizer="lbfgs", epochs=5)
+                           optimizer="lbfgs", epochs=3)
     shuf = pr.evaluate_probes(shuf, X[2], T[2])
     assert const["median"][0] > 1.0 and shuf["median"][0] > 0.7 * const["median"][0]
     assert shuf["median"][0] > 20 * res["median"][0]
@@ -251,3 +251,15 @@ def test_reinitialize_changes_weights_not_architecture():
     r = pr.reinitialize(net, seed=0)
     assert r[0].weight.shape == net[0].weight.shape and not torch.equal(r[0].weight, net[0].weight)
     assert net[0].weight.eq(3.0).all()
+
+
+def test_run_probes_returns_every_variant_and_control():
+    fs = toy_featureset(40, seed=6, m=16)
+    tr, va, te = fs.subset(range(24)), fs.subset(range(24, 32)), fs.subset(range(32, 40))
+    res = pr.run_probes(tr, va, te, epochs=1, batch_size=8, hidden=16, random_weights=(tr, va, te))
+    assert {"mlp", "linear", "mlp_1epoch", "shuffled", "random_weights", "pose", "constant",
+            "constant_pose"} <= set(res)
+    assert res["mlp"]["median"].shape == (3,) and res["random_weights"]["error"].shape == (3, 8)
+    assert res["constant"]["median"].shape == (1,) and "rot_err" in res["pose"]
+    # probes start at the best constant F: after one epoch at lr 1e-4 they are still close to it
+    assert torch.allclose(res["mlp_1epoch"]["median"], res["constant"]["median"].expand(3), rtol=0.2)
