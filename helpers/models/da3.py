@@ -211,11 +211,14 @@ def load_da3(checkpoint: Path | str | None = None, preset: str = "da3-small", wi
         sd = read_checkpoint(Path(checkpoint), what=f"DA3 ({preset})", hint=DOWNLOAD_HINT)
         if sd and all(k.startswith("model.") for k in sd):
             sd = {k[len("model."):]: v for k, v in sd.items()}
-    net = build_da3_net(preset)
+    net = build_da3_net(preset, device="meta")  # no memory until the weights are assigned (it has no buffers)
     if checkpoint is None:
-        from ._fixture_weights import fill_with_rule
-        fill_with_rule(net)
+        from ._fixture_weights import rule_state_dict
+        net.load_state_dict(rule_state_dict(net), strict=True, assign=True)
     else:
         load_state_dict_checked(net, sd, Path(checkpoint), what=f"DA3 ({preset})",
-                                ignore_prefixes=("gs_head.", "gs_adapter."), hint=DOWNLOAD_HINT)
+                                ignore_prefixes=("gs_head.", "gs_adapter."), hint=DOWNLOAD_HINT, assign=True)
+    leftover = [n for n, t in [*net.named_parameters(), *net.named_buffers()] if t.is_meta]
+    if leftover:
+        raise RuntimeError(f"DA3 tensors left unloaded (a package version with new buffers?): {leftover[:3]}")
     return DA3(net.eval(), preset, with_depth).eval()

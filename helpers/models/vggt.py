@@ -773,22 +773,23 @@ def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, *
         raise TypeError(f"unknown VGGT config fields {sorted(set(config) - known)}; known: {sorted(known)}")
     cfg = replace(PRESETS[preset], **config)
     if checkpoint is None:
-        from ._fixture_weights import fill_with_rule
-        model = VGGT(cfg)
-        fill_with_rule(model)
-        return model.eval()
-    path = Path(checkpoint)
-    sd = read_checkpoint(path)  # read first: a missing file fails before building a 5 GB model
-    with torch.device("meta"):  # no memory until the checkpoint's tensors are assigned
-        model = VGGT(cfg)
-    skip = ("track_head.",) + (() if cfg.dense_heads else ("depth_head.", "point_head."))
-    model.ignored_keys = load_state_dict_checked(model, sd, path, ignore_prefixes=skip, assign=True)
-    # the non-persistent buffers are not in the checkpoint: create them on the CPU
+        from ._fixture_weights import rule_state_dict
+        with torch.device("meta"):
+            model = VGGT(cfg)
+        model.load_state_dict(rule_state_dict(model), strict=True, assign=True)
+    else:
+        path = Path(checkpoint)
+        sd = read_checkpoint(path)  # read first: a missing file fails before building a 5 GB model
+        with torch.device("meta"):  # no memory until the checkpoint's tensors are assigned
+            model = VGGT(cfg)
+        skip = ("track_head.",) + (() if cfg.dense_heads else ("depth_head.", "point_head."))
+        model.ignored_keys = load_state_dict_checked(model, sd, path, ignore_prefixes=skip, assign=True)
+    # the non-persistent buffers are in no state dict: create them on the CPU
     model.aggregator.register_buffer("_resnet_mean", torch.tensor(_IMAGENET_MEAN).view(1, 1, 3, 1, 1), persistent=False)
     model.aggregator.register_buffer("_resnet_std", torch.tensor(_IMAGENET_STD).view(1, 1, 3, 1, 1), persistent=False)
     leftover = [n for n, t in [*model.named_parameters(), *model.named_buffers()] if t.is_meta]
     assert not leftover, f"not loaded: {leftover[:3]}"
-    if model.ignored_keys:
+    if checkpoint is not None and model.ignored_keys:
         heads = sorted({k.split(".")[0] for k in model.ignored_keys})
         print(f"VGGT: loaded aggregator + camera head from {path}; ignored {len(model.ignored_keys)} tensors "
               f"of heads not built (track head: not implemented; depth/point: dense_heads=True): {', '.join(heads)}")
