@@ -388,8 +388,7 @@ print(f"our normalised 8-point vs cv2.findFundamentalMat(FM_8POINT) at sigma = {
       f"|difference| of the unit-norm F = {np.abs(G.normalize_fundamental(Fcv) - G.eight_point(n1, n2)).max():.1e}")
 
 # %% [markdown]
-# Without noise both variants are exact (up to rounding, much larger for the unnormalised one).
-# With noise the unnormalised estimate is several times worse at every level: the normalisation
+# Without noise both variants are exact. With noise the unnormalised estimate is several times worse at every level: the normalisation
 # is not a detail. OpenCV's `FM_8POINT` normalises too and gives the same matrix as ours (to the
 # printed difference of the unit-norm matrices).
 #
@@ -549,25 +548,27 @@ if HAVE_TEMPLE:
     temple = middlebury.load_middlebury_pair(TEMPLE, "templeSR0012.png", "templeSR0013.png")
     print(f"{temple['meta']['names']}: {temple['meta']['angle_deg']:.1f} deg between the optical axes")
     t1, t2, temple_F, temple_inl = real_pair_report(temple["images"], temple["F"], "temple 0012-0013")
+    print("ground-truth epipoles (px): " + ", ".join(f"view {i + 1} ({e[0] / e[2]:.0f}, {e[1] / e[2]:.0f})"
+                                                    for i, e in enumerate(G.epipoles(temple["F"]))))
 
 # %%
 if HAVE_TEMPLE:
     show_pair(temple["images"], t1, t2, temple["F"], temple_F, temple_inl, seed=SEED)
 
 # %% [markdown]
-# The lines converge towards epipoles above and below the image. Estimated and ground-truth lines
-# agree where the matches are (on the temple) and drift apart slightly away from them: an $\mathbf
+# Estimated and ground-truth lines agree where the matches are (on the temple) and drift apart slightly away from them: an $\mathbf
 # F$ fitted to matches is best constrained where the matches lie.
 
 # %% [markdown]
-# Not every pair of the ring works. The files are not stored in ring order, and some views were
-# taken from the mirrored gantry position and stored rotated by 180° (the data's README): two
-# consecutive *files* can be 50-160° apart, where SIFT finds no consistent matches.
+# Which pairs of the ring are neighbours? Not consecutive files: some views were taken from the
+# mirrored gantry position and stored rotated by 180° (the data's README), so file order is not
+# ring order, and some consecutive files are far apart (printed below). SIFT is invariant to the
+# in-plane rotation itself; what defeats it is the wide baseline of those pairs.
 # `middlebury.ring_neighbours` orders the views by the azimuth of their camera centres instead (and
 # drops `templeSR0011`, whose camera centre is that of `templeSR0001`: two views from one centre
-# have no epipolar geometry, and `G.fundamental_from_cameras` refuses them). Every true
-# neighbour pair then gives a sub-pixel median (at `SCALE = "ci"` we show the first eight pairs,
-# `"full"` runs all of them and the consecutive-file pairs as well).
+# have no epipolar geometry, and `G.fundamental_from_cameras` refuses them). At `SCALE = "ci"` we
+# run SIFT + RANSAC on the first eight neighbour pairs; `"full"` runs all of them and the
+# consecutive-file pairs as well.
 
 # %%
 # NBVAL_CHECK_OUTPUT
@@ -583,6 +584,10 @@ if HAVE_TEMPLE:
     ring = middlebury.ring_neighbours(TEMPLE)
     names = list(middlebury.read_middlebury_par(TEMPLE))
     by_file = [(names[i], names[i + 1]) for i in range(len(names) - 1)]
+    cams = middlebury.read_middlebury_par(TEMPLE)
+    ext = {n: np.concatenate([R, t[:, None]], 1) for n, (_, R, t) in cams.items()}
+    angles = [float(G.camera_angle_deg(ext[a], ext[b])) for a, b in by_file]
+    print("angles between consecutive files (deg): " + " ".join(f"{a:.0f}" for a in angles))
     groups = [("ring neighbours", ring if SCALE == "full" else ring[:8])]
     if SCALE == "full":
         groups.append(("consecutive files", by_file))
