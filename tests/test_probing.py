@@ -263,3 +263,21 @@ def test_run_probes_returns_every_variant_and_control():
     assert res["constant"]["median"].shape == (1,) and "rot_err" in res["pose"]
     # probes start at the best constant F: after one epoch at lr 1e-4 they are still close to it
     assert torch.allclose(res["mlp_1epoch"]["median"], res["constant"]["median"].expand(3), rtol=0.2)
+
+
+@pytest.mark.parametrize("name,kind", [("organism", "camera_token"), ("dust3r", "features")])
+def test_cache_features_of_real_hooked_models(tmp_path, name, kind):
+    from dataclasses import asdict
+
+    from helpers.models import load
+    from helpers.models.organism import OrganismConfig
+
+    model = (load("organism", None, pretrained=False, **asdict(OrganismConfig.tiny())) if name == "organism"
+             else load("dust3r"))
+    samples = _toy_samples(3)
+    pr.cache_features(model, samples, "auto", tmp_path, chunk_size=2, batch_size=2, num_points=8, progress=False)
+    fs = pr.load_features(tmp_path)
+    assert fs.hook == kind and fs.feats.shape[:3] == (3, model.num_layers, 2)
+    X = pr.probe_inputs(fs)
+    width = fs.feats.shape[-1] * (1 if kind == "camera_token" else 2)   # DUSt3R: both views concatenated
+    assert X.shape == (model.num_layers, 3, width) and torch.isfinite(X).all()
