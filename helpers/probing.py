@@ -330,6 +330,14 @@ def cache_features(model: Any, samples: Sequence, names: str = "auto", path: str
         if not meta_path.exists():
             _atomic_write_bytes(meta_path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
     bar.close()
+    if not meta_path.exists() and chunks:   # interrupted between a chunk and meta.json: rebuild it
+        with np.load(_chunk_path(root, chunks[0])) as z:
+            _, n_layers, n_views, dim = z["feats"].shape
+            n_pairs = z["F"].shape[1]
+        pairs = [[i, j] for i in range(n_views) for j in range(i + 1, n_views)]
+        meta.update(num_layers=int(n_layers), num_views=int(n_views), dim=int(dim),
+                    pairs=pairs[:1] if n_pairs == 1 else pairs)
+        _atomic_write_bytes(meta_path, lambda f: f.write(json.dumps(meta, indent=1).encode()))
     return root
 
 

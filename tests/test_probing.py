@@ -219,6 +219,10 @@ def test_cache_shards_partition_and_resume(tmp_path, monkeypatch):
     assert sum(calls) == 4
     fs2 = pr.load_features(tmp_path)
     assert torch.equal(fs2.feats, fs.feats) and torch.equal(fs2.pts, fs.pts)
+    # interrupted before meta.json was written: a re-run with nothing left to compute rebuilds it
+    (tmp_path / "meta.json").unlink()
+    pr.cache_features(model, samples, "auto", tmp_path, chunk_size=2, num_points=16, progress=False)
+    assert pr.load_features(tmp_path).pairs == [(0, 1)]
     # another configuration in the same directory is refused
     with pytest.raises(ValueError, match="different feature cache"):
         pr.cache_features(model, samples, "auto", tmp_path, chunk_size=2, num_points=32, progress=False)
