@@ -66,8 +66,11 @@ torch.set_num_threads(2 if DEVICE == "cpu" else torch.get_num_threads())
 #     -p MODEL vggt -p CHECKPOINT ~/checkpoints/vggt/model.pt -p DEVICE cuda -p SCALE full
 # ```
 #
-# or, from Python, `helpers.models.load("vggt", checkpoint=path)`. For DA3 the preset must match
-# the file: `load("da3", checkpoint=path, preset="da3-large")`.
+# or, from Python, `helpers.models.load("vggt", checkpoint=path)`. The chapters need only the
+# cameras and the hooks, so VGGT's depth and point heads are left out unless you ask for them,
+# `load("vggt", checkpoint=path, dense_heads=True)` (then `Prediction.extras` holds `depth` and
+# `world_points`); the tracking head is not implemented. For DA3 the preset must match the file:
+# `load("da3", checkpoint=path, preset="da3-large")`.
 
 # %% [markdown]
 # ## 2. The error a missing or wrong file gives
@@ -113,8 +116,9 @@ print(f"VGGT-1B, aggregator + camera head: {millions(vggt_1b):.0f} M parameters 
 official = Path(SHARED) / "fixtures" / "vggt_1b_keys.json"
 if official.is_file():  # the official model's key list, with its depth, point and track heads
     n_all = json.loads(official.read_text())["num_elements"]
-    print(f"  the official checkpoint adds depth, point and track heads (not implemented here): "
-          f"{n_all / 1e6:.0f} M parameters in all, {n_all * 4 / 1e9:.1f} GB in float32")
+    print(f"  the official checkpoint adds the depth and point heads (DPT; built with dense_heads=True) and "
+          f"the track head (not implemented here): {n_all / 1e6:.0f} M parameters in all, "
+          f"{n_all * 4 / 1e9:.1f} GB in float32")
 print(f"  DINOv2 ViT-L/14 with registers (patch embed): {millions(vggt_1b.aggregator.patch_embed):.0f} M, "
       f"{len(vggt_1b.aggregator.patch_embed.blocks)} blocks")
 print(f"  {c.depth} layers = frame block + global block, width {c.embed_dim}, {c.num_heads} heads of "

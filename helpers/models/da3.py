@@ -40,7 +40,7 @@ from torch import Tensor, nn
 from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
 from .vggt import CheckpointError, _relative_to_first, load_state_dict_checked, read_checkpoint
 
-__all__ = ["DA3", "load_da3", "DA3_PRESETS", "DOWNLOAD_HINT"]
+__all__ = ["DA3", "load_da3", "build_da3_net", "DA3_PRESETS", "DOWNLOAD_HINT", "CheckpointError"]
 
 DA3_PRESETS = ("da3-small", "da3-base", "da3-large", "da3-giant")
 _HF = {"da3-small": "DA3-SMALL", "da3-base": "DA3-BASE", "da3-large": "DA3-LARGE", "da3-giant": "DA3-GIANT"}

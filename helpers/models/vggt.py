@@ -19,10 +19,9 @@ model organism at a small config):
 * Pose encodings ``[T (3), quaternion x y z w (3..6), fov_h, fov_w]``:
   :func:`pose_encoding_to_extri_intri`, :func:`extri_intri_to_pose_encoding`, :func:`quat_to_mat`,
   :func:`mat_to_quat` (the official conventions: principal point at (W/2, H/2), pixel-corner origin).
+* :class:`DPTHead` (optional, ``VGGTConfig(dense_heads=True)``): the depth and point heads.
 * :class:`VGGT` (:class:`~helpers.models.hooks.HookedModel`): ``forward(views) -> Prediction`` in the
   book's conventions, and :func:`load_vggt`, the ``helpers.models.load("vggt", ...)`` entry point.
-
-* :class:`DPTHead` (optional, ``VGGTConfig(dense_heads=True)``): the depth and point heads.
 
 State-dict keys, shapes and order equal the official ``facebookresearch/vggt`` ones (commit
 44b3afb) for ``aggregator.*`` and ``camera_head.*`` and, with ``dense_heads=True``,
@@ -51,7 +50,7 @@ patching changes every later layer; the frame half only feeds the heads.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Sequence
 
