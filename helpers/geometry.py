@@ -44,24 +44,31 @@ def _to_numpy(obj: Any) -> Any:
     return obj
 
 
-def _to_torch(obj: Any) -> Any:
+def _to_torch(obj: Any, like: Tensor | None = None) -> Any:
     if isinstance(obj, np.ndarray):
         t = torch.from_numpy(np.ascontiguousarray(obj))
-        return t if t.dtype == torch.bool else t.double()
+        if t.dtype == torch.bool:
+            return t if like is None else t.to(like.device)
+        return t.double() if like is None else t.to(like.device, like.dtype)
     return obj
 
 
 def numpy_io(fn: Callable) -> Callable:
-    """Decorator: if any argument is a numpy array, convert every numpy argument to a float64 tensor
-    (booleans stay boolean), call ``fn``, and give tensors in the result back as numpy arrays."""
+    """Decorator: numpy in, numpy out. If any argument is a numpy array and none is a tensor,
+    numpy arguments become float64 tensors (booleans stay boolean) and tensors in the result come
+    back as numpy arrays. Mixed with tensors, numpy arguments take the first tensor's dtype and
+    device, and the result stays torch."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if not any(isinstance(a, np.ndarray) for a in (*args, *kwargs.values())):
+        values = (*args, *kwargs.values())
+        if not any(isinstance(a, np.ndarray) for a in values):
             return fn(*args, **kwargs)
-        args = tuple(_to_torch(a) for a in args)
-        kwargs = {k: _to_torch(v) for k, v in kwargs.items()}
-        return _to_numpy(fn(*args, **kwargs))
+        like = next((a for a in values if isinstance(a, Tensor)), None)
+        args = tuple(_to_torch(a, like) for a in args)
+        kwargs = {k: _to_torch(v, like) for k, v in kwargs.items()}
+        out = fn(*args, **kwargs)
+        return out if like is not None else _to_numpy(out)
 
     return wrapper
 

@@ -307,3 +307,12 @@ def test_smallest_eigenvector_fast_path_and_fallback():
     ref = torch.linalg.eigh(M)[1][..., 0].numpy()
     for i in (0, 1, 2, 3, 5):
         assert min(np.abs(v[i].numpy() - ref[i]).max(), np.abs(v[i].numpy() + ref[i]).max()) < 1e-9
+
+
+def test_numpy_and_torch_mixed():
+    K, T, X, p1, p2, F = random_scenes(1, 10, seed=60, noise_px=1.0)
+    d_np = g.sampson_distance(p1, p2, F)
+    assert isinstance(d_np, np.ndarray) and d_np.dtype == np.float64
+    d_mixed = g.sampson_distance(p1, p2, torch.tensor(F, dtype=torch.float32))  # numpy takes the tensor's dtype
+    assert isinstance(d_mixed, torch.Tensor) and d_mixed.dtype == torch.float32
+    np.testing.assert_allclose(d_mixed.numpy(), d_np, rtol=1e-3)
