@@ -281,7 +281,8 @@ def camera_rays(K: np.ndarray, T: np.ndarray, height: int, width: int):
     K, T = np.asarray(K, float), np.asarray(T, float)
     R, t = T[:3, :3], T[:3, 3]
     M = (R.T @ np.linalg.inv(K)).T  # d_world = R^T K^-1 [x, y, 1]^T: z_cam = 1 for this K
-    dirs = (_pixel_grid(int(height), int(width)) @ M).astype(np.float32)
+    # einsum, not @: numpy's (N, 3) x (3, 3) matmul goes through BLAS threads, 10x slower here
+    dirs = np.einsum("ij,jk->ik", _pixel_grid(int(height), int(width)), M).astype(np.float32)
     centre = (-R.T @ t).astype(np.float32)
     return np.ascontiguousarray(np.broadcast_to(centre, dirs.shape)), dirs
 
@@ -337,7 +338,7 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
     eps = 1e-3 * (1.0 + np.abs(X).max(1, keepdims=True))
     for light in lighting.lights:
         ldir = np.asarray(light.direction, np.float32)
-        ndl = n @ ldir
+        ndl = np.einsum("ij,j->i", n, ldir)
         lit = np.nonzero(ndl > 0)[0]
         if len(lit) == 0:
             continue

@@ -126,7 +126,8 @@ def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, s
     key = (split, scale, None if root is None else str(root), str(resolution), seed)
     if root is None:
         if key not in _MEMO:
-            _MEMO.clear()  # keep one split in memory at a time
+            while len(_MEMO) >= 4:  # keep a few splits in memory
+                _MEMO.pop(next(iter(_MEMO)))
             _MEMO[key] = [render_spec(s) for s in split_specs(split, scale, seed=seed, resolution=resolution)]
         return list(_MEMO[key])
     write_split(root, split, scale, seed, resolution, workers=workers, progress=progress)
