@@ -64,9 +64,10 @@ np.random.seed(SEED)
 model = load(MODEL, CHECKPOINT).to(DEVICE)
 BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size models hold big masks)
 
-# The study's setting: every test scene, in every camera configuration, at a 50 mm focal length.
-# `split_specs` lists the test split's pairs; we render each at 50 mm (seconds at SCALE="ci").
-specs = split_specs("test", SCALE, seed=SEED)
+# The study's setting: its test set of 5 categories ("test_small"), every camera configuration, at
+# a 50 mm focal length. `split_specs` lists the split's pairs; we render each at 50 mm (seconds at
+# SCALE="ci": one pair per scene and configuration; "full": five, as the study).
+specs = split_specs("test_small", SCALE, seed=SEED)
 pairs = [render_spec(dict(spec, focal_mm=50)) for spec in specs]
 configs = sorted({p.meta["config"] for p in pairs})
 counts = ", ".join(f"{c}: {sum(p.meta['config'] == c for p in pairs)}" for c in configs)
@@ -158,6 +159,18 @@ print(ko.format_effects(tables))
 fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
 
 # %% [markdown]
+# The medians pool the four camera configurations. Per configuration, for the one-layer matching
+# set (view 1 -> view 2):
+
+# %%
+# NBVAL_CHECK_OUTPUT
+print(f"{'locality':<12}" + "".join(f"{c:>10}" for c in configs))
+for t in tables:
+    if t.head_set == "matching (one layer)" and t.direction == "12":
+        per = t.per_config()
+        print(f"{ko.LOCALITY_TITLES[t.locality]:<12}" + "".join(f"{per.get(c, float('nan')):>+10.3g}" for c in configs))
+
+# %% [markdown]
 # ## What reproduces
 #
 # The study's claims, checked on the numbers above (each line prints the evidence):
@@ -235,6 +248,10 @@ for k in range(3):
         ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)
 results = ko.patching_effects(model, pairs, patch_sets, batch_size=BATCH)
 print(ko.format_patching(results))
+gap = results[0].median_corrupted - results[0].median_clean
+if not gap > 0.05 * results[0].median_clean:
+    print(f"the corrupted pairs are only {gap:.3g} px worse than the clean ones: the gap is too small "
+          "for the fraction closed to mean much")
 
 # %% [markdown]
 # If the matching heads' patterns close a clearly larger part of the gap than random heads' do, the

@@ -475,10 +475,10 @@ def _fmt(x: float, digits: int = 3) -> str:
 
 def format_effects(tables: Sequence[EffectTable], digits: int = 3) -> str:
     """A plain-text table: locality, direction, head set, median clean / intervened / delta, failures."""
-    lines = [f"{'locality':<11} {'dir':<4} {'head set':<22} {'clean':>7} {'knocked':>8} {'delta':>8} {'fail':>6}"]
+    lines = [f"{'locality':<11} {'dir':<4} {'head set':<22} {'clean':>7} {'knocked':>8} {'delta':>9} {'fail':>6}"]
     for t in tables:
         lines.append(f"{t.locality:<11} {t.direction:<4} {t.head_set:<22} {_fmt(t.median_clean, digits):>7} "
-                     f"{_fmt(t.median_intervened, digits):>8} {_fmt(t.median_delta, digits):>8} "
+                     f"{_fmt(t.median_intervened, digits):>8} {_fmt(t.median_delta, digits):>9} "
                      f"{t.failures:>3}/{len(t.clean):<2}")
     return "\n".join(lines)
 
@@ -674,11 +674,12 @@ def patching_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, *,
 
 
 def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
-    lines = [f"{'head set':<24} {'heads':>5} {'clean':>7} {'corrupt':>8} {'patched':>8} {'gap closed':>11}"]
+    """A plain-text table: head set, size, median clean / corrupted / patched error, gap, gap closed."""
+    lines = [f"{'head set':<28} {'heads':>5} {'clean':>7} {'corrupt':>8} {'patched':>8} {'gap px':>7} {'closed':>7}"]
     for r in results:
-        lines.append(f"{r.head_set:<24} {len(r.heads):>5} {_fmt(r.median_clean, digits):>7} "
+        lines.append(f"{r.head_set:<28} {len(r.heads):>5} {_fmt(r.median_clean, digits):>7} "
                      f"{_fmt(r.median_corrupted, digits):>8} {_fmt(r.median_patched, digits):>8} "
-                     f"{_fmt(r.gap_closed, digits):>11}")
+                     f"{_fmt(r.median_corrupted - r.median_clean, digits):>7} {_fmt(r.gap_closed, digits):>7}")
     return "\n".join(lines)
 
 
