@@ -31,7 +31,7 @@ from .render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_vi
 
 __all__ = ["CONFIGS", "TRIPLET_CONFIGS", "TRIPLET_POSITIONS", "FOCALS_MM", "LIGHTINGS", "SPLITS",
            "SceneSpec", "TripletSample", "build_scene", "sample_pair_cameras", "render_views",
-           "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles", "triplet_specs", "intrinsics",
+           "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles", "use_shapenet", "triplet_specs", "intrinsics",
            "look_at_np"]
 
 CONFIGS = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
@@ -168,9 +168,27 @@ def _yaw(deg, tx=0.0, ty=0.0, s=1.0):
     return T
 
 
+_SHAPENET_ROOT = None
+
+
+def use_shapenet(root=None):
+    """Render real ShapeNetCore v2 meshes (``root/<synset>/<model>/models/model_normalized.obj``)
+    instead of the procedural stand-ins: instance ``i`` of a category is its ``i``-th model in
+    sorted order, with a seeded procedural texture (ShapeNet's own textures are not read).
+    ``None`` switches back. Categories without a ShapeNet synset stay procedural."""
+    global _SHAPENET_ROOT
+    _SHAPENET_ROOT = None if root is None else str(root)
+    _asset.cache_clear()
+    build_scene.cache_clear()
+
+
 @lru_cache(maxsize=16)
 def _asset(category: str, instance: int):
-    return _assets.make_asset(category, _assets.instance_seed(category, instance))
+    seed = _assets.instance_seed(category, instance)
+    if _SHAPENET_ROOT is not None and category in _assets.SHAPENET_SYNSETS:
+        files = _assets.shapenet_models(_SHAPENET_ROOT, category)
+        return _assets.load_mesh_asset(files[instance % len(files)], y_up=True, seed=seed)
+    return _assets.make_asset(category, seed)
 
 
 @lru_cache(maxsize=16)

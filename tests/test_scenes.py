@@ -186,3 +186,19 @@ def test_split_counts_follow_the_study():
     test_inst = {(s["category"], s["instance"]) for s in scenes.split_specs("test", "full")}
     train_inst = {(s["category"], s["instance"]) for s in specs}
     assert not test_inst & train_inst
+
+
+def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
+    import trimesh
+    model = tmp_path / "03001627" / "abc123" / "models"
+    model.mkdir(parents=True)
+    trimesh.creation.box(extents=(1, 2, 1)).export(model / "model_normalized.obj")
+    try:
+        scenes.use_shapenet(tmp_path)
+        s = scenes.render_pair("chair", 0, "small", 50, RES, seed=0)
+        assert (s.ids[0] == 2).sum() > 50 and sampson_np(s.pts1, s.pts2, s.F).max() < 1e-3
+        with pytest.raises(FileNotFoundError, match="ShapeNet"):      # no bed in this folder
+            scenes.render_pair("bed", 0, "small", 50, RES, seed=0)
+    finally:
+        scenes.use_shapenet(None)
+    assert len(scenes._asset("chair", 0)) > 1  # procedural again
