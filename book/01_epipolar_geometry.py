@@ -423,7 +423,7 @@ OUTLIERS = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
 n_ransac = max(TRIALS // 4, 4)
 r1, r2, Fr = random_scenes(n_ransac, 200, rng)
 res = {k: np.zeros((len(OUTLIERS), n_ransac)) for k in ("8-point", "RANSAC (ours)", "MAGSAC++ (OpenCV)")}
-found = np.zeros((len(OUTLIERS), n_ransac, 2))   # recall, precision of our inliers
+found = np.zeros((len(OUTLIERS), n_ransac, 3))   # recall, precision of our inliers, samples drawn
 for i, ratio in enumerate(OUTLIERS):
     for j in range(n_ransac):
         a = r1[j] + rng.normal(0, 0.5, r1[j].shape)
@@ -431,11 +431,11 @@ for i, ratio in enumerate(OUTLIERS):
         bad = rng.random(len(a)) < ratio
         b[bad] = rng.uniform([0, 0], [W, H], (bad.sum(), 2))
         F8 = G.eight_point(a, b)
-        Fo, inl = G.ransac_fundamental(a, b, threshold=1.0, seed=SEED + j)
+        Fo, inl, n_samples = G.ransac_fundamental(a, b, threshold=1.0, seed=SEED + j, return_iterations=True)
         Fm, _ = matching.estimate_fundamental(a, b, method="magsac", threshold=1.0, seed=SEED + j)
         for k, Fe in zip(res, (F8, Fo, Fm)):
             res[k][i, j] = np.median(G.sampson_distance(r1[j], r2[j], Fe, squared=False))
-        found[i, j] = (inl & ~bad).sum() / (~bad).sum(), (inl & ~bad).sum() / max(inl.sum(), 1)
+        found[i, j] = (inl & ~bad).sum() / (~bad).sum(), (inl & ~bad).sum() / max(inl.sum(), 1), n_samples
 
 fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
 for k, v in res.items():
@@ -456,14 +456,19 @@ print("outliers          " + "  ".join(f"{r:5.1f}" for r in OUTLIERS))
 for k, v in res.items():
     print(f"{k:18s}" + "  ".join(f"{m:5.2f}" if m < 100 else f"{m:5.0f}" for m in np.median(v, 1)))
 print(f"{'inlier recall':18s}" + "  ".join(f"{m:5.2f}" for m in found[..., 0].mean(1)))
+print(f"{'samples drawn':18s}" + "  ".join(f"{m:5.0f}" for m in np.median(found[..., 2], 1)))
 
 # %% [markdown]
 # A few outliers are enough to make the plain 8-point estimate useless; RANSAC and MAGSAC++ stay
 # near the noise level up to high outlier ratios. A 1 px threshold under 0.5 px noise keeps most
 # but not all true matches (those whose noise happens to push them across the threshold). Where
-# our RANSAC breaks down, look at the sample counts above: at 60 % outliers the adaptive count
-# asks for more samples than its default cap `max_iters=2000`, so it stops before it is likely to
-# have drawn a clean sample. MAGSAC++ is allowed 10,000 iterations here and scores models by a
+# our RANSAC breaks down, look at the sample counts: the last row is the median number of samples
+# it drew (in batches of 64, so never fewer than 64). It grows with the outlier ratio faster than
+# the table above predicts from the true inlier ratio, because the ratio RANSAC can use is that of
+# its best model so far, and a model fitted to 8 noisy matches has fewer inliers than the true F
+# (LO-RANSAC, Chum et al. 2003, refits during the search for this reason). From 40 % outliers on
+# it reaches the default cap `max_iters=2000`, and at 60 % it stops before it is likely to have
+# drawn a clean sample. MAGSAC++ is allowed 10,000 iterations here and scores models by a
 # likelihood over all residuals rather than an inlier count, which makes a slightly
 # contaminated sample still useful. (Try `max_iters=20000`.)
 #

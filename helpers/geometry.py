@@ -585,7 +585,7 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
 
 def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0.999,
                        max_iters: int = 2000, batch_size: int = 64, seed: int | None = 0,
-                       generator: torch.Generator | None = None):
+                       generator: torch.Generator | None = None, return_iterations: bool = False):
     """RANSAC for F with the normalised 8-point algorithm as its minimal solver (H&Z alg. 11.4).
 
     Repeat: draw 8 matches at random, fit F to them, count as inliers the matches whose Sampson
@@ -602,7 +602,8 @@ def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0
         pts1, pts2: ``(N, 2)`` pixels, ``N >= 8``; threshold: inlier Sampson distance in px.
         seed: seeds a fresh ``torch.Generator`` (ignored if ``generator`` is given).
     Returns:
-        F ``(3, 3)`` (unit norm), inliers ``(N,)`` bool. numpy in -> numpy out.
+        F ``(3, 3)`` (unit norm), inliers ``(N,)`` bool, and with ``return_iterations`` the number
+        of minimal samples drawn. numpy in -> numpy out.
     """
     is_np = isinstance(pts1, np.ndarray) or isinstance(pts2, np.ndarray)
     if is_np:
@@ -627,14 +628,16 @@ def ransac_fundamental(pts1, pts2, threshold: float = 1.0, confidence: float = 0
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        F, inl = _ransac_loop(x1, x2, float(threshold) ** 2, confidence, max_iters, batch_size, generator)
+        F, inl, iters = _ransac_loop(x1, x2, float(threshold) ** 2, confidence, max_iters, batch_size,
+                                     generator)
     finally:
         torch.set_num_threads(threads)
-    return _to_numpy((F, inl)) if is_np else (F, inl)
+    out = (F, inl, iters) if return_iterations else (F, inl)
+    return _to_numpy(out) if is_np else out
 
 
 def _ransac_loop(x1: Tensor, x2: Tensor, thr2: float, confidence: float, max_iters: int,
-                 batch_size: int, generator: torch.Generator) -> tuple[Tensor, Tensor]:
+                 batch_size: int, generator: torch.Generator) -> tuple[Tensor, Tensor, int]:
     n = x1.shape[0]
     best_count, best_F = -1, None
     needed, it = max_iters, 0
@@ -659,7 +662,7 @@ def _ransac_loop(x1: Tensor, x2: Tensor, thr2: float, confidence: float, max_ite
         if int(inl.sum()) < 8:
             break
         F = _eight_point(x1[inl], x2[inl], None, True)
-    return F, sampson_distance(x1, x2, F) < thr2
+    return F, sampson_distance(x1, x2, F) < thr2, it
 
 
 # ----------------------------------------------------------------------------- angles

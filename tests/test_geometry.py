@@ -260,6 +260,12 @@ def test_ransac_is_seeded():
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert a[1].dtype == bool and a[1].shape == (100,)
+    # adaptive iteration count: few samples with few outliers, the cap with many
+    clean = g.ransac_fundamental(p1[0], g.project(*(np.asarray(v) for v in (K[0, 1], T[0, 1])), X[0]),
+                                 return_iterations=True)[2]
+    capped = g.ransac_fundamental(p1[0], np.random.default_rng(1).uniform(0, 480, (100, 2)),
+                                  max_iters=256, return_iterations=True)[2]
+    assert clean <= 64 and capped == 256
 
 
 # --------------------------------------------------------------------------- degenerate input
