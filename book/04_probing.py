@@ -218,10 +218,10 @@ plt.show()
 mlp = results["mlp"]["median"]
 t_layer = P.transition_layer(mlp)
 drop = float(mlp[t_layer - 1] - mlp[t_layer]) if t_layer > 0 else 0.0
-best_layer = int(mlp.argmin())
+best_layer = int(results["mlp"]["val_loss"].argmin())   # chosen on validation, not on test
 ctrl_best = min(float(results["constant"]["median"][0]),
                 *(float(results[n]["median"].min()) for n in ("shuffled", "random_weights") if n in results))
-print(f"transition layer {t_layer} of {L} (drop {drop:.2f} px); best layer {best_layer}: "
+print(f"transition layer {t_layer} of {L} (drop {drop:.2f} px); best layer on validation {best_layer}: "
       f"{float(mlp[best_layer]):.2f} px; best control {ctrl_best:.2f} px")
 
 # %% [markdown]
@@ -325,13 +325,22 @@ def verdict():
     lin = results["linear"]["median"]
     one = results["mlp_1epoch"]["median"]
     margin = ctrl_best - float(mlp.min())
+    err = results["mlp"]["error"][best_layer]
+    d_c, lo_c, hi_c = P.paired_bootstrap(err, results["constant"]["error"][0], seed=SEED)
     lines = [
         f"model: {MODEL} ({feats['train'].info.get('checkpoint', CHECKPOINT) if features_root else CHECKPOINT or 'shipped'}), "
         f"{L} layers, {len(feats['train'])} training pairs, {EPOCHS} epochs",
-        f"MLP: {float(mlp[0]):.2f} px at layer 0 -> {float(mlp.min()):.2f} px at layer {best_layer}; "
+        f"MLP: {float(mlp[0]):.2f} px at layer 0, {float(mlp.min()):.2f} px at best; layer {best_layer} "
+        f"(best on validation) {float(mlp[best_layer]):.2f} px; "
         f"largest drop at layer {t_layer} ({t_layer / max(L - 1, 1):.0%} of the depth; the study: 12-14 of 24, ~50-60%)",
         f"best control {ctrl_best:.2f} px: the best probe is {'better' if margin > 0 else 'NOT better'} "
-        f"by {abs(margin):.2f} px",
+        f"by {abs(margin):.2f} px; best layer minus constant F on the same test pairs: {d_c:+.2f} px "
+        f"(95% bootstrap interval {lo_c:+.2f} to {hi_c:+.2f}: "
+        f"{'significant' if hi_c < 0 else 'not significant'})",
+        *([f"same layer, trained minus random weights: "
+            + "{:+.2f} px (95% interval {:+.2f} to {:+.2f})".format(
+                *P.paired_bootstrap(err, results["random_weights"]["error"][best_layer], seed=SEED))]
+          if "random_weights" in results else []),
         f"linear probe best {float(lin.min()):.2f} px vs MLP {float(mlp.min()):.2f} px "
         f"({'MLP lower, as the study' if float(mlp.min()) < float(lin.min()) else 'linear not worse: differs from the study'})",
         f"1-epoch MLP best {float(one.min()):.2f} px "

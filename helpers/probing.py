@@ -91,7 +91,7 @@ __all__ = [
     "extract_layer_features", "cache_features", "load_features", "parse_shard", "shard_chunks",
     "probe_inputs", "make_targets", "sampson_px", "decode_F", "rotation_6d",
     "train_probes", "evaluate_probes", "shuffled_inputs", "fit_constant_F", "reinitialize",
-    "transition_layer", "summarize", "run_probes", "constant_probe",
+    "transition_layer", "summarize", "run_probes", "constant_probe", "paired_bootstrap",
 ]
 
 
@@ -878,6 +878,16 @@ def transition_layer(errors: Sequence[float] | Tensor) -> int:
     return int((e[:-1] - e[1:]).argmax()) + 1
 
 
+def paired_bootstrap(a: Tensor, b: Tensor, n: int = 2000, seed: int = 0) -> tuple[float, float, float]:
+    """``median(a) - median(b)`` over the same test pairs and its 95% bootstrap interval
+    (pairs resampled with replacement, ``n`` times). ``a``, ``b``: ``(N,)`` per-pair errors."""
+    a, b = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    idx = torch.randint(0, len(a), (n, len(a)), generator=torch.Generator().manual_seed(seed))
+    diff = a[idx].median(1).values - b[idx].median(1).values
+    lo, hi = torch.quantile(diff, torch.tensor([0.025, 0.975], dtype=torch.float64)).tolist()
+    return float(a.median() - b.median()), lo, hi
+
+
 def summarize(results: dict[str, dict[str, Tensor]], digits: int = 3) -> list[dict]:
     """Rows ``{"probe", "layer", "median_px", "mean_px", "sv_ratio"}`` for printing (rounded)."""
     def r(v):
@@ -900,7 +910,8 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
                init_constant: bool = True, seed: int = 0, device="cpu", progress: bool = False) -> dict:
     """Every probe and control of chapter 4 for one pair of the samples, all layers at once.
 
-    Returns ``{name: evaluate_probes(...) dict (+ "best_epoch", "seconds")}`` for ``"mlp"``,
+    Returns ``{name: evaluate_probes(...) dict (+ "best_epoch", "seconds", "val_loss": the kept
+    validation loss per probe, px^2)}`` for ``"mlp"``,
     ``"linear"``, ``"mlp_1epoch"``, ``"shuffled"`` (labels permuted in train and val),
     ``"random_weights"`` (if its features are given), ``"pose"`` (the constrained probe) and
     ``"constant"`` (the best constant F, one value), ``"constant_pose"`` (the best constant relative
@@ -931,18 +942,22 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
         sl = slice(k * L, (k + 1) * L)
         out[name] = {key: v[sl] for key, v in res.items()}
         out[name]["best_epoch"] = trained.best_epoch[sl]
+        out[name]["val_loss"] = trained.history["val"].min(0).values[sl]
         out[name]["seconds"] = trained.seconds
     if "linear" in variants:
         t = train_probes(X[0], T[0], X[1], T[1], kind="linear", epochs=epochs, init_F=init, **kw)
-        out["linear"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+        out["linear"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
+                                                       "val_loss": t.history["val"].min(0).values}
     if "mlp_1epoch" in variants:
         t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", epochs=1, init_F=init, **kw)
-        out["mlp_1epoch"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+        out["mlp_1epoch"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
+                                                       "val_loss": t.history["val"].min(0).values}
     if "pose" in variants:
         init_pose = fit_constant_F(T[0], T[1], head="pose", seed=seed, return_raw=True)
         out["constant_pose"] = evaluate_probes(constant_probe(init_pose), torch.zeros(1, len(T[2]), 1), T[2],
                                                head="pose")
         init_pose = init_pose if init_constant else None
         t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", head="pose", epochs=epochs, init_F=init_pose, **kw)
-        out["pose"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds}
+        out["pose"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
+                                                       "val_loss": t.history["val"].min(0).values}
     return out
