@@ -93,6 +93,15 @@ def show_row(images, titles, size=2.3):
 # comes out with the image:
 
 # %%
+spec, (T1, _), light_az = scenes.pair_cameras("chair", 0, "small", SEED)
+scene, K224 = scenes.build_scene(spec), scenes.intrinsics(35, 224, 224)
+t0 = time.perf_counter()
+for _ in range(5):
+    render.render_view(scene, K224, T1, 224, 224, render.lighting_preset("three_point", light_az))
+print(f"one 224 x 224 view with shadows: {(time.perf_counter() - t0) / 5 * 1000:.0f} ms "
+      f"({scene.num_faces} triangles)")
+
+# %%
 pair = scenes.render_pair("chair", 0, "small", 35, RES, seed=SEED)
 fig, axs = plt.subplots(1, 4, figsize=(11, 2.9))
 axs[0].imshow(pair.images[0]); axs[0].set_title("RGB")
@@ -141,7 +150,8 @@ show_row([scenes.render_pair("chair", i, "small", 40, RES, seed=SEED).images[0] 
 # | medium | 45–75° |
 # | large | 90–120° |
 #
-# Both cameras look at the object from 3.6–4.4 object radii away, 10–40° above the floor. Five
+# Camera 1 looks at the object from 3.6–4.4 object radii away, 10–40° above the floor; camera 2
+# is rotated about the object by the configuration's angle (staying 5–75° above the floor). Five
 # pairs are drawn per scene and configuration (at full scale).
 
 # %%
@@ -433,6 +443,23 @@ if HAVE_REAL:
     plt.tight_layout(); plt.show()
 
 # %% [markdown]
+# ## Where this dataset differs from the study's
+#
+# * **Assets**: procedural meshes, not ShapeNet models, rendered by our ray caster, not Blender
+#   (no global illumination, no anti-aliasing). `scenes.use_shapenet(root)` renders real
+#   ShapeNetCore meshes through the same pipeline for a user who has them.
+# * **Categories**: the study lists bag, basket, bathtub, bed, bench, bottle, bowl, cap, car,
+#   chair, earphone and jar, and uses 10 unique ones for probing without naming all of them; ours
+#   are airplane, bag, bathtub, bed, bench, cap, car, chair, earphone and mug, and the symmetric
+#   basket, bottle, bowl, jar and vase. Like the study, the small test split includes the jar.
+# * **The small test split**: "5 instances from 5 categories" is read as one validation instance
+#   of each of bed, cap, car, chair and jar.
+# * **Triplet spans** are the angle between the outermost cameras of the arc; the study does not
+#   say which angle its 10–25°, 45–75° and 90–140° refer to.
+# * **Floor**: our objects stand on a textured floor disc, which receives their shadows (the
+#   study's renders show shadows too) and carries correspondences of its own; `ids` tells floor
+#   (1) from object (2 and up) pixels for experiments that want object points only.
+#
 # ## Summary and exercises
 #
 # We now have pairs with complete, exact ground truth in any configuration, focal length,
