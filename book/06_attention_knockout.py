@@ -147,8 +147,9 @@ for c in configs:
 # ## Knockout
 #
 # Every head set x locality x direction, against the same clean run. `delta` is the median over
-# pairs of (knocked-out error - clean error); `fail` counts pairs whose cameras became invalid
-# (medians are over pairs valid in both runs, as the study reports DUSt3R).
+# pairs of (knocked-out error - clean error); `fail` counts pairs whose cameras are invalid after
+# the knockout, out of all pairs (medians are over pairs valid in both runs, as the study reports
+# DUSt3R, 72% of whose whole-head and image-map knockouts gave invalid cameras).
 
 # %%
 # NBVAL_CHECK_OUTPUT

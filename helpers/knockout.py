@@ -346,7 +346,7 @@ class EffectTable:
 
     ``delta = intervened - clean`` (px); medians are over pairs valid in both runs (the study reports
     DUSt3R's image-map and whole-head results on valid cases only); ``failures`` counts pairs whose
-    clean cameras were valid and intervened cameras are not.
+    intervened cameras are invalid, ``new_failures`` those of them that were valid when clean.
     """
 
     head_set: str
@@ -384,6 +384,12 @@ class EffectTable:
 
     @property
     def failures(self) -> int:
+        """Pairs whose intervened cameras are invalid (the study's failure count)."""
+        return int((~self.valid_intervened).sum())
+
+    @property
+    def new_failures(self) -> int:
+        """Pairs valid in the clean run and invalid after the knockout."""
         return int((self.valid_clean & ~self.valid_intervened).sum())
 
     def per_config(self) -> dict[str, float]:
@@ -398,7 +404,7 @@ class EffectTable:
         return {"head_set": self.head_set, "locality": self.locality, "direction": self.direction,
                 "n": int(len(self.clean)), "median_clean": self.median_clean,
                 "median_intervened": self.median_intervened, "median_delta": self.median_delta,
-                "failures": self.failures}
+                "failures": self.failures, "new_failures": self.new_failures}
 
 
 def knockout_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, locality: str,
