@@ -466,7 +466,7 @@ print(f"{'samples drawn':18s}" + "  ".join(f"{m:5.0f}" for m in np.median(found[
 # it drew (in batches of 64, so never fewer than 64). It grows with the outlier ratio faster than
 # the table above predicts from the true inlier ratio, because the ratio RANSAC can use is that of
 # its best model so far, and a model fitted to 8 noisy matches has fewer inliers than the true F
-# (LO-RANSAC, Chum et al. 2003, refits during the search for this reason). From 40 % outliers on
+# (LO-RANSAC, Chum et al. 2003, refits during the search for this reason). At the high outlier ratios
 # it reaches the default cap `max_iters=2000`, and at 60 % it stops before it is likely to have
 # drawn a clean sample. MAGSAC++ is allowed 10,000 iterations here and scores models by a
 # likelihood over all residuals rather than an inlier count, which makes a slightly
