@@ -35,9 +35,20 @@ the root Sampson distance (px); a split is summarised by the median and mean ove
 
 Training follows the study: Adam, lr 1e-4, StepLR(step 10 epochs, gamma 0.5), 30 epochs, early
 stopping on the validation split (the epoch with the lowest validation loss is kept, per probe),
-the kept probe is evaluated on the test split. The study gives no batch size; ours is 32 by
-default. Inputs are standardised per probe with the training split's mean and std (stored in the
-probe), which the study does not mention; it only conditions the optimisation.
+the kept probe is evaluated on the test split. What the study does not state, and we chose:
+
+* batch size 32 (the book's ci scale uses 8: it has 40 training pairs);
+* inputs standardised per probe with the training split's mean and std (stored in the probe);
+* every probe starts at the best constant F (:func:`fit_constant_F`) as its output bias, with its
+  last layer's weights scaled by 0.1 (``init_F``), so it starts at the constant-F control and
+  learns what the features add (without it, a few hundred steps at lr 1e-4 leave probes *worse*
+  than the constant F, so at small scale every curve would sit above its own control);
+* a gauge term ``(|out|^2 - 1)^2`` pins the scale of the raw output, which the scale-free loss
+  cannot see and which Adam otherwise inflates (shrinking the effective learning rate).
+
+Adam at lr 1e-4 converges slowly on this loss (it is badly conditioned: a pixel of error is a
+~1/W relative change of F); ``optimizer="lbfgs"`` shows what the same probe reaches when optimised
+to convergence (the tests use it to check that a probe recovers a known F to ~0 px).
 
 On-disk feature cache (``format = "probing-features/1"``)
 ---------------------------------------------------------
