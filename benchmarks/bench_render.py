@@ -4,7 +4,7 @@
 
 A "pair" is what the dataset stores: two views (RGB with shadows, depth, normals, ids) plus F and
 dense visibility-checked correspondences. Scenes are the ci test split's (10 categories, 4 camera
-configurations). Prints wall-clock pairs/s per worker count, and CPU seconds per pair of the
+configurations), scene by scene. Prints wall-clock pairs/s per worker count, and CPU seconds per pair of the
 single-process run (what the machine's load does not change).
 """
 
@@ -23,15 +23,15 @@ from helpers.scenes import split_specs  # noqa: E402
 
 
 def _specs(n, resolution):
-    specs = split_specs("test", "full", resolution=resolution)
-    return [s for k, s in enumerate(specs) if k % max(1, len(specs) // n) == 0][:n]
+    """The first camera pair of each configuration of the test split's scenes, in dataset order
+    (scene by scene, as make_synthetic renders them: a scene is built once for its pairs)."""
+    specs = [s for s in split_specs("test", "full", resolution=resolution) if s["pair_index"] == 0]
+    return specs[:n]
 
 
 def run(n, resolution, workers):
     specs = _specs(n, resolution)
-    # warm: build every asset once (cached per process), as a long dataset run amortises it
-    for s in specs[:: max(1, len(specs) // 10)]:
-        render_spec(s)
+    render_spec(specs[0])  # warm: imports, Embree, torch
     if workers == 1:
         t0, c0 = time.perf_counter(), time.process_time()
         for s in specs:
