@@ -167,7 +167,8 @@ def _bed(b: _Builder):
     L, W, H = r.uniform(2.0, 2.4), r.uniform(1.2, 1.8), r.uniform(0.3, 0.45)
     frame = b.textured("wood", r.uniform(4, 8))
     b.add(_box((L, W, H), (0, 0, H / 2)), frame)
-    b.add(_box((L * 0.97, W * 0.95, 0.2), (0, 0, H + 0.1)), Material((0.93, 0.93, 0.9), (0.8, 0.8, 0.85), "noise", 6, 0.4))
+    mattress = Material((0.93, 0.93, 0.9), (0.8, 0.8, 0.85), "noise", 6, 0.4)
+    b.add(_box((L * 0.97, W * 0.95, 0.2), (0, 0, H + 0.1)), mattress)
     b.add(_box((0.12, W, r.uniform(0.7, 1.1)), (-L / 2, 0, r.uniform(0.45, 0.55))), frame)
     if r.random() < 0.5:
         b.add(_box((0.1, W, 0.5), (L / 2, 0, 0.3)), frame)
@@ -249,10 +250,12 @@ def _bathtub(b: _Builder):
         b.add(_box((L, t, H), (0, sy * (W / 2 - t / 2), H / 2 + 0.08)), shell)
     for sx in (-1, 1):
         for sy in (-1, 1):
-            b.add(_sphere(0.07, (sx * (L / 2 - 0.15), sy * (W / 2 - 0.15), 0.07)), b.plain((0.8, 0.7, 0.3)), smooth=True)
+            b.add(_sphere(0.07, (sx * (L / 2 - 0.15), sy * (W / 2 - 0.15), 0.07)),
+                  b.plain((0.8, 0.7, 0.3)), smooth=True)
     metal = Material((0.75, 0.75, 0.8))
     fx = -L / 2 + 0.05
-    b.add(_tube([(fx, 0, H + 0.08), (fx, 0, H + 0.35), (fx + 0.25, 0, H + 0.35), (fx + 0.25, 0, H + 0.25)], 0.03), metal, smooth=True)
+    tap = [(fx, 0, H + 0.08), (fx, 0, H + 0.35), (fx + 0.25, 0, H + 0.35), (fx + 0.25, 0, H + 0.25)]
+    b.add(_tube(tap, 0.03), metal, smooth=True)
     b.add(_cyl(0.05, (fx, 0.2, H + 0.08), (fx, 0.2, H + 0.16)), Material((0.8, 0.2, 0.2)), smooth=True)
 
 

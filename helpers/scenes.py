@@ -31,8 +31,8 @@ from .render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_vi
 
 __all__ = ["CONFIGS", "TRIPLET_CONFIGS", "TRIPLET_POSITIONS", "FOCALS_MM", "LIGHTINGS", "SPLITS",
            "SceneSpec", "TripletSample", "build_scene", "sample_pair_cameras", "render_views",
-           "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles", "use_shapenet", "triplet_specs", "intrinsics",
-           "look_at_np"]
+           "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles",
+           "use_shapenet", "triplet_specs", "intrinsics", "look_at_np"]
 
 CONFIGS = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
 TRIPLET_CONFIGS = {"small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 140.0)}
