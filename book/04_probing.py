@@ -73,6 +73,7 @@ import matplotlib.pyplot as plt
 from pathlib import Path
 
 from helpers import probing as P
+from helpers.correspondence import model_resolution
 from helpers.datasets import synthetic_split, synthetic_triplets
 from helpers.models import load
 
@@ -115,9 +116,8 @@ if features_root is None:
     twin = random_twin(model, MODEL, note).to(DEVICE)
     if note:
         print(note)
-    RES = getattr(getattr(model, "cfg", None), "image_size", None)
-    print(f"{MODEL}: {model.num_layers} layers; probing {P._hook_kind(model, 'auto')} "
-          f"at {RES or 'native'} px")
+    RES = model_resolution(model)       # the model's nominal input size (organism 128, VGGT 518, ...)
+    print(f"{MODEL}: {model.num_layers} layers; probing {P.hook_kind(model)} at {RES} px")
 
 # %% [markdown]
 # ## Features and targets

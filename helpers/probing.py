@@ -98,7 +98,7 @@ STUDY = {"epochs": 30, "lr": 1e-4, "step_size": 10, "gamma": 0.5, "hidden": 512}
 
 __all__ = [
     "FORMAT", "STUDY", "FeatureSet", "Targets", "StackedProbe", "TrainedProbes",
-    "sample_views", "sample_pairs", "correspondences_from_depth", "resize_sample_geometry",
+    "hook_kind", "sample_views", "sample_pairs", "correspondences_from_depth", "resize_sample_geometry",
     "extract_layer_features", "cache_features", "load_features", "parse_shard", "shard_chunks",
     "probe_inputs", "make_targets", "sampson_px", "decode_F", "rotation_6d",
     "train_probes", "evaluate_probes", "shuffled_inputs", "fit_constant_F", "reinitialize",
@@ -201,7 +201,8 @@ def _subsample(pi: np.ndarray, pj: np.ndarray, m: int, rng: np.random.Generator)
 
 
 # ============================================================================ feature extraction
-def _hook_kind(model: Any, hook: str) -> str:
+def hook_kind(model: Any, hook: str = "auto") -> str:
+    """``"camera_token"`` where the model has ``layers.0.hook_camera_token`` (for ``hook="auto"``), else ``"features"``."""
     if hook != "auto":
         if hook not in ("camera_token", "features"):
             raise ValueError(f"hook must be 'auto', 'camera_token' or 'features'; got {hook!r}")
@@ -218,7 +219,7 @@ def extract_layer_features(model: Any, views: Tensor, hook: str = "auto") -> Ten
     ``"features"`` averages ``layers.{i}.hook_features`` ``(B, S, P, C)`` over patches (DUSt3R);
     ``"auto"`` picks the camera token where the model has one.
     """
-    kind = _hook_kind(model, hook)
+    kind = hook_kind(model, hook)
     if kind == "camera_token":
         name, reduce = "layers.*.hook_camera_token", lambda x, n: x.detach().float().cpu()
     else:
@@ -302,7 +303,7 @@ def cache_features(model: Any, samples: Sequence, names: str = "auto", path: str
 
     root = Path(path)
     root.mkdir(parents=True, exist_ok=True)
-    hook = _hook_kind(model, {"layers.*.hook_camera_token": "camera_token",
+    hook = hook_kind(model, {"layers.*.hook_camera_token": "camera_token",
                               "layers.*.hook_features": "features"}.get(names, names))
     n_total = len(samples)
     meta = {"format": FORMAT, "model": model_name or type(model).__name__, "checkpoint": str(checkpoint),
@@ -418,7 +419,7 @@ class FeatureSet:
         """The same content as a cache, computed in memory (for small splits)."""
         from tqdm.auto import tqdm
 
-        kind = _hook_kind(model, hook)
+        kind = hook_kind(model, hook)
         recs = [_sample_record(s, k, num_points, seed, image_hw) for k, s in enumerate(samples)]
         feats = []
         for b0 in tqdm(range(0, len(recs), batch_size), disable=not progress, desc="features"):
