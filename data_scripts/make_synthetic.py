@@ -21,7 +21,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from helpers.datasets.synthetic import write_split  # noqa: E402
-from helpers.scenes import SCALES, SPLITS, split_specs  # noqa: E402
+from helpers.scenes import SCALES, SPLITS, split_specs, triplet_specs  # noqa: E402
 
 
 def main(argv=None):
@@ -34,12 +34,14 @@ def main(argv=None):
     ap.add_argument("--resolution", type=int, default=None, help="image side in px (default: the scale's)")
     ap.add_argument("--workers", type=int, default=1, help="rendering processes")
     ap.add_argument("--verify", action="store_true", help="re-check the checksums of existing files")
+    ap.add_argument("--triplets", action="store_true", help="also write the split's triplets (OUT/<split>_triplets/)")
     ap.add_argument("--dry-run", action="store_true", help="print the number of pairs per split and exit")
     args = ap.parse_args(argv)
     splits = SPLITS if args.split == "all" else (args.split,)
     if args.dry_run:
         for sp in splits:
-            print(f"{sp}: {len(split_specs(sp, args.scale, args.seed, args.resolution))} pairs")
+            print(f"{sp}: {len(split_specs(sp, args.scale, args.seed, args.resolution))} pairs, "
+                  f"{len(triplet_specs(sp, args.scale, args.seed, args.resolution))} triplets")
         return 0
     t0 = time.perf_counter()
     n = 0
@@ -47,6 +49,9 @@ def main(argv=None):
         m = write_split(args.out, sp, args.scale, args.seed, args.resolution, workers=args.workers,
                         verify=args.verify)
         n += m["num_pairs"]
+        if args.triplets:
+            write_split(args.out, sp, args.scale, args.seed, args.resolution, workers=args.workers,
+                        verify=args.verify, kind="triplets")
     size = sum(f.stat().st_size for f in Path(args.out).rglob("*.npz"))
     print(f"{n} pairs in {', '.join(splits)} under {args.out}: {size / 2**20:.1f} MiB, "
           f"{time.perf_counter() - t0:.1f} s")

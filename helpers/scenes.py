@@ -334,6 +334,24 @@ class TripletSample:
     ids: np.ndarray
     meta: dict = field(default_factory=dict)
 
+    def to_npz(self, path):
+        """Write deterministically and atomically (as :meth:`PairSample.to_npz`)."""
+        import json
+
+        from .datasets.pairs import _jsonable, write_npz_deterministic
+        d = {k: getattr(self, k) for k in ("images", "K", "extrinsics", "depth", "normals", "ids")}
+        d["meta"] = np.frombuffer(json.dumps(_jsonable(self.meta), sort_keys=True).encode(), np.uint8)
+        return write_npz_deterministic(path, d)
+
+    @classmethod
+    def from_npz(cls, path) -> "TripletSample":
+        import json
+
+        from .datasets.pairs import read_npz
+        d = read_npz(path)
+        meta = json.loads(bytes(d.pop("meta")).decode())
+        return cls(meta=meta, **d)
+
     def pair(self, i: int, j: int) -> PairSample:
         sl = [i, j]
         return make_pair(self.images[sl], self.K[sl], self.extrinsics[sl], self.depth[sl],

@@ -68,6 +68,26 @@ def test_make_synthetic_is_byte_identical_and_resumes(tmp_path, monkeypatch):
     assert len(got) == 4 and got[0].images.shape[1:] == (24, 24, 3)
 
 
+def test_triplets_on_disk(tmp_path, monkeypatch):
+    from helpers.datasets import synthetic_triplets
+
+    monkeypatch.setattr("helpers.scenes.SCALES", dict(scenes.SCALES, ci=dict(scenes.SCALES["ci"], resolution=24)))
+    monkeypatch.setattr("helpers.scenes.SMALL_TEST_CATEGORIES", ("cap",))
+    sys.path.insert(0, str(ROOT / "data_scripts"))
+    import make_synthetic
+
+    assert make_synthetic.main(["--out", str(tmp_path), "--split", "test_small", "--triplets"]) == 0
+    m = json.loads((tmp_path / "test_small_triplets/manifest.json").read_text())
+    assert m["kind"] == "triplets" and len(m["files"]) == 3
+    disk = synthetic_triplets("test_small", "ci", root=tmp_path)
+    mem = synthetic_triplets("test_small", "ci")
+    for a, b in zip(disk, mem):
+        np.testing.assert_array_equal(a.images, b.images)
+        assert a.meta == json.loads(json.dumps(b.meta))
+    p = disk[0].pair(0, 1)
+    assert sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3
+
+
 def test_synthetic_split_in_memory_matches_render_pair():
     specs = scenes.split_specs("test_small", "ci", resolution=24)
     spec = dict(specs[0])

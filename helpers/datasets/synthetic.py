@@ -5,7 +5,8 @@ with ``root`` it reads what ``data_scripts/make_synthetic.py`` wrote there, rend
 whatever is missing. Layout under ``root``:
 
     root/<split>/<pair_id>.npz       one PairSample each (deterministic bytes)
-    root/<split>/manifest.json       {"files": {name: sha256}, "specs": {...}, ...}
+    root/<split>/manifest.json       {"files": {name: sha256}, "scale": ..., "seed": ..., ...}
+    root/<split>_triplets/...        the same for triplets (``synthetic_triplets``)
 
 Different scales/resolutions/seeds are different datasets: the manifest records them and a
 mismatch raises instead of silently mixing data.
@@ -20,7 +21,8 @@ from pathlib import Path
 
 from .pairs import PairSample
 
-__all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "write_split", "sha256"]
+__all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "render_triplet_spec", "write_split",
+           "sha256"]
 
 _MEMO: dict = {}
 
@@ -38,6 +40,21 @@ def render_spec(spec: dict) -> PairSample:
     return render_pair(**spec)
 
 
+def render_triplet_spec(spec: dict):
+    from ..scenes import render_triplet
+    return render_triplet(**spec)
+
+
+def _kind(kind):
+    """(specs function, id key, renderer, folder suffix, loader) of ``"pairs"`` or ``"triplets"``."""
+    from ..scenes import TripletSample, split_specs, triplet_specs
+    if kind == "pairs":
+        return split_specs, "pair_id", render_spec, "", PairSample.from_npz
+    if kind == "triplets":
+        return triplet_specs, "triplet_id", render_triplet_spec, "_triplets", TripletSample.from_npz
+    raise ValueError(f"kind must be 'pairs' or 'triplets', got {kind!r}")
+
+
 def _manifest_header(split, scale, seed, resolution):
     from ..scenes import SCALES
     res = SCALES[scale]["resolution"] if resolution is None else resolution
@@ -52,27 +69,28 @@ def _write_manifest(path: Path, manifest: dict):
 
 
 def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=None,
-                workers: int = 1, progress: bool = True, verify: bool = False) -> dict:
-    """Render ``split`` into ``root/<split>/`` (atomic files, resumes, sha256 manifest).
+                workers: int = 1, progress: bool = True, verify: bool = False, kind: str = "pairs") -> dict:
+    """Render ``split`` into ``root/<split>/`` (``root/<split>_triplets/`` for triplets): atomic
+    files, resumable, sha256 manifest.
 
-    A pair whose file is listed in the manifest (and, with ``verify``, matches its checksum) is
+    A sample whose file is listed in the manifest (and, with ``verify``, matches its checksum) is
     skipped, so an interrupted run picks up where it stopped. Returns the manifest.
     """
-    from ..scenes import split_specs
-
-    out = Path(root) / split
+    specs_fn, id_key, render_fn, suffix, _ = _kind(kind)
+    out = Path(root) / (split + suffix)
     out.mkdir(parents=True, exist_ok=True)
     mpath = out / "manifest.json"
     header = _manifest_header(split, scale, seed, resolution)
+    header["kind"] = kind
     manifest = json.loads(mpath.read_text()) if mpath.is_file() else dict(header, files={})
     for k, v in header.items():
-        if manifest.get(k) != v:
+        if manifest.get(k, "pairs" if k == "kind" else None) != v:
             raise ValueError(f"{mpath} was written with {k}={manifest.get(k)!r}, asked for {v!r}: "
                              "use another --out folder")
-    specs = split_specs(split, scale, seed=seed, resolution=resolution)
+    specs = specs_fn(split, scale, seed=seed, resolution=resolution)
     todo = []
     for spec in specs:
-        name = spec["pair_id"] + ".npz"
+        name = spec[id_key] + ".npz"
         f = out / name
         done = name in manifest["files"] and f.is_file()
         if done and verify:
@@ -82,33 +100,33 @@ def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=N
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"{split} ({scale})", unit="pair")
-    it = _render_many(todo, workers)
-    for i, (spec, sample) in enumerate(it):
-        name = spec["pair_id"] + ".npz"
+        bar = tqdm(total=len(specs), initial=len(specs) - len(todo), desc=f"{split + suffix} ({scale})",
+                   unit=kind[:-1])
+    for i, (spec, sample) in enumerate(_render_many(todo, workers, render_fn)):
+        name = spec[id_key] + ".npz"
         sample.to_npz(out / name)
         manifest["files"][name] = sha256(out / name)
         if i % 20 == 19 or i == len(todo) - 1:
-            _write_manifest(mpath, manifest)  # checkpoint: a kill loses at most 20 pairs' entries
+            _write_manifest(mpath, manifest)  # checkpoint: a kill loses at most 20 entries
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
     manifest["files"] = dict(sorted(manifest["files"].items()))
-    manifest["num_pairs"] = len(specs)
+    manifest["num_" + kind] = len(specs)
     _write_manifest(mpath, manifest)
     return manifest
 
 
-def _render_many(specs, workers):
+def _render_many(specs, workers, render_fn=render_spec):
     if workers <= 1 or len(specs) < 4:
         for s in specs:
-            yield s, render_spec(s)
+            yield s, render_fn(s)
         return
     import multiprocessing as mp
     ctx = mp.get_context("fork") if hasattr(os, "fork") else mp.get_context()
     with ctx.Pool(workers) as pool:
-        for s, sample in zip(specs, pool.imap(render_spec, specs, chunksize=2)):
+        for s, sample in zip(specs, pool.imap(render_fn, specs, chunksize=2)):
             yield s, sample
 
 
@@ -136,7 +154,14 @@ def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, s
             for s in split_specs(split, scale, seed=seed, resolution=resolution)]
 
 
-def synthetic_triplets(split: str, scale: str = "ci", resolution=None, seed: int = 0) -> list:
-    """The triplets of ``split`` (``helpers.scenes.triplet_specs``) as TripletSamples (in memory)."""
-    from ..scenes import render_triplet, triplet_specs
-    return [render_triplet(**s) for s in triplet_specs(split, scale, seed=seed, resolution=resolution)]
+def synthetic_triplets(split: str, scale: str = "ci", root=None, resolution=None, seed: int = 0,
+                       workers: int = 1, progress: bool = False) -> list:
+    """The triplets of ``split`` (``helpers.scenes.triplet_specs``) as TripletSamples; ``root``
+    as :func:`synthetic_split` (files under ``root/<split>_triplets/``)."""
+    from ..scenes import triplet_specs
+    specs = triplet_specs(split, scale, seed=seed, resolution=resolution)
+    if root is None:
+        return [render_triplet_spec(s) for s in specs]
+    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, kind="triplets")
+    from ..scenes import TripletSample
+    return [TripletSample.from_npz(Path(root) / (split + "_triplets") / (s["triplet_id"] + ".npz")) for s in specs]
