@@ -237,6 +237,13 @@ def main(argv=None) -> None:
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init-from", type=Path, default=None,
+                    help="start from these weights (a state.pt or an organism .safetensors; new parameters "
+                         "keep their init) with a fresh optimiser: a second training phase")
+    ap.add_argument("--step-offset", type=int, default=0,
+                    help="steps of an earlier phase (--init-from): added to the logged steps and snapshot names")
+    ap.add_argument("--curriculum-steps", type=int, default=None,
+                    help="steps the angle curriculum spans (default --steps; 1 = all configurations from the start)")
     ap.add_argument("--tiny", action="store_true", help="tiny config (tests)")
     ap.add_argument("--val-per-config", type=int, default=8)
     ap.add_argument("--val-every", type=int, default=100)
@@ -273,6 +280,16 @@ def main(argv=None) -> None:
     no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "token" not in n)]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=a.lr, betas=(0.9, 0.95))
+    if a.init_from is not None and not (a.resume and (a.out / "state.pt").exists()):
+        if a.init_from.suffix == ".pt":
+            src = torch.load(a.init_from, weights_only=False, map_location=a.device)["model"]
+        else:
+            from helpers.models.organism import read_checkpoint
+            src = read_checkpoint(a.init_from)[0]
+        missing, unexpected = model.load_state_dict(src, strict=False)
+        if unexpected:
+            raise SystemExit(f"{a.init_from} has parameters the organism does not: {unexpected[:5]}")
+        print(f"initialised from {a.init_from}; new parameters: {missing}")
     step = 0
     state_path = a.out / "state.pt"
     if a.resume and state_path.exists():
@@ -285,7 +302,8 @@ def main(argv=None) -> None:
     elif state_path.exists() and not a.finalize:
         raise SystemExit(f"{state_path} exists: pass --resume to continue, or choose another --out")
 
-    meta = {"seed": a.seed, "batch": a.batch, "size": a.size, "lr": a.lr, "steps_planned": a.steps}
+    meta = {"seed": a.seed, "batch": a.batch, "size": a.size, "lr": a.lr, "steps_planned": a.steps,
+            "init_from": None if a.init_from is None else a.init_from.name}
     if a.finalize:
         save_checkpoint(model, a.out / "snapshots" / "organism_final.safetensors", meta={**meta, "step": step})
         print(f"wrote organism_final at step {step}")
@@ -297,8 +315,8 @@ def main(argv=None) -> None:
     snaps = {int(s) for s in a.snapshots.split(",") if s}
     end = a.steps if a.stop_after is None else min(a.steps, step + a.stop_after)
     sizes = [cfg.image_size] if a.tiny else [int(x) for x in a.sizes.split(",")]
-    stream = PairStream(a.seed, step, end, a.batch, sizes, cfg.patch_size, a.steps, a.fresh, a.pool,
-                        a.scenes_frac)
+    stream = PairStream(a.seed, step, end, a.batch, sizes, cfg.patch_size, a.curriculum_steps or a.steps,
+                        a.fresh, a.pool, a.scenes_frac)
     loader = DataLoader(stream, batch_size=None, num_workers=a.workers,
                         prefetch_factor=4 if a.workers else None)
     from tqdm import tqdm
@@ -320,7 +338,7 @@ def main(argv=None) -> None:
         gn = torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         step += 1
-        row = {"step": step, "time": round(time.time() - t0, 1), "lr": opt.param_groups[0]["lr"],
+        row = {"step": step + a.step_offset, "time": round(time.time() - t0, 1), "lr": opt.param_groups[0]["lr"],
                "grad_norm": gn.item(), **{k: v.item() for k, v in ls.items()}}
         if step % a.val_every == 0 or step == end:
             row.update(validate(model, val, w))
@@ -332,13 +350,15 @@ def main(argv=None) -> None:
         bar.set_postfix(loss=f"{row['loss']:.3f}", track=f"{row['track']:.2f}",
                         rot=f"{row.get('val_rot_med', float('nan')):.1f}")
         if step in snaps:
-            save_checkpoint(model, a.out / "snapshots" / f"organism_step-{step}.safetensors", meta={**meta, "step": step})
+            save_checkpoint(model, a.out / "snapshots" / f"organism_step-{step + a.step_offset}.safetensors",
+                            meta={**meta, "step": step + a.step_offset})
         if step % a.ckpt_every == 0 or step == end:
             atomic_save({"model": model.state_dict(), "opt": opt.state_dict(), "torch_rng": torch.get_rng_state(),
                          "step": step, "args": vars(a)}, state_path)
     bar.close()
     if step >= a.steps:
-        save_checkpoint(model, a.out / "snapshots" / "organism_final.safetensors", meta={**meta, "step": step})
+        save_checkpoint(model, a.out / "snapshots" / "organism_final.safetensors",
+                        meta={**meta, "step": step + a.step_offset})
         print(f"done: {step} steps; final weights in {a.out / 'snapshots'}")
 
 

@@ -86,7 +86,13 @@ def make_block(cfg: OrganismConfig) -> Block:
 
 
 class PatchEmbed(nn.Module):
-    """Convolutional stem, total stride ``patch_size`` (two stride-2 3x3 convs, then a patchify conv)."""
+    """Convolutional stem, total stride ``patch_size`` (two stride-2 3x3 convs, then a patchify conv),
+    plus a learned absolute position embedding ``pos_embed (1, g*g, C)`` for the nominal
+    ``g x g`` grid, bicubically interpolated to other grids (as DINOv2's, which VGGT's patch
+    tokens carry). RoPE alone tells attention *relative* positions; the absolute embedding lets a
+    token's value say where in the image it is, which reading a relative pose off matches needs.
+    It starts at zero (so checkpoints without it load unchanged).
+    """
 
     def __init__(self, cfg: OrganismConfig) -> None:
         super().__init__()
@@ -97,12 +103,23 @@ class PatchEmbed(nn.Module):
         self.conv2 = nn.Conv2d(c1, c2, 3, stride=2, padding=1)
         self.proj = nn.Conv2d(c2, cfg.dim, cfg.patch_size // 4, stride=cfg.patch_size // 4)
         self.norm = nn.LayerNorm(cfg.dim)
+        self.grid = cfg.image_size // cfg.patch_size
+        self.pos_embed = nn.Parameter(torch.zeros(1, self.grid * self.grid, cfg.dim))
+
+    def position_embedding(self, rows: int, cols: int) -> Tensor:
+        if (rows, cols) == (self.grid, self.grid):
+            return self.pos_embed
+        g = self.pos_embed.reshape(1, self.grid, self.grid, -1).permute(0, 3, 1, 2)
+        g = F.interpolate(g, size=(rows, cols), mode="bicubic", antialias=True, align_corners=False)
+        return g.permute(0, 2, 3, 1).reshape(1, rows * cols, -1)
 
     def forward(self, images: Tensor) -> Tensor:
         x = (images - 0.5) / 0.25
         x = F.gelu(self.conv2(F.gelu(self.conv1(x))))
         x = self.proj(x)                                    # (N, C, h, w)
-        return self.norm(x.flatten(2).transpose(1, 2))      # (N, h*w, C)
+        rows, cols = x.shape[-2:]
+        x = self.norm(x.flatten(2).transpose(1, 2))         # (N, h*w, C)
+        return x + self.position_embedding(rows, cols)
 
 
 class Aggregator(nn.Module):
@@ -325,6 +342,8 @@ def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = Tr
     cfg_dict = json.loads(meta["config"])
     cfg_dict["stem_channels"] = tuple(cfg_dict["stem_channels"])
     model = Organism(OrganismConfig(**cfg_dict))
+    if "aggregator.patch_embed.pos_embed" not in state:  # checkpoints from before the position embedding
+        state["aggregator.patch_embed.pos_embed"] = torch.zeros_like(model.aggregator.patch_embed.pos_embed)
     missing, unexpected = model.load_state_dict(state, strict=False)
     if missing or unexpected:
         raise ValueError(f"{path} does not match the organism architecture: missing {missing[:5]}, "
