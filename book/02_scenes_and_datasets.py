@@ -220,13 +220,13 @@ show_row(list(one.images), ["view 1: three_point", "view 2: neon (one view only)
 # %%
 # NBVAL_CHECK_OUTPUT
 rep = scenes.SceneSpec("vase", 0, copies=5, yaw_deg=10.0, floor_pattern="plain")
-T = scenes.look_at_np((4.6, 1.6, 2.4), rep.target)
+T_rep = scenes.look_at_np((4.6, 1.6, 2.4), rep.target)
 a = np.radians(72)
 Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-T_turned = np.concatenate([T[:, :3] @ Rz.T, T[:, 3:]], 1)   # the camera turned by 72 deg
+T_turned = np.concatenate([T_rep[:, :3] @ Rz.T, T_rep[:, 3:]], 1)   # the camera turned by 72 deg
 rows = {}
 for light in ("top", "three_point"):
-    ims = scenes.render_views(rep, [T, T_turned], 35, RES, light, 30.0)[0]
+    ims = scenes.render_views(rep, [T_rep, T_turned], 35, RES, light, 30.0)[0]
     rows[light] = ims
     diff = np.abs(ims[0].astype(int) - ims[1]).max()
     print(f"{light:12s} lighting: largest pixel difference between the two poses = {diff}")
@@ -466,18 +466,76 @@ if HAVE_REAL:
 # lighting and degree of symmetry, at any resolution, in seconds; and real pairs in the same
 # format. `synthetic_split(split, SCALE)` is what the following chapters call.
 #
-# 1. Render a `stereo` pair and check that its epipolar lines are horizontal: the epipoles of a
-#    pure horizontal translation are at infinity on the x axis, so `F` has a particular zero
-#    pattern. Which one? (*Answer*: with identical $\mathbf K$ and $\mathbf R$,
-#    $\mathbf F \propto \mathbf K^{-\top}[\mathbf e_x]_\times\mathbf K^{-1}$, whose only non-zero
-#    entries are $F_{23} = -F_{32}$: the line of $(x, y)$ is $y' = y$.)
-# 2. Lower the depth-test tolerance of `dense_correspondences` to 0 and count the
-#    correspondences that disappear. Where are they? (*Answer*: on surfaces seen at grazing
-#    angles, where rounding $\mathbf x_2$ to the nearest pixel reads a depth slightly in front.)
-# 3. Render the same repetition scene with `copies=4` and turn the camera by 90°. Is the image
-#    still identical under top light? Why is the floor a 60-sided polygon?
+# Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
+#
+# **Exercise 1 (stereo F).** For a `stereo` pair (same $\mathbf K$, same $\mathbf R$, camera 2
+# moved along camera 1's x axis) most entries of $\mathbf F$ are zero. Which ones are *not*?
+# Give the list of `(row, column)` indices (0-based) of the non-zero entries, reasoning from
+# $\mathbf F = \mathbf K^{-\top}[\mathbf t]_\times\mathbf R\mathbf K^{-1}$ with
+# $\mathbf R = \mathbf I$, $\mathbf t \propto (1, 0, 0)$. What does that say about the epipolar
+# line of a pixel $(x, y)$?
 
 # %%
-s = scenes.render_pair("bed", 0, "stereo", 50, 112, seed=SEED)
-F = s.F / np.abs(s.F).max()
-print(np.round(F, 3) + 0.0)
+from helpers.exercises import check
+
+stereo = scenes.render_pair("bed", 0, "stereo", 50, 112, seed=SEED)
+answer = None   # e.g. [(0, 1), (2, 2)]
+
+# %%
+nonzero = {(int(i), int(j)) for i, j in np.argwhere(np.abs(stereo.F) > 1e-4 * np.abs(stereo.F).max())}
+check("Exercise 1", answer, test=lambda a: {tuple(x) for x in a} == nonzero or "not right yet",
+      hint="[t]x for t = (1, 0, 0) has two non-zero entries; K^-T and K^-1 leave them in place")
+
+# %% tags=["hide-cell"]
+answer = [(1, 2), (2, 1)]   # F ~ [[0, 0, 0], [0, 0, -1], [0, 1, 0]]: x2^T F x1 = y1 - y2, so y2 = y1
+assert check("Exercise 1", answer, test=lambda a: {tuple(x) for x in a} == nonzero or "not right yet")
+print(np.round(stereo.F / np.abs(stereo.F).max(), 3) + 0.0)
+
+# %% [markdown]
+# **Exercise 2 (the depth-test tolerance).** `dense_correspondences` keeps a point when its depth
+# in view 2 is at most `(1 + rel_tol)` times view 2's rendered depth at the nearest pixel, with
+# `rel_tol=0.01`. How many correspondences of the repetition pair `occ_pair` of section 2.7 are
+# lost with `rel_tol=0`? (Where are they? On surfaces seen at grazing angles, where the nearest
+# pixel's depth is slightly in front of the point.)
+
+# %%
+answer = None   # an integer
+
+# %%
+def _lost(tol):
+    return len(pts1) - len(dense_correspondences(D[0], K[0], T[0], D[1], K[1], T[1],
+                                                 normals1=occ_pair.normals[0].astype(float), rel_tol=tol)[0])
+
+
+check("Exercise 2", answer, _lost(0.0), rtol=0, atol=0.5, hint="call dense_correspondences with rel_tol=0")
+
+# %% tags=["hide-cell"]
+answer = len(pts1) - len(dense_correspondences(D[0], K[0], T[0], D[1], K[1], T[1],
+                                               normals1=occ_pair.normals[0].astype(float), rel_tol=0.0)[0])
+assert check("Exercise 2", answer, _lost(0.0), rtol=0, atol=0.5)
+
+# %% [markdown]
+# **Exercise 3 (four copies).** Build the repetition scene of section 2.6 with `copies=4` and
+# render it under top light from `T_rep` and from `T_rep` turned by 90° about the vertical. What is the
+# largest pixel difference between the two images? (And why is the floor a 60-sided polygon?)
+
+# %%
+answer = None   # an integer
+
+# %%
+def _turned_difference(copies, deg):
+    spec4 = scenes.SceneSpec("vase", 0, copies=copies, yaw_deg=10.0, floor_pattern="plain")
+    c, s_ = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    Rz = np.array([[c, -s_, 0], [s_, c, 0], [0, 0, 1]])
+    T_b = np.concatenate([T_rep[:, :3] @ Rz.T, T_rep[:, 3:]], 1)
+    ims = scenes.render_views(spec4, [T_rep, T_b], 35, 96, "top", 30.0)[0].astype(int)
+    return int(np.abs(ims[0] - ims[1]).max())
+
+
+check("Exercise 3", answer, _turned_difference(4, 90), rtol=0, atol=0.5,
+      hint="scenes.render_views(scenes.SceneSpec('vase', 0, copies=4, ...), [T_rep, T_b], 35, 96, 'top', 30.0)")
+
+# %% tags=["hide-cell"]
+answer = _turned_difference(4, 90)   # 0: a quarter turn maps the scene onto itself; 60 = 3 * 4 * 5
+assert check("Exercise 3", answer, _turned_difference(4, 90), rtol=0, atol=0.5)
+print("a 45 deg turn instead:", _turned_difference(4, 45))
