@@ -369,6 +369,25 @@ for line in verdict():
 # `data_scripts/train_probes.py` at `--scale full`, then this chapter with `FEATURES=` that folder,
 # for the full-scale numbers; on VGGT, DA3 or DUSt3R with `MODEL`/`CHECKPOINT` on a GPU.
 #
+# The full-scale run, on any machine (shards can run in parallel, anywhere; each resumes):
+#
+# ```bash
+# for split in train val test; do
+#   for i in 0 1 2 3; do
+#     python data_scripts/cache_features.py --model organism --split $split --scale full \
+#         --out features/organism/$split --shard $i/4 &
+#     python data_scripts/cache_features.py --model organism --random-weights --split $split \
+#         --scale full --out features/organism/random/$split --shard $i/4 &
+#   done; wait
+#   python data_scripts/cache_features.py --model organism --triplets --split $split --scale full \
+#       --out features/organism/triplets/$split
+# done
+# python data_scripts/train_probes.py --features features/organism --out features/organism/report.json
+# ```
+#
+# then this chapter with `-p FEATURES features/organism -p SCALE full`. For VGGT add
+# `--model vggt --checkpoint PATH --resolution 518 --device cuda --fp16`.
+#
 # We did not probe the study's real-data splits (ETH3D, DTU, MipNeRF360): the sample data in
 # `../shared/data` has too few views of one scene to train a probe without leaking scenes between
 # splits.

@@ -57,7 +57,8 @@ chunk ``k // chunk_size``. ``--shard i/n`` computes the chunks ``c`` with ``c % 
 shards partition the split and can run anywhere in any order; each chunk is written to a
 temporary file and renamed (atomic), and existing chunks are skipped (resume). ``meta.json``::
 
-    {"format", "model", "checkpoint", "hook" ("camera_token" | "features"), "names",
+    {"format", "model", "checkpoint", "weights" (a fingerprint: shards of other weights are refused),
+     "hook" ("camera_token" | "features"), "names",
      "num_samples", "chunk_size", "num_layers", "num_views", "dim", "num_points", "pairs",
      "seed", "image_hw", "dtype", "extra"}
 
@@ -102,7 +103,7 @@ __all__ = [
     "extract_layer_features", "cache_features", "load_features", "parse_shard", "shard_chunks",
     "probe_inputs", "make_targets", "sampson_px", "decode_F", "rotation_6d",
     "train_probes", "evaluate_probes", "shuffled_inputs", "fit_constant_F", "reinitialize",
-    "transition_layer", "summarize", "run_probes", "constant_probe", "paired_bootstrap",
+    "transition_layer", "summarize", "run_probes", "constant_probe", "paired_bootstrap", "weights_fingerprint",
 ]
 
 
@@ -271,8 +272,24 @@ def _chunk_ok(path: Path) -> bool:
         return False
 
 
-_META_KEYS = ("format", "model", "checkpoint", "hook", "num_samples", "chunk_size", "num_points",
+_META_KEYS = ("format", "model", "checkpoint", "weights", "hook", "num_samples", "chunk_size", "num_points",
               "seed", "image_hw", "dtype")
+
+
+@torch.no_grad()
+def weights_fingerprint(model: nn.Module) -> str:
+    """A short hash of a model's weights (names, shapes, a sample of values and sums), stored in a
+    cache's meta.json so that shards computed with different weights cannot be mixed."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for name, p in model.state_dict().items():
+        v = p.detach().float().flatten()
+        h.update(name.encode())
+        h.update(str(tuple(p.shape)).encode())
+        h.update(v[:4096].cpu().numpy().tobytes())
+        h.update(np.float64(v.double().sum().item()).tobytes())
+    return h.hexdigest()[:16]
 
 
 def cache_features(model: Any, samples: Sequence, names: str = "auto", path: str | Path = "features",
@@ -307,6 +324,7 @@ def cache_features(model: Any, samples: Sequence, names: str = "auto", path: str
                               "layers.*.hook_features": "features"}.get(names, names))
     n_total = len(samples)
     meta = {"format": FORMAT, "model": model_name or type(model).__name__, "checkpoint": str(checkpoint),
+            "weights": weights_fingerprint(model),
             "hook": hook, "names": f"layers.*.hook_{hook}", "num_samples": n_total,
             "chunk_size": chunk_size, "num_layers": int(getattr(model, "num_layers", 0)),
             "num_points": num_points, "seed": seed, "image_hw": list(image_hw) if image_hw else None,

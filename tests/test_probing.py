@@ -226,6 +226,11 @@ def test_cache_shards_partition_and_resume(tmp_path, monkeypatch):
     # another configuration in the same directory is refused
     with pytest.raises(ValueError, match="different feature cache"):
         pr.cache_features(model, samples, "auto", tmp_path, chunk_size=2, num_points=32, progress=False)
+    # and so is a shard computed with other weights
+    other = _ToyModel()
+    other.w = torch.nn.Parameter(torch.ones(1))
+    with pytest.raises(ValueError, match="weights"):
+        pr.cache_features(other, samples, "auto", tmp_path, chunk_size=2, num_points=16, progress=False)
 
 
 def test_correspondences_from_depth_lie_on_epipolar_lines():
