@@ -70,13 +70,15 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     if args.random_weights and args.model == "organism":
-        model = load("organism", None, pretrained=False)
-        label = "random-init"
+        try:   # the organism's own untrained snapshot (its training init), else a seeded fresh one
+            model, label = load("organism", "init"), "init"
+        except FileNotFoundError:
+            model, label = load("organism", None, pretrained=False), f"random-init-seed{args.seed}"
     else:
         model = load(args.model, args.checkpoint)
         label = str(args.checkpoint or "default")
         if args.random_weights:
-            model, label = probing.reinitialize(model, args.seed), "random-init"
+            model, label = probing.reinitialize(model, args.seed), f"random-init-seed{args.seed}"
     t0 = time.time()
     if args.triplets:
         samples = synthetic_triplets(args.split, args.scale, resolution=args.resolution, seed=args.seed)
