@@ -42,12 +42,15 @@ def main(argv=None):
     ap.add_argument("--per-bin", type=int, default=PAIRS_PER_BIN["dtu"])
     ap.add_argument("--light", type=int, default=3, help="DTU lighting index of the images (0-6)")
     ap.add_argument("--max-side", type=int, default=None, help="resize (default: the depth maps' size)")
+    ap.add_argument("--cam-size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                    help="image size the cameras' intrinsics refer to (default: guessed from the "
+                         "principal point among 128x160, 512x640, 600x800, 1200x1600)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     root = Path(a.root)
     for scan in a.scans or scans_of(a.split):
         try:
-            views = load_dtu(root, scan, light=a.light)
+            views = load_dtu(root, scan, light=a.light, cam_image_size=tuple(a.cam_size) if a.cam_size else "auto")
         except FileNotFoundError as e:
             print(f"scan{scan}: skipped ({e})")
             continue

@@ -159,3 +159,32 @@ def test_angle_bins():
     got = sample_pairs_by_angle(np.stack(Ts), per_bin=5, seed=0)
     assert len(got) == 5 * len(ANGLE_BINS)
     assert got == sample_pairs_by_angle(np.stack(Ts), per_bin=5, seed=0)
+
+
+def test_convert_scripts_on_small_inputs(tmp_path, pair, shared_dir):
+    sys.path.insert(0, str(ROOT / "data_scripts"))
+    import convert_dtu
+    import convert_eth3d
+
+    # ETH3D layout around the shared COLMAP model (no images: correspondences only)
+    scene = tmp_path / "eth3d" / "maupertuis"
+    scene.mkdir(parents=True)
+    (scene / "dslr_calibration_undistorted").symlink_to(shared_dir / "data/colmap_maupertuis/reconstruction")
+    assert convert_eth3d.main(["--root", str(tmp_path / "eth3d"), "--out", str(tmp_path / "o1")]) == 0
+    m = json.loads((tmp_path / "o1/maupertuis/manifest.json").read_text())
+    assert len(m["files"]) == 6
+    p = PairSample.from_npz(tmp_path / "o1/maupertuis" / sorted(m["files"])[0])
+    assert p.image_size(0) == (291, 518) and np.median(sampson_np(p.pts1, p.pts2, p.F)) < 0.5
+    # DTU layout written from a rendered pair
+    root = tmp_path / "dtu"
+    (root / "Cameras").mkdir(parents=True)
+    (root / "Depths/scan1_train").mkdir(parents=True)
+    for v in range(2):
+        write_dtu_cam(root / f"Cameras/{v:08d}_cam.txt", pair.K[v], pair.extrinsics[v])
+        write_pfm(root / f"Depths/scan1_train/depth_map_{v:04d}.pfm", np.where(np.isfinite(pair.depth[v]), pair.depth[v], 0))
+    # 40 x 32 is not one of DTU's sizes, so it is given (--cam-size) instead of guessed
+    assert convert_dtu.main(["--root", str(root), "--out", str(tmp_path / "o2"), "--scans", "1",
+                             "--cam-size", "32", "40"]) == 0
+    m = json.loads((tmp_path / "o2/test/scan1/manifest.json").read_text())
+    p = PairSample.from_npz(tmp_path / "o2/test/scan1" / next(iter(m["files"])))
+    assert len(p.pts1) > 0 and sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3
