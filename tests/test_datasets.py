@@ -181,7 +181,8 @@ def test_convert_scripts_on_small_inputs(tmp_path, pair, shared_dir):
     (root / "Depths/scan1_train").mkdir(parents=True)
     for v in range(2):
         write_dtu_cam(root / f"Cameras/{v:08d}_cam.txt", pair.K[v], pair.extrinsics[v])
-        write_pfm(root / f"Depths/scan1_train/depth_map_{v:04d}.pfm", np.where(np.isfinite(pair.depth[v]), pair.depth[v], 0))
+        d = np.where(np.isfinite(pair.depth[v]), pair.depth[v], 0)
+        write_pfm(root / f"Depths/scan1_train/depth_map_{v:04d}.pfm", d)
     # 40 x 32 is not one of DTU's sizes, so it is given (--cam-size) instead of guessed
     assert convert_dtu.main(["--root", str(root), "--out", str(tmp_path / "o2"), "--scans", "1",
                              "--cam-size", "32", "40"]) == 0
