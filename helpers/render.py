@@ -335,20 +335,17 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
     # Lambert + shadow rays
     X = origins[0] + d * tdist[:, None]
     radiance = np.broadcast_to(np.asarray(lighting.ambient, np.float32), (len(idx), 3)).copy()
-    eps = 1e-3 * (1.0 + np.abs(X).max(1, keepdims=True))
+    eps = (1e-4 * tdist + 1e-4)[:, None]  # shadow-ray offset along the normal, above float32 noise
     for light in lighting.lights:
         ldir = np.asarray(light.direction, np.float32)
-        ndl = np.einsum("ij,j->i", n, ldir)
-        lit = np.nonzero(ndl > 0)[0]
-        if len(lit) == 0:
-            continue
-        vis = np.ones(len(lit), np.float32)
+        w = np.maximum(np.einsum("ij,j->i", n, ldir), 0.0)
         if shadows and light.shadows:
-            o = (X[lit] + eps[lit] * n[lit]).astype(np.float32)
-            occ = es.run(o, np.ascontiguousarray(np.broadcast_to(ldir, o.shape)), query="OCCLUDED")
-            vis = (occ < 0).astype(np.float32)
-        radiance[lit] += (np.asarray(light.color, np.float32) * light.intensity) \
-            * (ndl[lit] * vis)[:, None]
+            lit = np.nonzero(w > 0)[0]
+            if len(lit):
+                o = (X[lit] + eps[lit] * n[lit]).astype(np.float32)
+                occ = es.run(o, np.ascontiguousarray(np.broadcast_to(ldir, o.shape)), query="OCCLUDED")
+                w[lit[occ >= 0]] = 0.0
+        radiance += (np.asarray(light.color, np.float32) * np.float32(light.intensity)) * w[:, None]
     col = albedo * radiance * lighting.exposure
 
     rgb = np.empty((H * W, 3), np.float32)
