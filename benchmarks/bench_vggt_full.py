@@ -9,6 +9,11 @@ view-0 patch it keeps the argmax over view 1's patches and the attention mass on
 one layer's pattern (16 x 2748 x 2748 floats, 483 MB) exists at a time. Prints wall time, the
 process's peak RSS (``resource.getrusage``: it includes Python, torch and the weights), the weights'
 size, and their ratio (goal: peak <= 1.5 x weights). Needs ~7 GB of RAM; run it on a quiet machine.
+
+Measured on the 2-core build machine (shared, load ~5; torch 2.13 CPU, 2 threads), --untraced:
+build 19.9 s; untraced forward 117.5 s wall; traced forward 151.9 s wall (user+sys of the whole run
+3.1 min over 4.9 min wall: the cores were shared); largest pattern held 0.483 GB; trace kept
+1.05 MB; peak RSS 6.04 GB = 1.34 x the 4.50 GB of weights.
 """
 
 from __future__ import annotations
@@ -75,18 +80,20 @@ def main() -> None:
         return {"argmax": block.argmax(-1).to(torch.int16), "mass": block.sum(-1).mean(-1)}
 
     if args.untraced:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with torch.no_grad():
             model(views)
-        print(f"untraced forward: {time.perf_counter() - t0:.1f} s; peak RSS so far {peak_gb():.2f} GB")
+        print(f"untraced forward: {time.perf_counter() - t0:.1f} s wall, {time.process_time() - c0:.1f} s CPU; "
+              f"peak RSS so far {peak_gb():.2f} GB")
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     pred, trace = model.run_with_trace(views, list(sites), reduce=score)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     kept = sum(v.numel() * v.element_size() for r in trace.values() for v in r.values())
     peak = peak_gb()
     print(f"traced forward ({len(trace)} global layers x {model.config.num_heads} heads scored, "
-          f"{args.views} views of {args.size}x{args.size}): {wall:.1f} s wall, {args.threads} threads")
+          f"{args.views} views of {args.size}x{args.size}): {wall:.1f} s wall, {cpu:.1f} s CPU, "
+          f"{args.threads} threads (wall > CPU / threads when the cores are shared)")
     print(f"largest attention pattern held: {largest['bytes'] / 1e9:.3f} GB (one layer); "
           f"trace kept: {kept / 1e6:.2f} MB")
     print(f"peak RSS {peak:.2f} GB = {peak / weights_gb:.2f} x the weights ({weights_gb:.2f} GB); goal <= 1.5 x")
