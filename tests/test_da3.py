@@ -119,3 +119,30 @@ def test_load_checkpoint_round_trip(tmp_path, da3, views, base):
     again = load("da3", checkpoint=tmp_path / "model.safetensors", preset="da3-small")
     with torch.no_grad():
         torch.testing.assert_close(again(views).extras["pose_enc"], base.extras["pose_enc"])
+
+
+@pytest.mark.parametrize("block", [4, 5])  # 4: local block with qk-norm and RoPE; 5: global block
+def test_traced_pattern_is_softmax_of_normed_rotated_qk(da3, views, block):
+    attn = da3.net.backbone.pretrained.blocks[block].attn
+    seen = {}
+
+    def grab(module, args, kwargs):
+        seen["x"], seen["pos"] = args[0], kwargs.get("pos")
+
+    handle = attn.register_forward_pre_hook(grab, with_kwargs=True)
+    try:
+        name = f"net.backbone.pretrained.blocks.{block}.attn.hook_pattern"
+        _, trace = da3.run_with_trace(views, name)
+    finally:
+        handle.remove()
+    x, pos = seen["x"], seen["pos"]
+    B, N, C = x.shape
+    h = attn.num_heads
+    with torch.no_grad():
+        q, k, _ = attn.qkv(x).reshape(B, N, 3, h, C // h).permute(2, 0, 3, 1, 4)
+        q, k = attn.q_norm(q), attn.k_norm(k)
+        assert pos is not None and attn.rope is not None
+        q, k = attn.rope(q, pos), attn.rope(k, pos)
+        expected = (q @ k.transpose(-2, -1) * (C // h) ** -0.5).softmax(-1)
+    torch.testing.assert_close(trace[name], expected, atol=1e-5, rtol=1e-5)
+    assert not isinstance(attn.q_norm, torch.nn.Identity)  # qk-norm is on from qknorm_start = 4
