@@ -248,7 +248,9 @@ show_row([rows["top"][0], rows["top"][1], rows["three_point"][0], rows["three_po
 # the image, in front of the camera, and nothing may be in front of it. The last condition is a
 # depth test: the point's depth in view 2, $z_2$, must not exceed view 2's rendered depth at
 # that pixel (by more than 1%). Points that fail it are *occluded*; they are left out of the
-# correspondences, and they are exactly where a model has to guess instead of match.
+# correspondences, and they are exactly where a model has to guess instead of match. (A point
+# whose surface faces away from camera 2 is dropped as well: the renderer's normals make that
+# test free.)
 #
 # Below, a repetition scene at a medium angle: green lines join a sample of correspondences,
 # red marks view-1 pixels whose point is hidden in view 2.
