@@ -113,6 +113,11 @@ fig = ko.show_localities(pairs[0], patch_size)
 # * **matching (spread)**: fewer heads, the best head of each of the best layers;
 # * **random early / random late**: as many random heads as the one-layer set, drawn (seeded)
 #   from the first / last third of the layers (leaving out the matching heads themselves).
+#
+# One structural fact to keep in mind: the cameras are read from the camera token after the last
+# layer. An edit in the last layer that only touches the rows of *patch* queries (image map, block,
+# patch) changes patch tokens that nothing downstream reads for the cameras, so its effect on the
+# Sampson error is zero by construction; only earlier layers can pass it on.
 
 # %%
 # NBVAL_CHECK_OUTPUT
@@ -126,6 +131,10 @@ for layer, head in acc.top(5):
     print(f"  ({layer}, {head}): {float(acc.acc[i, head, 0]):.3f} / {float(acc.acc[i, head, 1]):.3f}")
 for name, heads in head_sets.items():
     print(f"{name:<22} {heads}")
+last = max(acc.layers)
+if any(layer == last for layer, _ in head_sets["matching (one layer)"]):
+    print(f"note: the one-layer set is in the last layer ({last}); there, edits of patch-query rows "
+          "(image map, block, patch) cannot reach the camera token, only whole-head knockout can")
 
 # %% [markdown]
 # ## The clean model
