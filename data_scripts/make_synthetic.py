@@ -33,6 +33,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="dataset seed (scene yaw, lights, cameras)")
     ap.add_argument("--resolution", type=int, default=None, help="image side in px (default: the scale's)")
     ap.add_argument("--workers", type=int, default=1, help="rendering processes")
+    ap.add_argument("--supersample", type=int, default=1, help="odd s > 1: anti-aliased images (s^2 x the cost)")
     ap.add_argument("--verify", action="store_true", help="re-check the checksums of existing files")
     ap.add_argument("--triplets", action="store_true", help="also write the split's triplets (OUT/<split>_triplets/)")
     ap.add_argument("--dry-run", action="store_true", help="print the number of pairs per split and exit")
@@ -47,11 +48,11 @@ def main(argv=None):
     n = 0
     for sp in splits:
         m = write_split(args.out, sp, args.scale, args.seed, args.resolution, workers=args.workers,
-                        verify=args.verify)
+                        verify=args.verify, supersample=args.supersample)
         n += m["num_pairs"]
         if args.triplets:
             write_split(args.out, sp, args.scale, args.seed, args.resolution, workers=args.workers,
-                        verify=args.verify, kind="triplets")
+                        verify=args.verify, kind="triplets", supersample=args.supersample)
     size = sum(f.stat().st_size for f in Path(args.out).rglob("*.npz"))
     print(f"{n} pairs in {', '.join(splits)} under {args.out}: {size / 2**20:.1f} MiB, "
           f"{time.perf_counter() - t0:.1f} s")

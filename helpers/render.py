@@ -288,11 +288,29 @@ def camera_rays(K: np.ndarray, T: np.ndarray, height: int, width: int):
 
 
 def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: int,
-                lighting: Lighting | str = "three_point", shadows: bool = True) -> dict:
+                lighting: Lighting | str = "three_point", shadows: bool = True,
+                supersample: int = 1) -> dict:
     """Render one view. ``K (3, 3)``, ``T (3, 4)`` camera-from-world (OpenCV axes).
 
+    ``supersample``: an odd factor s > 1 anti-aliases the RGB image (the mean of s x s samples per
+    pixel, s^2 times the cost); depth, normals and ids stay those of the pixel centre, which is
+    the middle sample, so the geometry is exactly that of ``supersample=1``.
     Returns a dict with ``rgb, depth, normals, ids`` (see the module docstring).
     """
+    s = int(supersample)
+    if s != 1:
+        if s < 1 or s % 2 == 0:
+            raise ValueError(f"supersample must be an odd positive integer, got {supersample}")
+        K = np.array(K, np.float64)
+        K_hi = K.copy()
+        K_hi[:2, :2] *= s
+        K_hi[:2, 2] = (K[:2, 2] + 0.5) * s - 0.5   # hi-res pixel (s x + s // 2) = pixel x's centre
+        hi = render_view(scene, K_hi, T, height * s, width * s, lighting, shadows)
+        H, W = int(height), int(width)
+        rgb = hi["rgb"].reshape(H, s, W, s, 3).astype(np.float32).mean((1, 3))
+        c = s // 2
+        return {"rgb": (rgb + 0.5).astype(np.uint8), "depth": hi["depth"][c::s, c::s].copy(),
+                "normals": hi["normals"][c::s, c::s].copy(), "ids": hi["ids"][c::s, c::s].copy()}
     if isinstance(lighting, str):
         lighting = lighting_preset(lighting)
     es = scene.embree

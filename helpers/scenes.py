@@ -244,7 +244,7 @@ def _lightings(lighting, n):
 
 
 def render_views(spec: SceneSpec, Ts, focal_mm, resolution, lighting="three_point",
-                 light_azimuth_deg: float = 0.0):
+                 light_azimuth_deg: float = 0.0, supersample: int = 1):
     """Render views of one scene. Returns ``(images, K, T, depth, normals, ids)`` stacked."""
     H, W = _resolution(resolution)
     focals = [focal_mm] * len(Ts) if np.isscalar(focal_mm) else list(focal_mm)
@@ -252,7 +252,8 @@ def render_views(spec: SceneSpec, Ts, focal_mm, resolution, lighting="three_poin
     out = []
     for T, f, name in zip(Ts, focals, _lightings(lighting, len(Ts))):
         K = intrinsics(f, W, H)
-        out.append((render_view(scene, K, T, H, W, lighting_preset(name, light_azimuth_deg)), K, T))
+        out.append((render_view(scene, K, T, H, W, lighting_preset(name, light_azimuth_deg),
+                                supersample=supersample), K, T))
     imgs = np.stack([o[0]["rgb"] for o in out])
     depth = np.stack([o[0]["depth"] for o in out])
     normals = np.stack([o[0]["normals"] for o in out])
@@ -299,7 +300,8 @@ def split_angles(split: str, scale: str = "ci", seed: int = 0) -> np.ndarray:
 
 def render_pair(category: str, instance: int = 0, config: str = "small", focal_mm=50,
                 resolution=224, lighting="three_point", seed: int = 0, pair_index: int = 0, *,
-                copies: int = 1, floor: bool = True, pair_id: str | None = None) -> PairSample:
+                copies: int = 1, floor: bool = True, pair_id: str | None = None,
+                supersample: int = 1) -> PairSample:
     """Render one ground-truth pair.
 
     category, instance: the asset (``helpers.assets.CATEGORIES``; instance = its seeded variant).
@@ -307,11 +309,12 @@ def render_pair(category: str, instance: int = 0, config: str = "small", focal_m
     resolution: ``S`` (square) or ``(H, W)``. lighting: a name of ``LIGHTINGS`` for both views
     or ``(name1, name2)`` (a variant on one view only). seed: the scene (object yaw, light
     azimuth); pair_index: which of the scene's camera pairs. copies: > 1 makes a repetition
-    scene (``copies`` instances on a circle). Deterministic in all arguments.
+    scene (``copies`` instances on a circle). supersample: odd s > 1 anti-aliases the images
+    (s^2 times the cost; the geometry is unchanged). Deterministic in all arguments.
     """
     spec, (T1, T2), light_az = pair_cameras(category, instance, config, seed, pair_index,
                                             copies=copies, floor=floor)
-    views = render_views(spec, [T1, T2], focal_mm, resolution, lighting, light_az)
+    views = render_views(spec, [T1, T2], focal_mm, resolution, lighting, light_az, supersample)
     f = [float(focal_mm)] * 2 if np.isscalar(focal_mm) else [float(x) for x in focal_mm]
     meta = dict(scene_id=f"{category}-{instance:03d}-r{copies}-s{seed}", category=category,
                 instance=int(instance), config=config, focal_mm=f, lighting=_lightings(lighting, 2),
@@ -362,14 +365,14 @@ class TripletSample:
 def render_triplet(category: str, instance: int = 0, config: str = "small", position: str = "middle",
                    focal_mm=50, resolution=224, lighting="three_point", seed: int = 0,
                    triplet_index: int = 0, *, copies: int = 1, floor: bool = True,
-                   triplet_id: str | None = None) -> TripletSample:
+                   triplet_id: str | None = None, supersample: int = 1) -> TripletSample:
     """Render a triplet (see the module docstring); arguments as :func:`render_pair`."""
     rs = _rng("scene", category, instance, copies, seed)
     spec = _scene_spec(category, instance, copies, rs, floor)
     light_az = float(rs.uniform(0, 360))
     rc = _rng("triplet", category, instance, copies, seed, config, position, triplet_index)
     Ts = sample_triplet_cameras(config, position, rc, spec.target, 4.0 * spec.extent)
-    imgs, K, T, depth, normals, ids = render_views(spec, Ts, focal_mm, resolution, lighting, light_az)
+    imgs, K, T, depth, normals, ids = render_views(spec, Ts, focal_mm, resolution, lighting, light_az, supersample)
     f = [float(focal_mm)] * 3 if np.isscalar(focal_mm) else [float(x) for x in focal_mm]
     meta = dict(scene_id=f"{category}-{instance:03d}-r{copies}-s{seed}", category=category,
                 instance=int(instance), config=config, position=position, focal_mm=f,

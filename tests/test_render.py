@@ -96,3 +96,17 @@ def test_unknown_names_raise():
         lighting_preset("disco")
     with pytest.raises(ValueError, match="unknown pattern"):
         render.shade_albedo(Material(pattern="zebra"), np.zeros((2, 3)))
+
+
+def test_supersampling_keeps_the_geometry():
+    s = _floor_and_box()
+    H, W = 24, 32
+    K, T = intrinsics(35, W, H), look_at_np((4, -3, 3), (0, 0, 1))
+    one = render_view(s, K, T, H, W)
+    three = render_view(s, K, T, H, W, supersample=3)
+    np.testing.assert_allclose(three["depth"], one["depth"], rtol=1e-5)
+    np.testing.assert_array_equal(three["ids"], one["ids"])
+    assert three["rgb"].shape == one["rgb"].shape
+    assert 0 < np.abs(three["rgb"].astype(int) - one["rgb"]).mean() < 20   # edges are smoothed
+    with pytest.raises(ValueError, match="odd"):
+        render_view(s, K, T, H, W, supersample=2)

@@ -69,12 +69,14 @@ def _write_manifest(path: Path, manifest: dict):
 
 
 def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=None,
-                workers: int = 1, progress: bool = True, verify: bool = False, kind: str = "pairs") -> dict:
+                workers: int = 1, progress: bool = True, verify: bool = False, kind: str = "pairs",
+                supersample: int | None = 1) -> dict:
     """Render ``split`` into ``root/<split>/`` (``root/<split>_triplets/`` for triplets): atomic
     files, resumable, sha256 manifest.
 
     A sample whose file is listed in the manifest (and, with ``verify``, matches its checksum) is
-    skipped, so an interrupted run picks up where it stopped. Returns the manifest.
+    skipped, so an interrupted run picks up where it stopped. ``supersample=None`` takes the
+    folder's (readers do not need to know it). Returns the manifest.
     """
     specs_fn, id_key, render_fn, suffix, _ = _kind(kind)
     out = Path(root) / (split + suffix)
@@ -82,12 +84,20 @@ def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=N
     mpath = out / "manifest.json"
     header = _manifest_header(split, scale, seed, resolution)
     header["kind"] = kind
+    if supersample is None:  # whatever the folder was written with
+        supersample = json.loads(mpath.read_text()).get("supersample", 1) if mpath.is_file() else 1
+    if supersample != 1:
+        header["supersample"] = int(supersample)
     manifest = json.loads(mpath.read_text()) if mpath.is_file() else dict(header, files={})
-    for k, v in header.items():
-        if manifest.get(k, "pairs" if k == "kind" else None) != v:
-            raise ValueError(f"{mpath} was written with {k}={manifest.get(k)!r}, asked for {v!r}: "
+    defaults = {"kind": "pairs", "supersample": 1}
+    for k in sorted(set(header) | {"supersample"}):
+        v, got = header.get(k, defaults.get(k)), manifest.get(k, defaults.get(k))
+        if got != v:
+            raise ValueError(f"{mpath} was written with {k}={got!r}, asked for {v!r}: "
                              "use another --out folder")
     specs = specs_fn(split, scale, seed=seed, resolution=resolution)
+    if supersample != 1:
+        specs = [dict(sp, supersample=int(supersample)) for sp in specs]
     todo = []
     for spec in specs:
         name = spec[id_key] + ".npz"
@@ -148,7 +158,7 @@ def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, s
                 _MEMO.pop(next(iter(_MEMO)))
             _MEMO[key] = [render_spec(s) for s in split_specs(split, scale, seed=seed, resolution=resolution)]
         return list(_MEMO[key])
-    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress)
+    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, supersample=None)
     out = Path(root) / split
     return [PairSample.from_npz(out / (s["pair_id"] + ".npz"))
             for s in split_specs(split, scale, seed=seed, resolution=resolution)]
@@ -162,6 +172,7 @@ def synthetic_triplets(split: str, scale: str = "ci", root=None, resolution=None
     specs = triplet_specs(split, scale, seed=seed, resolution=resolution)
     if root is None:
         return [render_triplet_spec(s) for s in specs]
-    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, kind="triplets")
+    write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, kind="triplets",
+                supersample=None)
     from ..scenes import TripletSample
     return [TripletSample.from_npz(Path(root) / (split + "_triplets") / (s["triplet_id"] + ".npz")) for s in specs]
