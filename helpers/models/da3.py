@@ -100,7 +100,9 @@ class DA3(HookedModel):
 
     ``forward(views (B, S, 3, H, W) in [0, 1]) -> Prediction``; ``with_depth=True`` also runs the
     package's depth head (``extras["depth"]``, ``extras["depth_conf"]``). ``extras["pose_enc"]``
-    is the camera decoder's raw 9-vector ``[T, quat xyzw, fov_h, fov_w]``.
+    is the camera decoder's raw 9-vector ``[T, quat xyzw, fov_h, fov_w]``. Keep the weights in
+    float32 and use ``torch.autocast`` for half precision, as the package's own API does (its
+    camera decoder runs in float32).
     """
 
     patch_size = 14
@@ -164,7 +166,8 @@ class DA3(HookedModel):
             else:  # the package's own camera path, without the depth head
                 from addict import Dict
                 feats, _ = self.net.backbone(x, cam_token=None, export_feat_layers=[], ref_view_strategy="first")
-                out = self.net._process_camera_estimation(feats, H, W, Dict())
+                with torch.autocast(device_type=x.device.type, enabled=False):  # as DepthAnything3Net.forward
+                    out = self.net._process_camera_estimation(feats, H, W, Dict())
         finally:
             self._views_shape = None
         E_raw, K = out.extrinsics[..., :3, :4], out.intrinsics.clone()
