@@ -260,6 +260,10 @@ def write_npz_deterministic(path, arrays: dict, compress: bool = True) -> Path:
             np.lib.format.write_array(buf, np.ascontiguousarray(arrays[k]), allow_pickle=False)
             info = zipfile.ZipInfo(k + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
             info.compress_type = mode
+            for attr in ("compress_level", "_compresslevel"):  # fast deflate (Python 3.13 / 3.11 name)
+                if attr in type(info).__slots__:
+                    setattr(info, attr, 1)
+                    break
             info.external_attr = 0o644 << 16
             zf.writestr(info, buf.getvalue())
     os.replace(tmp, path)
