@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.synthetic import render_spec  # noqa: E402
+from helpers.datasets.synthetic import render_spec, sha256  # noqa: E402
 from helpers.scenes import split_specs  # noqa: E402
 
 
@@ -34,9 +35,16 @@ def run(n, resolution, workers):
     render_spec(specs[0])  # warm: imports, Embree, torch
     if workers == 1:
         t0, c0 = time.perf_counter(), time.process_time()
-        for s in specs:
-            render_spec(s)
-        return len(specs) / (time.perf_counter() - t0), (time.process_time() - c0) / len(specs)
+        samples = [render_spec(s) for s in specs]
+        rate, cpu = len(specs) / (time.perf_counter() - t0), (time.process_time() - c0) / len(specs)
+        with tempfile.TemporaryDirectory() as tmp:
+            c0 = time.process_time()
+            for k, p in enumerate(samples):
+                p.to_npz(Path(tmp) / f"{k}.npz")
+                sha256(Path(tmp) / f"{k}.npz")
+            write = (time.process_time() - c0) / len(specs)
+        print(f"  writing one pair (npz + sha256): {write * 1000:.0f} ms CPU")
+        return rate, cpu
     import multiprocessing as mp
     with mp.get_context("fork").Pool(workers) as pool:
         pool.map(render_spec, specs[:workers * 2])  # warm the workers
