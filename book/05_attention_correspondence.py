@@ -233,6 +233,25 @@ for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance
           " ".join(f"{l}:{r:.1f}" for l, r in zip(acc.layers, ratio.tolist())))
 
 # %% [markdown]
+# The organism also has an explicit matching output, the descriptors of its tracking head
+# (trained with a correspondence loss, like VGGT's track head). The same hit rule on its scores
+# says how well the *model as a whole* matches, an upper reference for what its heads could show:
+
+# %%
+# NBVAL_CHECK_OUTPUT
+if hasattr(model, "track_logits"):
+    views = C.views_from_samples(pairs).to(DEVICE)
+    for m_, label in ((model, MODEL), (control, "random weights")):
+        with torch.no_grad():
+            pred = m_(views)
+        r = C.score_accuracy({d: m_.track_logits(pred, *sd) for d, sd in C.DIRECTIONS.items()},
+                             pairs, model.patch_size, grid)
+        print(f"track head, {label}: F {float(r['acc'][0]):.3f} R {float(r['acc'][1]):.3f}; displaced "
+              f"F {float(r['disp_acc'][0]):.3f} R {float(r['disp_acc'][1]):.3f} (chance {float(r['chance'].mean()):.3f})")
+else:
+    print(f"{MODEL} has no tracking head in this book's wrapper")
+
+# %% [markdown]
 # ## Forward and reverse
 #
 # VGGT and DA3 attend *globally*: one attention matrix holds both directions, and the study finds

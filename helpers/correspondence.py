@@ -1022,3 +1022,24 @@ def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: M
     score = score + cover * 0.5
     i = int(torch.argmax(score))  # first maximum
     return divmod(i, grid[1])
+
+
+def score_accuracy(scores: Mapping[str, Tensor], samples: Sequence, patch_size: int,
+                   grid: tuple[int, int], displaced_min: int = 2) -> dict[str, Tensor]:
+    """The argmax hit rule on any ``{direction: (B, P_src, P_dst)}`` score matrices of ``samples``
+    (e.g. the organism's track head, ``model.track_logits(pred, 0, 1)``).
+
+    Returns ``{"acc": (2,), "disp_acc": (2,), "chance": (2,), "disp_chance": (2,)}`` (F, R).
+    """
+    out = {k: torch.full((2,), math.nan) for k in ("acc", "disp_acc", "chance", "disp_chance")}
+    for k, d in enumerate(DIRECTIONS):
+        if d not in scores:
+            continue
+        pm = torch.stack([patch_maps_for(s, patch_size, grid)[d] for s in samples])
+        disp = displaced_sources(pm, grid, displaced_min)
+        sc = scores[d].detach().float().cpu().unsqueeze(1)
+        out["acc"][k] = qk_hits(sc, pm).sum() / num_sources(pm).sum().clamp(min=1)
+        out["disp_acc"][k] = qk_hits(sc, pm, disp).sum() / num_sources(pm, disp).sum().clamp(min=1)
+        out["chance"][k] = chance_level(pm)
+        out["disp_chance"][k] = chance_level(pm, disp)
+    return out

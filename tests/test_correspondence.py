@@ -294,3 +294,14 @@ def test_head_accuracy_save_load(tmp_path):
     acc.save(tmp_path / "acc.pt")
     back = C.HeadAccuracy.load(tmp_path / "acc.pt")
     assert torch.equal(back.hits, acc.hits) and back.layers == acc.layers and back.top(3) == acc.top(3)
+
+
+def test_score_accuracy_matches_qk_hits():
+    pairs = semantic_pairs(2)
+    g = torch.Generator().manual_seed(1)
+    scores = {d: torch.randn(2, 6, 6, generator=g) for d in C.DIRECTIONS}
+    r = C.score_accuracy(scores, pairs, 4, (2, 3))
+    pm = torch.stack([C.patch_maps_for(p, 4, (2, 3))["12"] for p in pairs])
+    expected = C.qk_hits(scores["12"][:, None], pm).sum() / C.num_sources(pm).sum()
+    assert r["acc"][0].item() == pytest.approx(expected.item())
+    assert r["chance"][0].item() == pytest.approx(C.chance_level(pm))
