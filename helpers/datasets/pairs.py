@@ -201,7 +201,8 @@ class PairSample:
                                            self.depth[0], self.K[0], self.extrinsics[0], n2)
         else:
             p1, p2 = self.pts2.copy(), self.pts1.copy()
-        meta = dict(self.meta, direction="21" if self.meta.get("direction", "12") == "12" else "12")
+        meta = dict(self.meta, direction="21" if self.meta.get("direction", "12") == "12" else "12",
+                    n_corr=int(len(p1)))
         if "image_size" in meta:
             meta["image_size"] = list(meta["image_size"])[::-1]
         return PairSample(flip(self.images), flip(self.K), flip(self.extrinsics), flip(self.depth),
