@@ -239,13 +239,14 @@ for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance
 
 # %%
 # NBVAL_CHECK_OUTPUT
+track = {}
 if hasattr(model, "track_logits"):
     views = C.views_from_samples(pairs).to(DEVICE)
     for m_, label in ((model, MODEL), (control, "random weights")):
         with torch.no_grad():
             pred = m_(views)
-        r = C.score_accuracy({d: m_.track_logits(pred, *sd) for d, sd in C.DIRECTIONS.items()},
-                             pairs, model.patch_size, grid)
+        r = track[label] = C.score_accuracy({d: m_.track_logits(pred, *sd) for d, sd in C.DIRECTIONS.items()},
+                                            pairs, model.patch_size, grid)
         print(f"track head, {label}: F {float(r['acc'][0]):.3f} R {float(r['acc'][1]):.3f}; displaced "
               f"F {float(r['disp_acc'][0]):.3f} R {float(r['disp_acc'][1]):.3f} (chance {float(r['chance'].mean()):.3f})")
 else:
@@ -436,6 +437,14 @@ print(f"6. Semantic (radius 1, displaced): best layer {sem_feat[1].best_layer(su
       f"(first layer {float(sb[0]):.3f}, last {float(sb[-1]):.3f}; chance {float(sem_feat[1].disp_chance.mean()):.3f}, "
       f"random weights {float(sem_rnd[1].disp_acc.mean(-1).max()):.3f}); study: VGGT's semantic matching "
       "is strongest early and falls once geometric matching appears.")
+if track:
+    t = track[MODEL]
+    ta = float(t["acc"].mean())
+    print(f"7. Model-level matching, the track head: {ta:.3f} (displaced {float(t['disp_acc'].mean()):.3f}, "
+          f"random weights {float(track['random weights']['acc'].mean()):.3f}) vs the best attention head "
+          f"{float(best.max()):.3f}: " + ("the output matches better than any single head (the matching may be "
+                                           "spread over heads, or built by the MLPs after them)."
+                                           if ta > float(best.max()) else "a single head matches as well as the output."))
 
 # %% [markdown]
 # Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's
