@@ -923,13 +923,14 @@ def study_pairs(scale: str = "ci", resolution: int = 128, root=None, focal_mm: f
     """The study's pairs for sec. 4.2: the small test split (5 scenes of 5 categories), every
     camera configuration, at ``focal_mm`` = 50 mm, rendered at the model's ``resolution``.
 
-    ``root``: a folder written by ``data_scripts/make_synthetic`` to read instead of rendering
-    (through :func:`helpers.datasets.synthetic_split`; all its focal lengths are kept).
+    ``root``: a folder to read the split from, or to cache it to (``data_scripts/make_synthetic``
+    layout, through :func:`helpers.datasets.synthetic_split`); that split's focal lengths (drawn
+    per pair from 24-100 mm) are kept, not replaced by 50 mm.
     """
     if root is not None:
         from helpers.datasets import synthetic_split
 
-        return list(synthetic_split(split, scale=scale, root=root))
+        return list(synthetic_split(split, scale=scale, root=root, resolution=resolution, seed=seed))
     from helpers.scenes import render_pair, split_specs
 
     out = []
