@@ -120,7 +120,7 @@ def losses(model: Organism, pred, batch: dict, w: dict) -> dict[str, torch.Tenso
     h, wd = pred.image_hw
     gt_enc = extri_intri_to_pose_encoding(batch["ext"], batch["K"], (h, wd))           # (B, S, 9)
     enc = pred.extras["pose_enc"]
-    q = F.normalize(enc[..., 3:7], dim=-1)
+    q = enc[..., 3:7]  # as VGGT: L1 on the raw quaternion (keeps its norm near 1; the conversion normalises)
     qg = gt_enc[..., 3:7]
     l_q = torch.minimum((q - qg).abs().sum(-1), (q + qg).abs().sum(-1)).mean()
     l_t = F.huber_loss(enc[..., :3], gt_enc[..., :3], delta=0.5, reduction="none").sum(-1).mean()
@@ -240,6 +240,8 @@ def main(argv=None) -> None:
     ap.add_argument("--init-from", type=Path, default=None,
                     help="start from these weights (a state.pt or an organism .safetensors; new parameters "
                          "keep their init) with a fresh optimiser: a second training phase")
+    ap.add_argument("--camera-from-tracks", type=int, default=1,
+                    help="1: the camera head also reads the track head's matches (TrackFlow); 0: camera token only, as VGGT")
     ap.add_argument("--step-offset", type=int, default=0,
                     help="steps of an earlier phase (--init-from): added to the logged steps and snapshot names")
     ap.add_argument("--curriculum-steps", type=int, default=None,
@@ -271,6 +273,7 @@ def main(argv=None) -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "snapshots").mkdir(exist_ok=True)
     cfg = OrganismConfig.tiny() if a.tiny else OrganismConfig(image_size=a.size)
+    cfg.camera_from_tracks = a.camera_from_tracks
     torch.manual_seed(a.seed)
     model = Organism(cfg).to(a.device)
     init_path = a.out / "snapshots" / "organism_init.safetensors"

@@ -132,3 +132,23 @@ def test_training_smoke(tmp_path):
           "--workers", "0", "--warmup", "1", "--scenes-frac", "0"])
     rows = [json.loads(line) for line in open(out / "log.jsonl")]
     assert rows[-1]["step"] == 4
+
+
+def test_camera_from_tracks_starts_as_identity_map():
+    torch.manual_seed(0)
+    cfg = OrganismConfig.tiny()
+    plain = Organism(cfg).eval()
+    cfg2 = OrganismConfig.tiny()
+    cfg2.camera_from_tracks = True
+    flow = Organism(cfg2).eval()
+    missing, _ = flow.load_state_dict(plain.state_dict(), strict=False)
+    assert all(k.startswith("track_flow.") for k in missing)
+    assert "track_flow.hook_flow" in flow.hook_names()
+    v = torch.rand(1, 3, 3, 32, 32)
+    with torch.no_grad():
+        assert torch.allclose(plain(v).extras["pose_enc"], flow(v).extras["pose_enc"], atol=1e-6)
+        torch.nn.init.normal_(flow.track_flow.out.weight)
+        torch.nn.init.normal_(flow.camera_head[-1].weight)
+        _, trace = flow.run_with_trace(v, "track_flow.hook_flow")
+    assert trace["track_flow.hook_flow"].shape == (1, 3, cfg.dim)
+    assert trace["track_flow.hook_flow"][:, 0].abs().max() == 0   # the reference view gets nothing

@@ -22,7 +22,13 @@ It has VGGT's shape (Wang et al. 2025) at a size a laptop CPU runs in millisecon
   frame at 1/4 resolution (``world_points``), as VGGT's point head (DPT there).
 * ``track_head``: a linear projection of the final patch tokens; the dot products between views score
   patch correspondences. It stands in for VGGT's track head and gives training a direct
-  cross-view matching signal; nothing at inference depends on it.
+  cross-view matching signal.
+* ``track_flow`` (config ``camera_from_tracks``, on in the shipped checkpoint): **a departure from
+  VGGT**. The camera head reads the camera token *plus* a summary of the track head's matches
+  (:class:`TrackFlow`). Trained on ~1 CPU-hour, the camera token alone collapsed to predicting the
+  identity rotation (training phases 1-2, see helpers/weights/README.md); reading the matches it
+  learns relative pose quickly. Every path into the cameras still runs through the global
+  attention (the track features are the last layer's patch tokens).
 
 "Layer i" (the study's unit, see :mod:`helpers.models.hooks`) is frame block i followed by global
 block i; ``layers.{i}.hook_camera_token`` and ``layers.{i}.hook_features`` read the tokens after it.
@@ -42,7 +48,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, LayerHooks, Prediction, check_views
+from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
 from .vggt import Block, patch_positions, quat_to_mat, mat_to_quat  # noqa: F401  (re-exported)
 from .vggt import extri_intri_to_pose_encoding as _vggt_cams_to_enc
 from .vggt import pose_encoding_to_extri_intri as _vggt_enc_to_cams
@@ -67,6 +73,7 @@ class OrganismConfig:
     point_stride: int = 4          # point map resolution = image / point_stride
     track_dim: int = 64
     stem_channels: tuple[int, int] = (32, 64)
+    camera_from_tracks: bool = False  # camera head also reads the track head's correspondences (see Organism)
 
     @classmethod
     def tiny(cls) -> "OrganismConfig":
@@ -167,6 +174,45 @@ def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, in
 # The model
 
 
+class TrackFlow(nn.Module):
+    """What the track head's matches say about the motion between view 0 and view k, as a vector.
+
+    For every patch of view 0 (and, in reverse, of view k): its position, the expected position of
+    its match (soft-argmax of the track scores), the displacement and the match confidence, through
+    a small shared MLP, averaged over patches with the confidence as weight. The result
+    (``(B, S, C)``, zero for view 0) is added to the camera tokens the camera head reads. The last
+    layer starts at zero, so a model trained without it is unchanged at first.
+    """
+
+    def __init__(self, dim: int, hidden: int = 64) -> None:
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(7, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU())
+        self.out = nn.Linear(2 * hidden, dim)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+        self.hook_flow = HookPoint()   # (B, S, C): what the camera head receives from the matches
+
+    def _direction(self, fa: Tensor, fb: Tensor, scale: Tensor, xy: Tensor) -> Tensor:
+        prob = (scale * fa @ fb.transpose(-1, -2)).softmax(-1)        # (B, P, P)
+        expect = prob @ xy                                             # (B, P, 2)
+        conf = prob.amax(-1, keepdim=True)                             # (B, P, 1)
+        h = self.mlp(torch.cat([xy.expand_as(expect), expect, expect - xy, conf], -1))
+        return (h * conf).sum(1) / conf.sum(1).clamp_min(1e-6)
+
+    def forward(self, track: Tensor, scale: Tensor, grid: tuple[int, int]) -> Tensor:
+        b, s = track.shape[:2]
+        rows, cols = grid
+        yy, xx = torch.meshgrid(torch.linspace(-1, 1, rows, device=track.device),
+                                torch.linspace(-1, 1, cols, device=track.device), indexing="ij")
+        xy = torch.stack([xx.flatten(), yy.flatten()], -1).to(track.dtype)[None]   # (1, P, 2)
+        out = [track.new_zeros(b, self.out.out_features)]
+        for k in range(1, s):
+            fwd = self._direction(track[:, 0], track[:, k], scale, xy)
+            bwd = self._direction(track[:, k], track[:, 0], scale, xy)
+            out.append(self.out(torch.cat([fwd, bwd], -1)))
+        return self.hook_flow(torch.stack(out, 1))
+
+
 class Organism(HookedModel):
     """Tiny VGGT. ``forward(views (B, S, 3, H, W) in [0, 1]) -> Prediction``.
 
@@ -188,6 +234,8 @@ class Organism(HookedModel):
         self.point_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, 3 * r * r))
         self.track_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.track_dim))
         self.track_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
+        if cfg.camera_from_tracks:
+            self.track_flow = TrackFlow(cfg.dim)
         self._init_weights()
         self.setup_hooks()
 
@@ -227,12 +275,14 @@ class Organism(HookedModel):
             if self.layers[i].hook_camera_token.active or self.layers[i].hook_features.active:
                 x = torch.cat([cam[:, :, None], x[:, :, 1:agg.patch_start_idx], feats], dim=2)
         cam, feats = x[:, :, 0], x[:, :, agg.patch_start_idx:]
+        track = F.normalize(self.track_head(feats), dim=-1)
+        if self.cfg.camera_from_tracks:
+            cam = cam + self.track_flow(track, self.track_temperature.exp(), (rows, cols))
         enc = self.camera_head(cam)
         ext, K = pose_encoding_to_extri_intri(enc, (h, w))
         r = cfg.patch_size // cfg.point_stride
         pts = self.point_head(feats).reshape(b, s, rows, cols, r, r, 3)
         pts = pts.permute(0, 1, 2, 4, 3, 5, 6).reshape(b, s, rows * r, cols * r, 3)
-        track = F.normalize(self.track_head(feats), dim=-1)
         valid = torch.isfinite(ext).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
         return Prediction(extrinsics=ext, intrinsics=K, valid=valid, image_hw=(h, w),
                           extras={"pose_enc": enc, "world_points": pts, "track_features": track})
