@@ -117,24 +117,28 @@ fig = ko.show_localities(pairs[0], patch_size)
 # One structural fact to keep in mind: the cameras are read from the camera token after the last
 # layer. An edit in the last layer that only touches the rows of *patch* queries (image map, block,
 # patch) changes patch tokens that nothing downstream reads for the cameras, so its effect on the
-# Sampson error is zero by construction; only earlier layers can pass it on.
+# Sampson error is zero by construction; only earlier layers can pass it on. For the camera-token
+# models (the organism, VGGT, DA3) the matching sets are therefore chosen among the other layers.
+# (The study never meets this: VGGT's and DA3's matching heads sit in the middle layers. DUSt3R's
+# cameras come from its point maps, which every layer's patch tokens feed.)
 
 # %%
 # NBVAL_CHECK_OUTPUT
 acc = attention_accuracy(model, pairs, batch_size=BATCH, label=MODEL)
 n_layers, n_heads_per_layer = acc.acc.shape[:2]
 n_heads = max(2, min(4, n_heads_per_layer - 1))  # the study knocks out 4 of VGGT's 16 heads per layer
-head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED)
+# camera-token models read the cameras from the camera token: leave out their last layer (see above)
+last = max(acc.layers)
+exclude = (last,) if MODEL in ("organism", "vggt", "da3") else ()
+head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED, exclude_layers=exclude)
 print(f"chance {float(acc.chance.mean()):.3f}; best heads (layer, head, accuracy 1->2 / 2->1):")
 for layer, head in acc.top(5):
     i = acc.layers.index(layer)
     print(f"  ({layer}, {head}): {float(acc.acc[i, head, 0]):.3f} / {float(acc.acc[i, head, 1]):.3f}")
 for name, heads in head_sets.items():
     print(f"{name:<22} {heads}")
-last = max(acc.layers)
-if any(layer == last for layer, _ in head_sets["matching (one layer)"]):
-    print(f"note: the one-layer set is in the last layer ({last}); there, edits of patch-query rows "
-          "(image map, block, patch) cannot reach the camera token, only whole-head knockout can")
+if exclude and max(acc.top(1)[0][0], 0) == last:
+    print(f"(the best-matching head is in the last layer, {last}, which the matching sets leave out)")
 
 # %% [markdown]
 # ## The clean model

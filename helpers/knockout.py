@@ -172,7 +172,8 @@ def _acc_array(acc, subset: str = "all") -> tuple[np.ndarray, list[int]]:
 
 
 def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None = None,
-                     direction: str | None = None, subset: str = "all") -> dict[str, list[tuple[int, int]]]:
+                     direction: str | None = None, subset: str = "all",
+                     exclude_layers: Iterable[int] = ()) -> dict[str, list[tuple[int, int]]]:
     """Layer-head sets to knock out: the study's two effective kinds and its two random baselines.
 
     Args:
@@ -185,6 +186,8 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
         direction: rank by ``"12"``, ``"21"`` or (None) the mean of both directions (NaN, a direction
             no site of the layer covers, is ignored).
         subset: ``"all"`` source patches (the study) or ``"displaced"`` ones (``acc.disp_acc``).
+        exclude_layers: layers the two *matching* sets may not use (e.g. the last layer of a
+            camera-token model, whose patch-query rows cannot reach the cameras).
 
     Returns:
         ``{"random early": ..., "matching (one layer)": ..., "matching (spread)": ..., "random late": ...}``
@@ -197,15 +200,20 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
         warnings.simplefilter("ignore", RuntimeWarning)
         score = np.nanmean(arr, -1) if direction is None else arr[..., DIRECTIONS.index(direction)]
     score = np.nan_to_num(score, nan=-1.0)
+    excluded = np.array([layer in set(exclude_layers) for layer in layers])
+    if excluded.all():
+        raise ValueError(f"exclude_layers {sorted(exclude_layers)} leaves no layer to select from")
+    ranked = np.where(excluded[:, None], -np.inf, score)
     n_layers, n_h = score.shape
     n_heads = min(n_heads, n_h)
     n_spread = max(2, n_heads - 1) if n_spread is None else n_spread
     n_spread = min(n_spread, n_layers)
+    n_spread = min(n_spread, int((~excluded).sum()))
     order = np.argsort(-score, axis=1, kind="stable")  # best heads first, per layer
-    top_sum = np.take_along_axis(score, order, axis=1)[:, :n_heads].sum(1)
+    top_sum = np.take_along_axis(ranked, order, axis=1)[:, :n_heads].sum(1)
     best = int(np.argmax(top_sum))
     one_layer = [(layers[best], int(h)) for h in order[best, :n_heads]]
-    best_per_layer = score[np.arange(n_layers), order[:, 0]]
+    best_per_layer = ranked[np.arange(n_layers), order[:, 0]]
     spread_layers = np.argsort(-best_per_layer, kind="stable")[:n_spread]
     spread = [(layers[i], int(order[i, 0])) for i in spread_layers]
 
