@@ -147,6 +147,12 @@ if exclude and max(acc.top(1)[0][0], 0) == last:
 # $F = K_2^{-\top} [t]_\times R K_1^{-1}$, scored by the (root) Sampson distance on the pair's
 # ground-truth correspondences (mean over its correspondences, in pixels). A pair whose cameras are
 # invalid (non-finite, or DUSt3R's pose recovery failing) is a failure.
+#
+# One control first: a knockout can only show a causal role of cross-view attention if the cameras
+# depend on the second view at all. Replacing view 2 by a view of an unrelated scene (and scoring
+# against the true pair's correspondences) measures that dependence; a model that predicts a
+# typical pose regardless of the image (a prior) gains nothing from matching and loses nothing
+# from knockout.
 
 # %%
 # NBVAL_CHECK_OUTPUT
@@ -155,6 +161,9 @@ print(f"clean median Sampson error {clean.median:.3g} px over {int(clean.valid.s
 for c in configs:
     sel = clean.valid & np.array([x == c for x in clean.configs])
     print(f"  {c:<8} {np.median(clean.errors[sel]) if sel.any() else float('nan'):.3g} px ({int(sel.sum())} pairs)")
+corrupt = ko.corrupted_run(model, pairs, batch_size=BATCH)
+print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
+      f"({corrupt.median - clean.median:+.3g} px): how much the cameras depend on what view 2 shows")
 
 # %% [markdown]
 # ## Knockout

@@ -348,6 +348,17 @@ def clean_run(model: HookedModel, samples: Sequence, batch_size: int = 8) -> Cle
     return CleanRun(errs, valid, [_config(s) for s in samples])
 
 
+def corrupted_run(model: HookedModel, samples: Sequence, partners: Sequence[int] | None = None,
+                  batch_size: int = 8) -> CleanRun:
+    """The unedited model on each pair with view 2 replaced by an unrelated view (:func:`corrupt_partners`),
+    scored against the *original* pair's ground truth: how much the cameras depend on view 2 at all."""
+    samples = list(samples)
+    partners = corrupt_partners(samples) if partners is None else list(partners)
+    views = corrupted_views(samples, partners)
+    errs, valid = _run(model, samples, batch_size=batch_size, views_fn=lambda batch, sl: views[sl])
+    return CleanRun(errs, valid, [_config(s) for s in samples])
+
+
 @dataclass
 class EffectTable:
     """Per-pair Sampson errors of one knockout against the clean run.
@@ -699,7 +710,7 @@ def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
 
 __all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "locality_mask", "knockout_edits",
            "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
-           "CleanRun", "clean_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
+           "CleanRun", "clean_run", "corrupted_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
            "plot_effects", "corrupt_partners", "corrupted_views", "HeadPatch", "PatchingResult", "patching_effect", "patching_effects",
            "format_patching", "show_localities"]
 

@@ -339,3 +339,14 @@ def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
     pred = Prediction(ext, torch.as_tensor(K).expand(2, 2, 3, 3), torch.ones(2, dtype=torch.bool), (32, 32))
     err, valid = pair_errors(pred, [sample, sample])
     assert valid.tolist() == [True, False] and err[0] < 1e-6 and np.isnan(err[1])
+
+
+def test_corrupted_run_swaps_view_2_only():
+    from helpers.knockout import corrupt_partners, corrupted_views
+
+    pairs = _pairs(4)
+    partners = corrupt_partners(pairs)
+    v = corrupted_views(pairs, partners)
+    for i, j in enumerate(partners):
+        assert torch.equal(v[i, 0], torch.from_numpy(pairs[i].images[0]).permute(2, 0, 1).float() / 255)
+        assert torch.equal(v[i, 1], torch.from_numpy(pairs[j].images[1]).permute(2, 0, 1).float() / 255)
