@@ -106,6 +106,7 @@ class DA3(HookedModel):
     """
 
     patch_size = 14
+    image_size = 504  # the package's default processing resolution
 
     def __init__(self, net: nn.Module, preset: str = "da3-small", with_depth: bool = False) -> None:
         super().__init__()

@@ -359,6 +359,7 @@ class DUSt3R(HookedModel):
         self.cfg = cfg
         self.recovery = dict(recovery)  # keyword arguments of recover_pair_cameras
         self.num_layers = cfg.dec_depth
+        self.patch_size, self.image_size = cfg.patch_size, max(cfg.img_size)
         self.mask_token = nn.Parameter(torch.zeros(1, 1, cfg.dec_embed_dim))  # unused (CroCo pretraining)
         self.patch_embed = PatchEmbed(cfg.enc_embed_dim, cfg.patch_size)
         self.enc_blocks = nn.ModuleList(Block(cfg.enc_embed_dim, cfg.enc_num_heads, cfg)

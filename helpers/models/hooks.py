@@ -239,6 +239,9 @@ class HookedModel(nn.Module):
     """
 
     num_layers: int = 0
+    #: patch size in pixels; image side (px) the model was trained at, which chapters render at by default
+    patch_size: int = 0
+    image_size: int = 0
 
     def setup_hooks(self) -> None:
         """Give every HookPoint its module path as name (call at the end of ``__init__``)."""

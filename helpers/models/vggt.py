@@ -623,6 +623,7 @@ class VGGT(HookedModel):
         self.layers = nn.ModuleList(LayerHooks() for _ in range(c.depth))
         self.num_layers = c.depth
         self.patch_size = c.patch_size
+        self.image_size = c.img_size
         self.ignored_keys: list[str] = []
         self.setup_hooks()
 
