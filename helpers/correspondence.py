@@ -988,10 +988,12 @@ def plot_feature_curves(ax, results: Mapping[str, FeatureAccuracy], title: str =
 
 
 def model_resolution(model, default: int = 224) -> int:
-    """The square input size a chapter renders its pairs at: the model config's nominal training
-    size (``image_size`` / ``img_size``, first entry of a tuple), rounded down to a patch multiple."""
+    """The square input size a chapter renders its pairs at: ``model.image_size`` (the hook
+    interface's default resolution), else the config's nominal training size (``image_size`` /
+    ``img_size``, first entry of a tuple), rounded down to a patch multiple."""
     cfg = getattr(model, "cfg", None) or getattr(model, "config", None)
-    size = getattr(cfg, "image_size", None) or getattr(cfg, "img_size", None) or default
+    size = (getattr(model, "image_size", 0) or getattr(cfg, "image_size", None)
+            or getattr(cfg, "img_size", None) or default)
     size = int(size[0] if isinstance(size, (tuple, list)) else size)
     p = int(getattr(model, "patch_size", 1) or 1)
     return max(p, size // p * p)
