@@ -202,9 +202,16 @@ def lr_at(step: int, steps: int, lr: float, warmup: int) -> float:
     return lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * p)))
 
 
-def export(run: Path, dest: Path, snapshots: list[str]) -> None:
-    """Copy the final weights, the chosen snapshots and a compact loss log into ``dest``."""
+def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = ()) -> None:
+    """Copy the final weights, the chosen snapshots and a compact loss log into ``dest``.
+
+    ``snapshots``: names (``init``, ``step-1500``) looked up in ``run`` and then in the ``earlier``
+    phases' run folders (a run started with --init-from). The log joins the phases: each earlier
+    phase contributes its steps up to where the next phase started, with cumulative time.
+    """
     import shutil
+
+    from helpers.evaluation import read_log
 
     dest.mkdir(parents=True, exist_ok=True)
     final = run / "snapshots" / "organism_final.safetensors"
@@ -212,16 +219,26 @@ def export(run: Path, dest: Path, snapshots: list[str]) -> None:
         raise FileNotFoundError(f"{final} does not exist: train to the end first (or --finalize)")
     shutil.copy(final, dest / "organism_final.safetensors")
     for name in snapshots:
-        shutil.copy(run / "snapshots" / f"organism_{name}.safetensors", dest / f"organism_{name}.safetensors")
-    from helpers.evaluation import read_log
-
-    rows = read_log(run / "log.jsonl")
+        for r in [run, *earlier]:
+            src = r / "snapshots" / f"organism_{name}.safetensors"
+            if src.exists():
+                shutil.copy(src, dest / f"organism_{name}.safetensors")
+                break
+        else:
+            raise FileNotFoundError(f"no snapshot organism_{name} in {[run, *earlier]}")
+    phases = [read_log(r / "log.jsonl") for r in [*earlier, run]]
+    rows, t0 = [], 0.0
+    for k, ph in enumerate(phases):
+        stop = phases[k + 1][0]["step"] - 1 if k + 1 < len(phases) else float("inf")
+        ph = [dict(r, time=r["time"] + t0, phase=k + 1) for r in ph if r["step"] <= stop]
+        t0 = ph[-1]["time"] if ph else t0
+        rows += ph
     keep = [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()} for r in rows
             if "val_rot_med" in r or r.get("step", 0) % 20 == 0]
     with open(dest / "organism_log.jsonl", "w") as f:
         for r in keep:
             f.write(json.dumps(r) + "\n")
-    print(f"exported to {dest}: final + {snapshots}, {len(keep)} log rows")
+    print(f"exported to {dest}: final + {snapshots}, {len(keep)} log rows from {len(phases)} phase(s)")
 
 
 def main(argv=None) -> None:
@@ -242,6 +259,13 @@ def main(argv=None) -> None:
                          "keep their init) with a fresh optimiser: a second training phase")
     ap.add_argument("--camera-from-tracks", type=int, default=1,
                     help="1: the camera head also reads the track head's matches (TrackFlow); 0: camera token only, as VGGT")
+    ap.add_argument("--reference-identity", type=int, default=1,
+                    help="1: view 0's pose is the identity by construction (only its FoV is predicted), so the "
+                         "shared camera head is not pulled towards the identity by every reference view")
+    ap.add_argument("--reset-camera-quat", action="store_true",
+                    help="with --init-from: reset the camera head's quaternion outputs to the identity (norm 1). "
+                         "Phase 1 trained with a loss on the *normalised* quaternion, and the head grew its norm "
+                         "to ~8, which shrinks every rotation it can express; the later phases use VGGT's L1 on the raw one")
     ap.add_argument("--step-offset", type=int, default=0,
                     help="steps of an earlier phase (--init-from): added to the logged steps and snapshot names")
     ap.add_argument("--curriculum-steps", type=int, default=None,
@@ -255,6 +279,8 @@ def main(argv=None) -> None:
     ap.add_argument("--finalize", action="store_true", help="write organism_final from the current state and exit")
     ap.add_argument("--export", type=Path, default=None, help="copy final + snapshots + log to this folder and exit")
     ap.add_argument("--export-snapshots", type=str, default="init,step-500,step-1000")
+    ap.add_argument("--earlier-runs", type=Path, nargs="*", default=[],
+                    help="with --export: run folders of earlier phases, oldest first (snapshots, log)")
     ap.add_argument("--fresh", type=int, default=2, help="newly rendered pairs per step (into the replay pool)")
     ap.add_argument("--pool", type=int, default=800, help="replay pool size (pairs)")
     ap.add_argument("--threads", type=int, default=1)
@@ -267,13 +293,14 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
 
     if a.export is not None:
-        export(a.out, a.export, [s for s in a.export_snapshots.split(",") if s])
+        export(a.out, a.export, [s for s in a.export_snapshots.split(",") if s], a.earlier_runs)
         return
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "snapshots").mkdir(exist_ok=True)
     cfg = OrganismConfig.tiny() if a.tiny else OrganismConfig(image_size=a.size)
-    cfg.camera_from_tracks = a.camera_from_tracks
+    cfg.camera_from_tracks = bool(a.camera_from_tracks)
+    cfg.reference_identity = bool(a.reference_identity)
     torch.manual_seed(a.seed)
     model = Organism(cfg).to(a.device)
     init_path = a.out / "snapshots" / "organism_init.safetensors"
@@ -293,6 +320,11 @@ def main(argv=None) -> None:
         if unexpected:
             raise SystemExit(f"{a.init_from} has parameters the organism does not: {unexpected[:5]}")
         print(f"initialised from {a.init_from}; new parameters: {missing}")
+        if a.reset_camera_quat:  # back to the identity quaternion of norm 1 (see --help)
+            with torch.no_grad():
+                last = model.camera_head[-1]
+                last.weight[3:7].zero_()
+                last.bias[3:7].copy_(torch.tensor([0.0, 0.0, 0.0, 1.0]))
     step = 0
     state_path = a.out / "state.pt"
     if a.resume and state_path.exists():

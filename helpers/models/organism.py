@@ -74,6 +74,7 @@ class OrganismConfig:
     track_dim: int = 64
     stem_channels: tuple[int, int] = (32, 64)
     camera_from_tracks: bool = False  # camera head also reads the track head's correspondences (see Organism)
+    reference_identity: bool = False  # view 0's rotation and translation are the identity by construction
 
     @classmethod
     def tiny(cls) -> "OrganismConfig":
@@ -180,7 +181,7 @@ class TrackFlow(nn.Module):
     For every patch of view 0 (and, in reverse, of view k): its position, the expected position of
     its match (soft-argmax of the track scores), the displacement and the match confidence, through
     a small shared MLP, averaged over patches with the confidence as weight. The result
-    (``(B, S, C)``, zero for view 0) is added to the camera tokens the camera head reads. The last
+    (``(B, S, C)``, zero for view 0) is added to the normalised camera tokens the camera head reads. The last
     layer starts at zero, so a model trained without it is unchanged at first.
     """
 
@@ -276,9 +277,13 @@ class Organism(HookedModel):
                 x = torch.cat([cam[:, :, None], x[:, :, 1:agg.patch_start_idx], feats], dim=2)
         cam, feats = x[:, :, 0], x[:, :, agg.patch_start_idx:]
         track = F.normalize(self.track_head(feats), dim=-1)
-        if self.cfg.camera_from_tracks:
+        cam = self.camera_head[0](cam)                                  # LayerNorm of the camera token
+        if self.cfg.camera_from_tracks:  # added after the norm, so the matches are not scaled away
             cam = cam + self.track_flow(track, self.track_temperature.exp(), (rows, cols))
-        enc = self.camera_head(cam)
+        enc = self.camera_head[1:](cam)
+        if self.cfg.reference_identity:  # world = view 0's camera: only its fields of view are predicted
+            ident = enc.new_tensor([0, 0, 0, 0, 0, 0, 1.0]).expand(b, 1, 7)
+            enc = torch.cat([torch.cat([ident, enc[:, :1, 7:]], -1), enc[:, 1:]], 1)
         ext, K = pose_encoding_to_extri_intri(enc, (h, w))
         r = cfg.patch_size // cfg.point_stride
         pts = self.point_head(feats).reshape(b, s, rows, cols, r, r, 3)
