@@ -54,7 +54,7 @@ import numpy as np
 import torch
 
 from helpers import knockout as ko
-from helpers.correspondence import attention_accuracy
+from helpers.correspondence import attention_accuracy, model_resolution
 from helpers.datasets.synthetic import render_spec
 from helpers.models import load
 from helpers.scenes import split_specs
@@ -67,7 +67,8 @@ BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size mo
 # The study's setting: its test set of 5 categories ("test_small"), every camera configuration, at
 # a 50 mm focal length. `split_specs` lists the split's pairs; we render each at 50 mm (seconds at
 # SCALE="ci": one pair per scene and configuration; "full": five, as the study).
-specs = split_specs("test_small", SCALE, seed=SEED)
+RES = model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
+specs = split_specs("test_small", SCALE, seed=SEED, resolution=RES)
 pairs = [render_spec(dict(spec, focal_mm=50)) for spec in specs]
 configs = sorted({p.meta["config"] for p in pairs})
 counts = ", ".join(f"{c}: {sum(p.meta['config'] == c for p in pairs)}" for c in configs)
@@ -161,6 +162,8 @@ print(f"clean median Sampson error {clean.median:.3g} px over {int(clean.valid.s
 for c in configs:
     sel = clean.valid & np.array([x == c for x in clean.configs])
     print(f"  {c:<8} {np.median(clean.errors[sel]) if sel.any() else float('nan'):.3g} px ({int(sel.sum())} pairs)")
+if not clean.valid.any():
+    print(f"no valid cameras at all: is {CHECKPOINT or 'the shipped checkpoint'} trained? Every number below is NaN")
 corrupt = ko.corrupted_run(model, pairs, batch_size=BATCH)
 print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
       f"({corrupt.median - clean.median:+.3g} px): how much the cameras depend on what view 2 shows")
