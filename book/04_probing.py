@@ -65,6 +65,7 @@ SEED = 0
 FEATURES = None         # a folder written by data_scripts/cache_features.py (ROOT/{train,val,test}, ...)
 EPOCHS = None           # None: the study's 30
 DATA = None             # a folder written by data_scripts/make_synthetic.py; None renders here
+RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
 import numpy as np
@@ -355,6 +356,34 @@ def verdict():
 
 for line in verdict():
     print("-", line)
+
+# %% [markdown]
+# The same verdicts, recorded for the claim-by-claim table at the end of chapter 7:
+
+# %%
+from helpers import claims
+
+_, _, hi_const = P.paired_bootstrap(results["mlp"]["error"][best_layer], results["constant"]["error"][0], seed=SEED)
+signal = bool(float(mlp.min()) < ctrl_best and hi_const < 0)  # without it, a "transition" is noise
+no_signal = "" if signal else " (no layer beats the controls, so there is no emergence to locate)"
+rows = [
+    ("F is readable from the model's layers, better than every control (significant vs constant F)",
+     f"best {float(mlp.min()):.2f} px vs best control {ctrl_best:.2f} px", signal),
+    ("F emerges in the middle layers (largest drop at 40-70% of the depth)",
+     f"largest drop at layer {t_layer} of {L}{no_signal}", signal and bool(0.4 <= t_layer / max(L - 1, 1) <= 0.7)),
+    ("MLP probe lower than linear probe", f"{float(mlp.min()):.2f} vs {float(results['linear']['median'].min()):.2f} px",
+     bool(float(mlp.min()) < float(results["linear"]["median"].min()))),
+    ("1-epoch probe shows the same trend at higher error",
+     f"{float(results['mlp_1epoch']['median'].min()):.2f} vs {float(mlp.min()):.2f} px",
+     bool(float(results["mlp_1epoch"]["median"].min()) > float(mlp.min()))),
+    ("σ3/σ1 is smallest where the error drops", f"min at layer {int(sv.argmin())}, drop at {t_layer}{no_signal}",
+     signal and bool(abs(int(sv.argmin()) - t_layer) <= 1)),
+]
+if MODEL != "dust3r":
+    rows.append(("DUSt3R: F readable already in early decoder blocks", "needs MODEL='dust3r' and a checkpoint", None))
+claims.record("04", rows, RESULTS, MODEL, SCALE)
+for claim, number, ok in rows:
+    print(f"[{claims.verdict(ok)}] {claim}: {number}")
 
 # %% [markdown]
 # **What reproduces and what does not.** The printout above is the honest summary of this run; read
