@@ -113,7 +113,8 @@ fig = ko.show_localities(pairs[0], patch_size)
 # * **matching (one layer)**: several of the best heads of the single best layer;
 # * **matching (spread)**: fewer heads, the best head of each of the best layers;
 # * **random early / random late**: as many random heads as the one-layer set, drawn (seeded)
-#   from the first / last third of the layers (leaving out the matching heads themselves).
+#   from the first / last third of the layers (leaving out the matching heads and the model's best
+#   heads overall).
 #
 # One structural fact to keep in mind: the cameras are read from the camera token after the last
 # layer. An edit in the last layer that only touches the rows of *patch* queries (image map, block,

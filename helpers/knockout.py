@@ -192,8 +192,8 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     Returns:
         ``{"random early": ..., "matching (one layer)": ..., "matching (spread)": ..., "random late": ...}``
         (the order of :data:`HEAD_SET_ORDER`), each a sorted list of ``(layer, head)``. The random sets
-        are drawn from the first / last third of the layers, without replacement and without the
-        heads of the two matching sets (where a matching layer lies in that third).
+        are drawn from the first / last third of the layers, without replacement, leaving out the
+        heads of the two matching sets and the ``n_heads`` best heads of the model.
     """
     arr, layers = _acc_array(acc, subset)
     with warnings.catch_warnings():
@@ -220,7 +220,10 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     rng = np.random.default_rng(seed)
     third = max(1, math.ceil(n_layers / 3))
 
-    chosen = set(one_layer) | set(spread)
+    # random baselines leave out the matching sets and the model's best heads overall (which may
+    # sit in an excluded layer)
+    flat = np.argsort(-score, axis=None, kind="stable")[:n_heads]
+    chosen = set(one_layer) | set(spread) | {(layers[i // n_h], int(i % n_h)) for i in flat}
 
     def draw(layer_idx: Sequence[int]) -> list[tuple[int, int]]:
         pool = [(layers[i], h) for i in layer_idx for h in range(n_h) if (layers[i], h) not in chosen]

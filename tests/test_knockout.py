@@ -156,6 +156,7 @@ def test_select_head_sets():
     s3 = select_head_sets(late, n_heads=2, seed=0, exclude_layers=[5])
     assert all(l != 5 for l, _ in s3["matching (one layer)"] + s3["matching (spread)"])
     assert (2, 1) in s3["matching (one layer)"] and (2, 1) in s3["matching (spread)"]
+    assert not set(s3["random late"]) & {(5, 0), (5, 1)}  # the best heads are never "random"
     assert select_head_sets(acc, 3, seed=0) == sets  # seeded
     assert len(random_head_set(acc, 5, seed=0)) == 5
 
