@@ -229,12 +229,18 @@ print(f"claim 2: coarse (whole head, image map) {coarse:+.3g} px vs local (block
 worst_random = max(abs(delta(n, loc)) for n in randoms for loc in ko.LOCALITIES)
 print(f"claim 3: largest random-head change {worst_random:.3g} px = {worst_random / scale:.0%} of the clean "
       f"median -> {'holds' if worst_random < 0.25 * scale else 'does not hold'}")
+dependence = corrupt.median - clean.median
+print(f"control: an unrelated view 2 costs {dependence:+.3g} px ({dependence / scale:.0%} of the clean median); "
+      f"{'the cameras use view 2' if dependence > 0.1 * scale else 'the cameras barely use view 2, so little can be knocked out'}")
 m_patch, r_patch = max(delta(n, "patch") for n in matching), max(delta(n, "patch") for n in randoms)
 print(f"claim 4: patch-level matching knockout {m_patch:+.3g} px ({m_patch / scale:.0%} of clean) vs random "
       f"{r_patch:+.3g} px -> {'holds' if m_patch > max(2 * r_patch, 0.05 * scale) else 'does not hold'}")
 
 # %% [markdown]
-# How to read this. Claim 1 is the causal statement: the same edit on heads chosen for their
+# How to read this. First the control: if an unrelated view 2 hardly changes the error, the
+# model's cameras are mostly a learned prior (a typical relative pose for the scene), and no
+# knockout of cross-view attention can hurt them much, whatever the heads compute. Claim 1 is the
+# causal statement: the same edit on heads chosen for their
 # matching accuracy does much more damage than on random heads. Claim 2 is what one expects if the
 # heads carry more than the correspondence itself: the whole-head knockout removes everything the
 # head does, the image map removes all cross-view information of the matched patches, while after a
