@@ -32,14 +32,15 @@ Public API
 ``LOCALITIES``, ``DIRECTIONS``, ``HEAD_SET_ORDER``
 ``locality_mask(corr, locality, grid, block_size=5)`` -> bool ``(*, P_src, P_dst)``
 ``knockout_edits(sites, head_set, locality, direction, corr=None, block_size=5)`` -> ``list[Knockout]``
-``select_head_sets(acc, n_heads, seed, n_spread=None)`` -> ``dict[name, list[(layer, head)]]``
+``select_head_sets(acc, n_heads, seed, n_spread=None, direction=None, subset="all", exclude_layers=())``
+-> ``dict[name, list[(layer, head)]]``; ``random_head_set(acc, size, seed)``
 ``views_from_samples(samples)``, ``correspondence_maps(samples, patch_size, direction)``
 ``pair_errors(pred, samples)`` -> ``(errors (B,), valid (B,))``
-``clean_run(model, samples)`` -> :class:`CleanRun`
+``clean_run(model, samples)``, ``corrupted_run(model, samples)`` -> :class:`CleanRun`
 ``knockout_effect(model, samples, head_set, locality, direction, clean=None)`` -> :class:`EffectTable`
 ``knockout_grid(model, samples, head_sets, ...)`` -> ``list[EffectTable]``; ``format_effects``, ``plot_effects``
-``corrupt_partners(samples)``, ``patching_effects(model, samples, head_sets)`` -> ``list[PatchingResult]``
-(``patching_effect`` for one set)
+``corrupt_partners(samples)``, ``corrupted_views``, ``patching_effects(model, samples, head_sets)``
+-> ``list[PatchingResult]`` (``patching_effect`` for one set), ``format_patching``; ``show_localities``
 """
 
 from __future__ import annotations
