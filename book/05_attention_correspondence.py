@@ -172,7 +172,7 @@ print(acc_rnd.summary(k=3))
 # twin is drawn on the same colour scale, and the white line on each colour bar marks chance.
 
 # %%
-vmax = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc]), nan=0).max())
+vmax = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc, acc.disp_acc, acc_rnd.disp_acc]), nan=0).max())
 fig, axes = plt.subplots(2, 4, figsize=(14, 6.5), constrained_layout=True)
 for row, d in enumerate(("12", "21")):
     acc.heatmap(axes[row, 0], d, vmax=vmax)
