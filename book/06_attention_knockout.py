@@ -48,6 +48,7 @@ CHECKPOINT = None
 SCALE = "ci"
 DEVICE = "cpu"
 SEED = 0
+RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
 import numpy as np
@@ -200,7 +201,8 @@ for t in tables:
 # %% [markdown]
 # ## What reproduces
 #
-# The study's claims, checked on the numbers above (each line prints the evidence):
+# The study's claims, checked on the numbers above; each verdict prints the evidence and is recorded
+# for the claim-by-claim table at the end of chapter 7:
 #
 # 1. knocking out the matching heads hurts far more than knocking out random early or late heads,
 #    at every locality;
@@ -210,31 +212,52 @@ for t in tables:
 
 # %%
 # NBVAL_CHECK_OUTPUT
+from helpers import claims
+
+
 def delta(name, loc):
+    """Median Sampson change of one head set at one locality (mean over the two directions)."""
     return float(np.nanmean([t.median_delta for t in tables if t.head_set == name and t.locality == loc]))
 
 
 matching = [n for n in head_sets if n.startswith("matching")]
 randoms = [n for n in head_sets if n.startswith("random")]
-scale = max(clean.median, 1e-9)
-for loc in ko.LOCALITIES:
-    m = max(delta(n, loc) for n in matching)
-    r = max(delta(n, loc) for n in randoms)
-    print(f"{ko.LOCALITY_TITLES[loc]:<12} matching {m:+.3g} px vs random {r:+.3g} px -> "
-          f"claim 1 {'holds' if m > max(2 * r, 0.05 * scale) else 'does not hold'}")
-coarse = max(max(delta(n, loc) for n in matching) for loc in ("whole_head", "image_map"))
-fine = max(max(delta(n, loc) for n in matching) for loc in ("block", "patch"))
-print(f"claim 2: coarse (whole head, image map) {coarse:+.3g} px vs local (block, patch) {fine:+.3g} px -> "
-      f"{'holds' if coarse > fine else 'does not hold'}")
-worst_random = max(abs(delta(n, loc)) for n in randoms for loc in ko.LOCALITIES)
-print(f"claim 3: largest random-head change {worst_random:.3g} px = {worst_random / scale:.0%} of the clean "
-      f"median -> {'holds' if worst_random < 0.25 * scale else 'does not hold'}")
+testable = bool(np.isfinite(clean.median))
+scale = clean.median if testable else float("nan")
+floor = 0.05 * scale  # an effect must be at least 5% of the clean median error to count
+
+
+def check(ok):
+    return bool(ok) if testable else None
+
+
 dependence = corrupt.median - clean.median
-print(f"control: an unrelated view 2 costs {dependence:+.3g} px ({dependence / scale:.0%} of the clean median); "
-      f"{'the cameras use view 2' if dependence > 0.1 * scale else 'the cameras barely use view 2, so little can be knocked out'}")
-m_patch, r_patch = max(delta(n, "patch") for n in matching), max(delta(n, "patch") for n in randoms)
-print(f"claim 4: patch-level matching knockout {m_patch:+.3g} px ({m_patch / scale:.0%} of clean) vs random "
-      f"{r_patch:+.3g} px -> {'holds' if m_patch > max(2 * r_patch, 0.05 * scale) else 'does not hold'}")
+print(f"control: an unrelated view 2 costs {dependence:+.3g} px ({dependence / scale:.0%} of the clean median): "
+      f"{'the cameras use view 2' if dependence > 0.1 * scale else 'the cameras barely use view 2'}")
+m = {loc: max(delta(n, loc) for n in matching) for loc in ko.LOCALITIES}
+r = {loc: max(delta(n, loc) for n in randoms) for loc in ko.LOCALITIES}
+rows = [(f"{ko.LOCALITY_TITLES[loc]}: knocking out matching heads hurts more than random early/late heads "
+         "(> 2x and > 5% of the clean error)", f"{m[loc]:+.3g} vs {r[loc]:+.3g} px",
+         check(m[loc] > max(2 * r[loc], floor))) for loc in ko.LOCALITIES]
+coarse, fine = max(m["whole_head"], m["image_map"]), max(m["block"], m["patch"])
+rows.append(("whole heads and image maps hurt most (more than block and patch, and > 5%)",
+             f"{coarse:+.3g} vs {fine:+.3g} px", check(coarse > max(fine, floor))))
+worst_random = max(abs(delta(n, loc)) for n in randoms for loc in ko.LOCALITIES)
+rows.append(("random early / late knockouts barely matter (every one < 10% of the clean error)",
+             f"largest {worst_random:.3g} px = {worst_random / scale:.0%}", check(worst_random < 0.1 * scale)))
+rows.append(("patch-level knockout of the matching heads still hurts (the study: VGGT, DA3)",
+             f"{m['patch']:+.3g} vs random {r['patch']:+.3g} px", check(m["patch"] > max(2 * r["patch"], floor))))
+if MODEL == "dust3r":
+    fails = max(t.failures / len(t.clean) for t in tables
+                if t.head_set in matching and t.locality in ("whole_head", "image_map"))
+    rows.append(("DUSt3R: whole-head / image-map knockouts mostly give invalid cameras (the study: 72%)",
+                 f"{fails:.0%} invalid", bool(fails >= 0.5)))
+else:
+    rows.append(("DUSt3R: whole-head / image-map knockouts mostly give invalid cameras (the study: 72%)",
+                 "needs MODEL='dust3r' and a checkpoint", None))
+claims.record("06", rows, RESULTS, MODEL, SCALE)
+for claim, number, ok in rows:
+    print(f"[{claims.verdict(ok)}] {claim}: {number}")
 
 # %% [markdown]
 # How to read this. First the control: if an unrelated view 2 hardly changes the error, the
