@@ -195,9 +195,10 @@ axes[0].legend(fontsize=7)
 plt.show()
 
 # %% [markdown]
-# The study averages over its camera configurations. Split by configuration, the wider the
-# baseline, the fewer patches stay at the same grid position, and the more a head has to
-# *find* the match:
+# The study averages over its camera configurations. Split by configuration: as the angular
+# baseline grows (small, medium, large), fewer patches keep their grid position (the
+# same-position column), and a head has to *find* the match; the stereo pairs shift the whole
+# image sideways instead.
 
 # %%
 # NBVAL_CHECK_OUTPUT
