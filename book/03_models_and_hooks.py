@@ -76,9 +76,12 @@ print(f"{MODEL} loaded: {getattr(model, 'checkpoint_path', CHECKPOINT)}; trained
 #   camera tokens and returns a *pose encoding* (translation, quaternion, fields of view).
 # * **DA3** uses one DINOv2 ViT whose later odd blocks attend globally across views, and a camera
 #   decoder on the camera token.
-# * The **organism** is VGGT's recipe at a tiny size: a convolutional stem instead of DINOv2, six
-#   layers of (frame block, global block) built from VGGT's own block code, a camera token and
-#   registers per view, a small MLP camera head, a point-map head and a *track head* (below).
+# * The **organism** is VGGT's recipe at a tiny size: a convolutional stem (with a learned absolute
+#   position embedding, as DINOv2 gives VGGT) instead of DINOv2, six layers of (frame block, global
+#   block) built from VGGT's own block code, a camera token and registers per view, a point-map head,
+#   a *track head* (below) and a small MLP camera head. One departure from VGGT: its camera head
+#   reads the camera token **plus a summary of the track head's matches** (`TrackFlow`), because
+#   with the compute we had the camera token alone did not learn relative pose (next section).
 #
 # The parameter counts below are computed from the model definitions in `helpers.models` (built on
 # PyTorch's `meta` device: no memory, no weights).
@@ -93,7 +96,7 @@ for r in zoo:
     print(f"{r['model']:>15}: {r['layout']}")
 
 # %% [markdown]
-# The organism is about 400 times smaller than VGGT, and its input is 128 pixels, not 518: an
+# The organism is over 400 times smaller than VGGT, and its input is 128 pixels, not 518: an
 # 8 x 8 grid of patches per view instead of 37 x 37. What it shares with VGGT is the *shape of the
 # computation*: per-view camera tokens, alternating frame/global attention with 2D rotary position
 # embeddings and q/k normalisation, and a camera read out of the camera token. That is what the
@@ -106,8 +109,8 @@ for r in zoo:
 # `data_scripts/train_organism.py` trains it from scratch on pairs rendered on the fly: half from
 # the book's scene generator (chapter 2; *training* instances only, random camera configuration,
 # focal lengths and lighting), half from a faster renderer of textured primitives
-# (`helpers.models.organism_data`), at 112 and 128 px. The losses are VGGT's, minus what we could
-# not afford:
+# (`helpers.models.organism_data`), at 112 and 128 px, a few pairs per step into a replay pool.
+# The losses are VGGT's, minus what we could not afford:
 #
 # * **camera**: L1 on the quaternion, Huber on the translation and L1 on the fields of view of both
 #   views' pose encodings (world = view 1's camera, scale: view 1's points have mean distance 1);
@@ -116,6 +119,14 @@ for r in zoo:
 #   the last patch tokens gives each patch a descriptor, and a cross-entropy asks the descriptor of
 #   each view-1 patch to be most similar to the view-2 patch that shows the same surface point (and
 #   the reverse). This gives the network a direct signal to match patches across views.
+#
+# It was trained in three phases on two shared CPU cores (about an hour in all; the weights README
+# records the commands). In phases 1 and 2 the camera head read only the camera token, as VGGT's
+# does: the point maps and the track head improved, but the predicted rotation stayed at the
+# identity for every pair (the median of a left/right-symmetric target, a classic collapse of pose
+# regression trained too briefly). Phase 2 added the position embedding; phase 3 let the camera head
+# also read the track head's matches. The curves below show all three phases (steps counted across
+# phases).
 #
 # The log of the shipped run is in `helpers/weights/organism_log.jsonl`.
 
@@ -286,7 +297,8 @@ with torch.no_grad():
     plain = model(views)
 traced, trace = model.run_with_trace(views, ["layers.*.hook_camera_token", s0.name])
 print("trace:", {k: tuple(v.shape) for k, v in list(trace.items())[:3]}, "...")
-print("max |change| of the extrinsics from tracing:", f"{(traced.extrinsics - plain.extrinsics).abs().max().item():.1e}")
+change = (traced.extrinsics - plain.extrinsics).abs().max().item()
+print("tracing changes the extrinsics by less than 1e-5:", change < 1e-5)
 with torch.no_grad(), model.intervene(*[Knockout(s.name) for s in sites]):
     knocked = model(views)
 e0 = ev.pose_errors(plain.extrinsics, test[picks[2]].extrinsics[None])["rot_err"][0]
@@ -375,10 +387,35 @@ if MODEL == "organism":
 # %% [markdown]
 # ## Where the organism stands
 #
-# The numbers above are computed from the shipped checkpoint each time this chapter runs; the
-# design note of the run that produced it (in `helpers/weights/README.md`) records what was tried.
-# Read the table with the fixed-pose row in mind: where the organism's Sampson error is not clearly
-# below the blind baseline, its cameras carry little information about the pair beyond "a typical
-# pair of this dataset", and later chapters' findings on the organism are about a model that has
-# only begun to learn geometry. The real models, run on a GPU with `MODEL="vggt"` and a local
-# checkpoint, are where the study's claims are tested at full strength.
+# Plainly: **the shipped organism has not learned two-view geometry.** Read the numbers above with
+# that in mind (they are recomputed on every run; the sentences here describe the shipped
+# checkpoint):
+#
+# * Its predicted relative rotation is, for almost every pair, close to the identity: the median
+#   rotation error is about the size of the true rotation itself in every configuration, far from
+#   the 5 degrees the organism was meant to reach on small and medium baselines.
+# * So the $F$ from its cameras is *worse* than the blind fixed-pose baseline (median Sampson error
+#   above the fixed pose's in every configuration), and worse than SIFT + RANSAC on the upsampled
+#   images where SIFT works.
+# * Its global-attention heads match patches no better than the same heads before training (a few
+#   times chance, as a random network with rotary position embeddings already does), and the
+#   same-position guess beats every head. The study's matching heads have not formed.
+# * What it *has* learned: point maps of the reference view, fields of view, and a track head that
+#   finds the exact matching patch for roughly 40 % of patches on validation pairs (chance is about
+#   2 %): the correspondence information is in its last-layer features, but neither its attention
+#   nor its camera head has learned to use it yet.
+#
+# Why, and what was tried (the weights README has the commands): three training phases on two
+# shared CPU cores, about 2,800 steps of 8 pairs in all; VGGT's camera-token head collapsed to the
+# identity rotation (the best input-independent answer for a relative rotation that is symmetric
+# around the identity); a learned absolute position embedding, VGGT's raw-quaternion loss, a camera
+# head that also reads the track head's matches, and a fixed reference pose did not move it within
+# the steps we could afford; a short head-only phase with a larger learning rate made the rotation
+# input-dependent but not better on validation pairs, so it was not shipped. The throwaway prototype
+# of the issue, with about five times more training, was stuck at the same point. A GPU run of
+# `data_scripts/train_organism.py` (far more steps) is the next step.
+#
+# For the later chapters this means: on the organism, probes, attention scores and knockouts show
+# what a model that has *not yet* learned geometry looks like, which is a useful control but not the
+# study's phenomenon. Run them with `MODEL="vggt"` and a local checkpoint on a GPU to test the
+# study's claims.

@@ -266,6 +266,8 @@ def main(argv=None) -> None:
                     help="with --init-from: reset the camera head's quaternion outputs to the identity (norm 1). "
                          "Phase 1 trained with a loss on the *normalised* quaternion, and the head grew its norm "
                          "to ~8, which shrinks every rotation it can express; the later phases use VGGT's L1 on the raw one")
+    ap.add_argument("--train-only", type=str, default="",
+                    help="comma-separated parameter-name prefixes to train (others frozen), e.g. camera_head,track_flow")
     ap.add_argument("--step-offset", type=int, default=0,
                     help="steps of an earlier phase (--init-from): added to the logged steps and snapshot names")
     ap.add_argument("--curriculum-steps", type=int, default=None,
@@ -306,8 +308,13 @@ def main(argv=None) -> None:
     init_path = a.out / "snapshots" / "organism_init.safetensors"
     if not init_path.exists():
         save_checkpoint(model, init_path, meta={"step": 0, "seed": a.seed})
-    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "token" not in n]
-    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "token" not in n)]
+    if a.train_only:
+        prefixes = tuple(a.train_only.split(","))
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith(prefixes))
+        print("training only", sorted({n.split(".")[0] for n, p in model.named_parameters() if p.requires_grad}))
+    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and "token" not in n and p.requires_grad]
+    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and "token" not in n) and p.requires_grad]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=a.lr, betas=(0.9, 0.95))
     if a.init_from is not None and not (a.resume and (a.out / "state.pt").exists()):

@@ -330,11 +330,16 @@ def save_checkpoint(model: Organism, path: str | Path, meta: dict | None = None,
 
 
 def available_checkpoints(weights_dir: str | Path = WEIGHTS_DIR) -> dict[str, Path]:
-    """Shipped snapshots by name: ``{"final": ..., "step-2000": ..., "init": ...}``."""
-    out = {}
-    for p in sorted(Path(weights_dir).glob("organism_*.safetensors")):
-        out[p.stem[len("organism_"):]] = p
-    return out
+    """Shipped snapshots by name, in training order: ``{"init": ..., "step-1500": ..., "final": ...}``."""
+    def order(p: Path):
+        name = p.stem[len("organism_"):]
+        if name == "init":
+            return (0, 0)
+        if name.startswith("step-") and name[5:].isdigit():
+            return (1, int(name[5:]))
+        return (2, 0) if name == FINAL else (1, float("inf"))
+
+    return {p.stem[len("organism_"):]: p for p in sorted(Path(weights_dir).glob("organism_*.safetensors"), key=order)}
 
 
 def resolve_checkpoint(checkpoint: str | Path | None, weights_dir: str | Path = WEIGHTS_DIR) -> Path:
