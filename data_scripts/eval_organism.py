@@ -59,8 +59,8 @@ def main(argv=None) -> dict:
         train = synthetic_split("train", a.scale, resolution=res)
     else:
         from helpers.models import organism_data as od
-        test = od.split("test", a.own_per_config, size=res)
-        train = od.split("train", a.own_per_config, size=res)
+        test = [p.to_sample() for p in od.split("test", a.own_per_config, size=res)]
+        train = [p.to_sample() for p in od.split("train", a.own_per_config, size=res)]
     out = ev.evaluate(model, test, train, control=control, sift=not a.no_sift)
     step = getattr(model, "checkpoint_meta", {}).get("step")
     print(f"organism checkpoint {a.checkpoint or 'final'} (step {step}), {a.data} {a.split} split, "

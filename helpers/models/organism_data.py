@@ -44,6 +44,14 @@ class Pair:
         return correspond(self.depth[a], self.K[a], self.extrinsics[a], self.depth[b], self.K[b],
                           self.extrinsics[b], stride)
 
+    def to_sample(self):
+        """This pair as a :class:`helpers.datasets.PairSample` (what the book's scoring code takes)."""
+        from helpers.datasets import PairSample
+
+        p1, p2 = self.correspondences()
+        return PairSample(self.images, self.K, self.extrinsics, self.depth, self.F.astype(np.float32),
+                          p1, p2, dict(self.meta))
+
     @property
     def pts1(self) -> np.ndarray:
         return self.correspondences()[0]
