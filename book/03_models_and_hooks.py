@@ -138,7 +138,7 @@ if MODEL == "organism" and log_path.exists():
     plt.tight_layout()
     plt.show()
     last = [r for r in rows if "val_rot_med" in r][-1]
-    print(f"{rows[-1]['step']} steps in {rows[-1]['time'] / 60:.0f} min (batch {meta.get('batch')}); "
+    print(f"{rows[-1]['step']} steps of batch {meta.get('batch')} in {rows[-1].get('phase', 1)} phases; "
           f"last validation: median rotation error {last['val_rot_med']:.1f} deg (primitives), "
           f"{last.get('sval_rot_med', float('nan')):.1f} deg (book scenes); "
           f"track-head hit rate {last.get('sval_track_acc', float('nan')):.2f}")
