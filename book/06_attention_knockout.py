@@ -60,6 +60,8 @@ from helpers.datasets.synthetic import render_spec
 from helpers.models import load
 from helpers.scenes import split_specs
 
+if DEVICE == "cpu" and MODEL == "organism":
+    torch.set_num_threads(1)  # a small model: in a Jupyter kernel one thread is the fastest (3x here)
 torch.manual_seed(SEED)
 np.random.seed(SEED)
 model = load(MODEL, CHECKPOINT).to(DEVICE)
