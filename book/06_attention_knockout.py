@@ -264,9 +264,10 @@ for claim, number, ok in rows:
 # %% [markdown]
 # How to read this. First the control: if an unrelated view 2 hardly changes the error, the
 # model's cameras are mostly a learned prior (a typical relative pose for the scene), and no
-# knockout of cross-view attention can hurt them much, whatever the heads compute. Claim 1 is the
-# causal statement: the same edit on heads chosen for their
-# matching accuracy does much more damage than on random heads. Claim 2 is what one expects if the
+# knockout of cross-view attention can hurt them much, whatever the heads compute.
+#
+# The first four lines are the causal statement: the same edit on heads chosen for their matching
+# accuracy does much more damage than on as many random heads. The fifth is what one expects if the
 # heads carry more than the correspondence itself: the whole-head knockout removes everything the
 # head does, the image map removes all cross-view information of the matched patches, while after a
 # block or patch knockout the head can still read the neighbours of the match, which in a smooth
@@ -274,11 +275,15 @@ for claim, number, ok in rows:
 # when exact patch-to-patch correspondences in the QK space are removed, nearby patches still provide
 # sufficient signals for the model to partially recover geometric information".
 #
-# The organism is a small model trained on a CPU with fewer heads than VGGT (and a few heads per
-# layer), so each head is a larger share of its layer: expect the whole-head effects to be large for
-# any set that includes a busy head. Where a line above says "does not hold", the organism disagrees
-# with the study at this scale; the full-scale runs (`SCALE="full"`, `MODEL="vggt"`) are the test of
-# the study's own claim.
+# When the control says the cameras do use view 2 but the matching heads are "not reproduced", the
+# cross-view information reaches the cameras some other way, and the knockout tells us so; that is
+# the point of a causal test. For a small model the usual suspects are: (i) redundancy, many heads
+# with weak matching instead of a few strong ones, so removing three changes little (chapter 5's
+# accuracies, a few times chance, say how weak they are); (ii) the camera token reading view 2's
+# camera and register tokens, which no locality but the whole head touches; (iii) a prior that
+# gets most pairs roughly right, so the median moves little even when some pairs break (look at the
+# per-configuration table). Where the organism disagrees with the study, the book says so; the
+# study's own claim is tested with `MODEL="vggt"` or `"da3"` and `SCALE="full"` on a GPU.
 
 # %% [markdown]
 # ## Beyond knockout: activation patching
@@ -326,6 +331,7 @@ if not gap > 0.05 * results[0].median_clean:
 # * The lines printed under "What reproduces" say which of the study's claims hold for this model.
 #
 # **Exercises.** (1) Re-run with `n_heads=1` in `select_head_sets`: is a single matching head
-# already necessary? (2) Knock out the matching heads in one direction only and compare 1->2 with
-# 2->1: does DUSt3R's asymmetry (chapter 5) show up here? (3) Replace the unrelated view by a copy
-# of view 1: what does patching restore now?
+# already necessary? And with every head of the best layer? (2) Knock out both directions at once
+# (pass the edits of `knockout_edits(..., "12", ...)` and `"21"` together to `model.intervene`):
+# is the damage the sum of the two? (3) Replace the unrelated view by a copy of view 1: what does
+# patching restore now?
