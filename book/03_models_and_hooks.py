@@ -391,28 +391,29 @@ if MODEL == "organism":
 # that in mind (they are recomputed on every run; the sentences here describe the shipped
 # checkpoint):
 #
-# * Its predicted relative rotation is, for almost every pair, close to the identity: the median
-#   rotation error is about the size of the true rotation itself in every configuration, far from
-#   the 5 degrees the organism was meant to reach on small and medium baselines.
+# * Its predicted relative rotation is only loosely tied to the true one: on small baselines the
+#   median rotation error is about what predicting *no* rotation gives, on medium and large ones it
+#   improves on that only partly; far from the 5 degrees the organism was meant to reach.
 # * So the $F$ from its cameras is *worse* than the blind fixed-pose baseline (median Sampson error
 #   above the fixed pose's in every configuration), and worse than SIFT + RANSAC on the upsampled
 #   images where SIFT works.
-# * Its global-attention heads match patches no better than the same heads before training (a few
-#   times chance, as a random network with rotary position embeddings already does), and the
-#   same-position guess beats every head. The study's matching heads have not formed.
+# * Its global-attention heads match patches only a few times better than chance (about 3x on
+#   displaced matches; random initialisations of the same network reach 2-3x, because rotary
+#   position embeddings and colour already favour some patches), and the same-position guess beats
+#   every head. The study's matching heads have not formed.
 # * What it *has* learned: point maps of the reference view, fields of view, and a track head that
 #   finds the exact matching patch for roughly 40 % of patches on validation pairs (chance is about
-#   2 %): the correspondence information is in its last-layer features, but neither its attention
-#   nor its camera head has learned to use it yet.
+#   2 %): the correspondence information is in its last-layer features, but its attention has not
+#   learned to use it, and its camera head only begins to.
 #
-# Why, and what was tried (the weights README has the commands): three training phases on two
-# shared CPU cores, about 2,800 steps of 8 pairs in all; VGGT's camera-token head collapsed to the
+# Why, and what was tried (the weights README has the commands): four training phases on two
+# shared CPU cores, about 5,800 steps of 8 pairs in all. VGGT's camera-token head collapsed to the
 # identity rotation (the best input-independent answer for a relative rotation that is symmetric
 # around the identity); a learned absolute position embedding, VGGT's raw-quaternion loss, a camera
-# head that also reads the track head's matches, and a fixed reference pose did not move it within
-# the steps we could afford; a short head-only phase with a larger learning rate made the rotation
-# input-dependent but not better on validation pairs, so it was not shipped. The throwaway prototype
-# of the issue, with about five times more training, was stuck at the same point. A GPU run of
+# head that also reads the track head's matches and a fixed reference pose did not move it within
+# 1,300 steps; a last phase training only the camera head (3,000 cheap steps) made the rotation
+# depend on the images and lowered the validation Sampson error, but not below the fixed pose. The
+# throwaway prototype of the issue was stuck at a similar point. A GPU run of
 # `data_scripts/train_organism.py` (far more steps) is the next step.
 #
 # For the later chapters this means: on the organism, probes, attention scores and knockouts show
