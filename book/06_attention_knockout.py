@@ -185,6 +185,20 @@ print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
 tables = ko.knockout_grid(model, pairs, head_sets, clean=clean, batch_size=BATCH)
 print(ko.format_effects(tables))
 
+# %% [markdown]
+# A positive control for the metric: the same localities applied to *every* head of every layer.
+# If even this barely moves the error, the cameras do not depend on cross-view patch attention in
+# that direction, and the head-set comparison above cannot show anything there. (View 1 is the
+# reference: its camera is fixed, so whatever matters must reach view 2's camera token.)
+
+# %%
+# NBVAL_CHECK_OUTPUT
+every = [(layer, h) for layer in acc.layers for h in acc.heads]
+for loc, d in (("image_map", "12"), ("image_map", "21"), ("patch", "21")):
+    t = ko.knockout_effect(model, pairs, every, loc, d, clean=clean, name="all heads", batch_size=BATCH)
+    print(f"all {len(every)} heads, {ko.LOCALITY_TITLES[loc]:<9} {d[0]}->{d[1]}: median change "
+          f"{t.median_delta:+.3g} px, {t.failures}/{len(pairs)} invalid")
+
 # %%
 fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
 
@@ -280,9 +294,12 @@ for claim, number, ok in rows:
 # the point of a causal test. For a small model the usual suspects are: (i) redundancy, many heads
 # with weak matching instead of a few strong ones, so removing three changes little (chapter 5's
 # accuracies, a few times chance, say how weak they are); (ii) the camera token reading view 2's
-# camera and register tokens, which no locality but the whole head touches; (iii) a prior that
-# gets most pairs roughly right, so the median moves little even when some pairs break (look at the
-# per-configuration table). Where the organism disagrees with the study, the book says so; the
+# camera and register tokens, which no locality but the whole head touches; (iii) each view's
+# camera token reading its *own* view's patches and inferring the pose from appearance (where the
+# object sits, how it is turned: a canonical-object prior that needs no matching at all; the
+# all-heads control above tells how much cross-view patch attention matters in total); (iv) a prior
+# that gets most pairs roughly right, so the median moves little even when some pairs break (look
+# at the per-configuration table). Where the organism disagrees with the study, the book says so; the
 # study's own claim is tested with `MODEL="vggt"` or `"da3"` and `SCALE="full"` on a GPU.
 
 # %% [markdown]
