@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from . import geometry
+
 
 def _np(x) -> np.ndarray:
     return x.detach().cpu().double().numpy() if torch.is_tensor(x) else np.asarray(x, dtype=np.float64)
@@ -28,17 +30,12 @@ def _np(x) -> np.ndarray:
 
 def relative_pose(T1, T2) -> tuple[np.ndarray, np.ndarray]:
     """Pose of camera 2 w.r.t. camera 1 from camera-from-world ``(*, 3, 4)``: ``x2 = R x1 + t``."""
-    T1, T2 = _np(T1), _np(T2)
-    R = T2[..., :3] @ np.swapaxes(T1[..., :3], -1, -2)
-    t = T2[..., 3] - (R @ T1[..., 3:])[..., 0]
-    return R, t
+    return geometry.relative_pose(_np(T1), _np(T2))
 
 
 def rotation_error_deg(R_pred, R_gt) -> np.ndarray:
     """Geodesic angle (deg) between rotations ``(*, 3, 3)``."""
-    R = _np(R_pred) @ np.swapaxes(_np(R_gt), -1, -2)
-    cos = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
-    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+    return geometry.rotation_angle_deg(_np(R_pred), _np(R_gt))
 
 
 def translation_direction_error_deg(t_pred, t_gt) -> np.ndarray:
@@ -49,21 +46,15 @@ def translation_direction_error_deg(t_pred, t_gt) -> np.ndarray:
     return np.where((na < 1e-12) | (nb < 1e-12), 90.0, np.degrees(np.arccos(np.clip(cos, -1, 1))))
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    v = _np(v)
-    z = np.zeros_like(v[..., 0])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
 def pose_fundamental(K1, T1, K2, T2, eps: float = 1e-9) -> np.ndarray:
     """F ``(*, 3, 3)`` (unit Frobenius norm) with ``x2^T F x1 = 0`` from two cameras.
 
-    NaN where the cameras define no F (no baseline: ``|t| <= eps``, or non-finite input): such a
-    prediction is a failure, not a zero error.
+    Unlike :func:`helpers.geometry.fundamental_from_cameras`, which raises, this is NaN where the
+    cameras define no F (no baseline: ``|t| <= eps``, or non-finite input), so that a batch of
+    predictions can be scored and such a prediction counted as a failure, not a zero error.
     """
     R, t = relative_pose(T1, T2)
-    F = np.swapaxes(np.linalg.inv(_np(K2)), -1, -2) @ skew(t) @ R @ np.linalg.inv(_np(K1))
+    F = geometry.fundamental_from_essential(geometry.skew(t) @ R, _np(K1), _np(K2))
     n = np.linalg.norm(F, axis=(-2, -1), keepdims=True)
     bad = (np.linalg.norm(t, axis=-1) <= eps)[..., None, None] | ~np.isfinite(n)
     return np.where(bad, np.nan, F / np.where(bad, 1.0, n))
@@ -71,13 +62,10 @@ def pose_fundamental(K1, T1, K2, T2, eps: float = 1e-9) -> np.ndarray:
 
 def sampson_distance(pts1, pts2, F) -> np.ndarray:
     """Root Sampson distance (px) ``(N,)`` of correspondences ``(N, 2)`` under F (Hartley & Zisserman 11.9)."""
-    p1, p2, F = _np(pts1), _np(pts2), _np(F)
-    x1 = np.concatenate([p1, np.ones_like(p1[:, :1])], 1)
-    x2 = np.concatenate([p2, np.ones_like(p2[:, :1])], 1)
-    Fx1, Ftx2 = x1 @ F.T, x2 @ F
-    num = (x2 * Fx1).sum(1) ** 2
-    den = Fx1[:, 0] ** 2 + Fx1[:, 1] ** 2 + Ftx2[:, 0] ** 2 + Ftx2[:, 1] ** 2
-    return np.sqrt(num / np.maximum(den, 1e-300))
+    p1, p2 = _np(pts1), _np(pts2)
+    if len(p1) == 0:
+        return np.zeros(0)
+    return geometry.sampson_distance(p1, p2, _np(F), squared=False)
 
 
 def sampson_rms(pts1, pts2, F) -> float:
