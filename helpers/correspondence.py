@@ -910,9 +910,6 @@ def attention_explorer(model, sample, layers: Sequence[int] | None = None, patch
     return W.VBox([W.HBox([layer_w, head_w, dir_w]), W.HBox([row_w, col_w]), out])
 
 
-def random_control_label(label: str) -> str:
-    return f"{label} (random weights)" if label else "random weights"
-
 
 # ----------------------------------------------------------------------------------------------
 # the chapter's data and plots
