@@ -47,6 +47,7 @@ DEVICE = "cpu"
 SEED = 0
 DATA = None             # a folder written by data_scripts/make_synthetic; None renders the pairs here
 SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.datasets.spair)
+RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
 from pathlib import Path
@@ -446,6 +447,30 @@ if track:
           f"{float(best.max()):.3f}: " + ("the output matches better than any single head (the matching may be "
                                            "spread over heads, or built by the MLPs after them)."
                                            if ta > float(best.max()) else "a single head matches as well as the output."))
+
+# %% [markdown]
+# The same verdicts, recorded for the claim-by-claim table at the end of chapter 7:
+
+# %%
+from helpers import claims
+
+middle = 0.25 <= best_layer / max(L - 1, 1) <= 0.75
+rows = [
+    ("matching heads exist (best head >= 1.5x the random-weights twin, all and displaced sources)",
+     f"{float(best.max()):.3f} vs {float(best_rnd.max()):.3f}; displaced {float(disp_best.max()):.3f} vs "
+     f"{float(disp_rnd.max()):.3f}", learned),
+    ("the best matching heads beat the same-position guess", f"{float(best.max()):.3f} vs "
+     f"{float(acc.same_position.mean()):.3f}", beats_same),
+    ("matching heads sit in the middle layers (VGGT, DA3)", f"best head in layer {best_layer} of 0..{L - 1}",
+     learned and middle),
+    ("forward and reverse matching are symmetric (global attention)", f"correlation over heads {acc.symmetry():.2f}",
+     bool(acc.symmetry() > 0.5)),
+]
+if MODEL != "dust3r":
+    rows.append(("DUSt3R: matching from the first decoder block, asymmetric", "needs MODEL='dust3r' and a checkpoint", None))
+claims.record("05", rows, RESULTS, MODEL, SCALE)
+for claim, number, ok in rows:
+    print(f"[{claims.verdict(ok)}] {claim}: {number}")
 
 # %% [markdown]
 # Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's
