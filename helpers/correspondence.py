@@ -47,6 +47,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from .datasets.pairs import views_from_samples
+
 #: direction name -> (source view, target view)
 DIRECTIONS: dict[str, tuple[int, int]] = {"12": (0, 1), "21": (1, 0)}
 DIRECTION_LABELS = {"12": "F (1→2)", "21": "R (2→1)"}
@@ -307,13 +309,6 @@ def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, 
 
     return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
                                dtype=torch.bool) for d in DIRECTIONS}
-
-
-def views_from_samples(samples: Sequence) -> Tensor:
-    """``(B, 2, 3, H, W)`` float in [0, 1] from samples with ``images (2, H, W, 3) uint8``."""
-    imgs = np.stack([np.asarray(s.images) for s in samples])
-    x = torch.from_numpy(imgs).permute(0, 1, 4, 2, 3).float()
-    return x / 255.0 if imgs.dtype == np.uint8 else x
 
 
 def _batches(samples: Sequence, batch_size: int) -> Iterable[list]:

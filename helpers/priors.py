@@ -103,7 +103,7 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
     Returns:
         bool ``(layers, heads, n)``; sum over the first two axes for "number of matching heads".
     """
-    from .knockout import views_from_samples
+    from .datasets import views_from_samples
 
     views = views_from_samples([sample], device)
     sites = [s for s in model.attention_sites(2, tuple(views.shape[-2:])) if s.covers(0, 1)]
@@ -138,7 +138,8 @@ def mean_root_sampson(F: np.ndarray, sample) -> float:
 @torch.no_grad()
 def model_errors(model, samples: Sequence, batch_size: int = 8, device="cpu") -> tuple[np.ndarray, np.ndarray]:
     """Sampson error (px) of the F from the model's predicted cameras, and validity, per pair."""
-    from .knockout import pair_errors, views_from_samples
+    from .datasets import views_from_samples
+    from .knockout import pair_errors
 
     errors, valid = [], []
     for start in range(0, len(samples), batch_size):

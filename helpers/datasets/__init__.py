@@ -1,11 +1,12 @@
 """Datasets in one pair format (see CONTRIBUTING.md, "Pair format"): synthetic scenes and real loaders.
 
     PairSample, patch_correspondences, dense_correspondences   the format and its ground truth
+    views_from_samples                                          pairs -> model input (B, 2, 3, H, W)
     synthetic_split, synthetic_triplets                         the study's synthetic splits
     real: load_colmap, load_middlebury, load_dtu, sample_pairs_by_angle, ANGLE_BINS
 """
 
-from .pairs import PairSample, dense_correspondences, patch_correspondences  # noqa: F401
+from .pairs import PairSample, dense_correspondences, patch_correspondences, views_from_samples  # noqa: F401
 from .real import (ANGLE_BINS, PAIRS_PER_BIN, Views, bin_pairs_by_angle, load_colmap,  # noqa: F401
                    load_dtu, load_middlebury, pair_angle_histogram, sample_pairs_by_angle)
 from .synthetic import synthetic_split, synthetic_triplets  # noqa: F401

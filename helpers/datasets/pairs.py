@@ -127,6 +127,23 @@ def patch_correspondences(sample: "PairSample", patch_size: int, direction: str 
     return P
 
 
+def views_from_samples(samples, device="cpu"):
+    """Model input ``(B, 2, 3, H, W)`` float in [0, 1] from pairs with ``images (2, H, W, 3)`` uint8.
+
+    This is the one conversion from the pair format to the views every model takes
+    (``helpers.models.hooks``); all pairs of a batch must have the same image size.
+    """
+    import torch
+
+    sizes = {np.asarray(s.images).shape for s in samples}
+    if len(sizes) != 1:
+        raise ValueError(f"a batch of pairs needs one image size; got {sorted(sizes)} (render or resize "
+                         "them to the model's resolution first)")
+    imgs = np.stack([np.asarray(s.images) for s in samples])
+    x = torch.from_numpy(imgs).to(device).permute(0, 1, 4, 2, 3).float()
+    return x / 255.0 if imgs.dtype == np.uint8 else x
+
+
 # --------------------------------------------------------------------------------------------
 # the pair
 # --------------------------------------------------------------------------------------------
