@@ -57,6 +57,7 @@ import torch
 import matplotlib.pyplot as plt
 
 from helpers import correspondence as C
+from helpers.datasets import views_from_samples
 from helpers.models import load
 
 torch.manual_seed(SEED)
@@ -243,7 +244,7 @@ for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance
 # NBVAL_CHECK_OUTPUT
 track = {}
 if hasattr(model, "track_logits"):
-    views = C.views_from_samples(pairs).to(DEVICE)
+    views = views_from_samples(pairs).to(DEVICE)
     for m_, label in ((model, MODEL), (control, "random weights")):
         with torch.no_grad():
             pred = m_(views)

@@ -56,6 +56,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .models.hooks import AttentionSite, HookedModel, Knockout, Prediction
+from .datasets.pairs import views_from_samples
 
 LOCALITIES = ("whole_head", "image_map", "block", "patch")
 DIRECTIONS = ("12", "21")
@@ -250,11 +251,6 @@ def random_head_set(acc_or_shape, size: int, seed: int) -> list[tuple[int, int]]
 # ----------------------------------------------------------------------------------------------
 # Running the model on pairs and scoring its cameras
 # ----------------------------------------------------------------------------------------------
-
-def views_from_samples(samples: Sequence, device: str | torch.device = "cpu") -> Tensor:
-    """PairSamples -> views ``(B, 2, 3, H, W)`` float in [0, 1]."""
-    imgs = np.stack([np.asarray(s.images) for s in samples])  # (B, 2, H, W, 3) uint8
-    return torch.from_numpy(imgs).to(device).permute(0, 1, 4, 2, 3).float().div(255.0)
 
 
 def _patch_size(site: AttentionSite, image_hw: tuple[int, int]) -> int:
