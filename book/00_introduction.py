@@ -99,7 +99,10 @@ plt.show()
 # repository on the synthetic scenes of chapter 2 on a CPU, with its checkpoint shipped in the
 # repository (chapter 3 shows how it was trained and how good it is). Its phenomena are real and
 # computed when the chapter runs, but they are the organism's: where it disagrees with what the
-# study reports for VGGT, DA3 or DUSt3R, the chapter says so.
+# study reports for VGGT, DA3 or DUSt3R, the chapter says so. Chapter 3 measures how well it
+# learned; in this version of the book it learned point maps and a matching track head, but its
+# predicted relative poses are still worse than the best single fixed pose, so most of the
+# study's claims do *not* reproduce on it, and the experiment chapters say so with their numbers.
 #
 # ## Running a chapter
 #
