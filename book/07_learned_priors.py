@@ -15,7 +15,7 @@
 # ---
 
 # %% [markdown]
-# # Learned priors under perturbation
+# # 7. Learned priors under perturbation
 #
 # Chapters 4–6 looked for geometry *inside* the model. This chapter looks from the outside: we
 # change the input in controlled ways and compare how the model and the classical pipeline
