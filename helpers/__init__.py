@@ -1,6 +1,15 @@
-"""helpers: the thin package behind the book.
+"""helpers: the thin package behind the book (each chapter imports what it needs).
 
-Modules (each chapter imports what it needs):
-    geometry   projection, E and F, Sampson error, 8-point, RANSAC (chapter 1)
-    models     one hookable interface for the organism, VGGT, DUSt3R, DA3 (chapter 3)
+    geometry       projection, E and F, rank 2, Sampson error, 8-point, RANSAC        (chapter 1)
+    matching       SIFT matches and OpenCV's F estimators: the classical baselines   (chapters 1, 3, 7)
+    exercises      the checker behind the chapters' exercises
+    render, assets, scenes   the ray-cast synthetic scenes and their cameras          (chapter 2)
+    datasets       the pair format, synthetic splits, real-data loaders              (chapter 2)
+    models         one hookable interface: organism, VGGT, DUSt3R, DA3               (chapters 3, 8)
+    evaluation     scoring predicted cameras and heads against ground truth          (chapter 3)
+    probing        feature caches and batched F probes with controls                 (chapter 4)
+    correspondence attention and features as correspondences                         (chapter 5)
+    knockout       knockout localities, head sets, activation patching               (chapter 6)
+    priors         occlusion and the baselines under perturbation                    (chapter 7)
+    claims         each chapter's verdicts on the study's claims                     (chapters 4-7)
 """
