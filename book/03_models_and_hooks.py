@@ -50,6 +50,7 @@ import torch
 import matplotlib.pyplot as plt
 
 from helpers import evaluation as ev
+from helpers.datasets import views_from_samples
 from helpers.models import Knockout, load
 from helpers.models.organism import WEIGHTS_DIR, available_checkpoints
 
@@ -292,7 +293,7 @@ print(f"\ncross-view attention sites: {len(sites)} (one per global block), e.g. 
 
 # %%
 # NBVAL_CHECK_OUTPUT
-views = ev.views_of(test[picks[2]:picks[2] + 1]).to(DEVICE)
+views = views_from_samples(test[picks[2]:picks[2] + 1]).to(DEVICE)
 with torch.no_grad():
     plain = model(views)
 traced, trace = model.run_with_trace(views, ["layers.*.hook_camera_token", s0.name])
@@ -317,12 +318,10 @@ print(f"rotation error: {e0:.1f} deg as predicted, {e1:.1f} deg with all global 
 # trained organism and for its untrained initial weights.
 
 # %%
-from helpers.correspondence import attention_accuracy, random_weights_like
+from helpers.correspondence import attention_accuracy
+from helpers.models import untrained_twin
 
-try:
-    control = load("organism", "init").to(DEVICE) if MODEL == "organism" else random_weights_like(model)
-except FileNotFoundError:
-    control = random_weights_like(model)
+control = untrained_twin(model, MODEL, seed=0)[0].to(DEVICE)
 acc = attention_accuracy(model, test, label="trained")
 acc0 = attention_accuracy(control, test, label="untrained")
 
@@ -345,7 +344,7 @@ for i, (a, d, a0) in enumerate(zip(best, best_d, best0)):
 layer, head = h["best_disp_head"]
 site = sites[layer]
 sample = test[picks[2]]
-_, tr = model.run_with_trace(ev.views_of([sample]).to(DEVICE), site.name)
+_, tr = model.run_with_trace(views_from_samples([sample]).to(DEVICE), site.name)
 block = site.patch_block(tr[site.name], 0, 1)[0, head]                 # (P1, P2)
 from helpers.datasets import patch_correspondences
 pm = patch_correspondences(sample, RES // site.grid[0], direction="12")

@@ -76,7 +76,7 @@ from pathlib import Path
 from helpers import probing as P
 from helpers.correspondence import model_resolution
 from helpers.datasets import synthetic_split, synthetic_triplets
-from helpers.models import load
+from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
@@ -91,30 +91,11 @@ print(f"{EPOCHS} epochs, batch {BATCH}, lr {P.STUDY['lr']}, StepLR({P.STUDY['ste
 # ## The model and its random-weights twin
 
 # %%
-def load_model(name, checkpoint):
-    try:
-        return load(name, checkpoint), ""
-    except FileNotFoundError as err:
-        if name != "organism":
-            raise
-        from helpers.models.organism import load_organism
-        return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
-
-
-def random_twin(model, name, note):
-    if name == "organism" and not note:
-        try:
-            return load(name, "init")           # the organism's own untrained snapshot
-        except (FileNotFoundError, ValueError):
-            pass
-    return P.reinitialize(model, seed=SEED + 1)
-
-
 features_root = Path(FEATURES) if FEATURES else None
 if features_root is None:
-    model, note = load_model(MODEL, CHECKPOINT)
+    model, note = load_or_untrained(MODEL, CHECKPOINT)
     model = model.to(DEVICE)
-    twin = random_twin(model, MODEL, note).to(DEVICE)
+    twin = untrained_twin(model, MODEL, seed=SEED + 1)[0].to(DEVICE)
     if note:
         print(note)
     if P.weights_fingerprint(model) == P.weights_fingerprint(twin):

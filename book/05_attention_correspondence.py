@@ -58,7 +58,7 @@ import matplotlib.pyplot as plt
 
 from helpers import correspondence as C
 from helpers.datasets import views_from_samples
-from helpers.models import load
+from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
@@ -73,36 +73,13 @@ torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
 # colour". Only what the trained model does *beyond* its random twin is learned matching.
 
 # %%
-def load_model(name, checkpoint):
-    try:
-        return load(name, checkpoint), ""
-    except FileNotFoundError as err:
-        if name != "organism":
-            raise
-        # the shipped checkpoint is missing (a fresh clone before training finished)
-        from helpers.models.organism import load_organism
-        return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
-
-
-model, note = load_model(MODEL, CHECKPOINT)
+model, note = load_or_untrained(MODEL, CHECKPOINT)
 model = model.to(DEVICE)
 if note:
     print(note)
 
 
-def load_control(model):
-    """The organism's own untrained snapshot where there is one, else a re-initialised copy."""
-    if MODEL == "organism" and not note:
-        beside = None if CHECKPOINT is None else Path(CHECKPOINT).with_name("organism_init.safetensors")
-        try:
-            return load(MODEL, beside if beside is not None and beside.is_file() else "init"), \
-                "the untrained initial weights of the training run"
-        except (FileNotFoundError, ValueError):
-            pass
-    return C.random_weights_like(model, seed=SEED + 1), "a re-initialised copy (C.random_weights_like)"
-
-
-control, control_note = load_control(model)
+control, control_note = untrained_twin(model, MODEL, CHECKPOINT, seed=SEED + 1)
 control = control.to(DEVICE)
 print("random-weights control:", control_note)
 RES = C.model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)

@@ -47,11 +47,8 @@ def main(argv=None) -> dict:
     torch.set_num_threads(a.threads)
     t0 = time.time()
     model = load("organism", a.checkpoint)
-    try:
-        control = load("organism", "init")
-    except FileNotFoundError:
-        from helpers.correspondence import random_weights_like
-        control = random_weights_like(model)
+    from helpers.models import untrained_twin
+    control = untrained_twin(model, "organism", seed=0)[0]
     res = a.resolution or model.cfg.image_size
     if a.data == "scenes":
         from helpers.datasets import synthetic_split

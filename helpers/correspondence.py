@@ -48,6 +48,7 @@ import torch
 from torch import Tensor, nn
 
 from .datasets.pairs import views_from_samples
+from .models import random_weights_like  # noqa: F401  (the random-weights control; lives with the models)
 
 #: direction name -> (source view, target view)
 DIRECTIONS: dict[str, tuple[int, int]] = {"12": (0, 1), "21": (1, 0)}
@@ -634,35 +635,6 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
                            disp_acc=(torch.stack([dhits[n] for n in names]) / dcounts.clamp(min=1)).float(),
                            disp_counts=dcounts, disp_chance=(dexp / dcounts.clamp(min=1)).float(),
                            label=label, num_pairs=len(samples))
-
-
-def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
-    """The random-weights control: a copy of ``model`` re-initialised with ``seed``.
-
-    Every submodule with ``reset_parameters`` (Linear, Conv, LayerNorm, ...) is reset to its
-    PyTorch default initialisation; parameters owned by no such module (tokens, position
-    embeddings) are drawn from N(0, 0.02^2); then the model's own ``_init_weights`` runs where it
-    has one (the organism's: what training started from). Hook points and buffers are unchanged.
-    """
-    rnd = copy.deepcopy(model)
-    g = torch.Generator().manual_seed(seed)
-    state = torch.random.get_rng_state()
-    torch.manual_seed(seed)
-    try:
-        reset: set[int] = set()
-        for m in rnd.modules():
-            if hasattr(m, "reset_parameters") and callable(m.reset_parameters):
-                m.reset_parameters()
-                reset.update(id(p) for p in m.parameters(recurse=False))
-        with torch.no_grad():
-            for p in rnd.parameters():
-                if id(p) not in reset:
-                    p.copy_((torch.randn(p.shape, generator=g) * 0.02).to(p))
-        if callable(getattr(rnd, "_init_weights", None)):
-            rnd._init_weights()  # the model's own initialisation, where it defines one
-    finally:
-        torch.random.set_rng_state(state)
-    return rnd.eval()
 
 
 # ----------------------------------------------------------------------------------------------

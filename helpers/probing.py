@@ -869,33 +869,12 @@ def constant_probe(Fn: Tensor) -> StackedProbe:
 
 @torch.no_grad()
 def reinitialize(model: nn.Module, seed: int = 0) -> nn.Module:
-    """Control: a copy of ``model`` with random weights (same architecture).
+    """Control: a copy of ``model`` with random weights (same architecture); the book's one
+    random-weights control, :func:`helpers.models.random_weights_like`. For the organism prefer its
+    own untrained snapshot (:func:`helpers.models.untrained_twin`), which uses the training init."""
+    from .models import random_weights_like
 
-    Every submodule with ``reset_parameters`` is reset (PyTorch's default init); any parameter
-    not owned by such a module is drawn from N(0, 0.02^2) (weights) or set to 0 / 1 (1-d biases /
-    LayerNorm-style scales by name). For the organism prefer its own untrained snapshot
-    (``load("organism", "init")``), which uses the training init.
-    """
-    torch.manual_seed(seed)
-    out = copy.deepcopy(model)
-    done = set()
-    for m in out.modules():
-        if hasattr(m, "reset_parameters") and callable(m.reset_parameters) and m is not out:
-            m.reset_parameters()
-            done |= {id(p) for p in m.parameters(recurse=False)}
-    for name, p in out.named_parameters():
-        if id(p) in done:
-            continue
-        leaf = name.rsplit(".", 1)[-1]
-        if p.dim() <= 1 and "bias" in leaf:
-            p.zero_()
-        elif p.dim() <= 1 and leaf == "gamma":      # LayerScale
-            p.fill_(0.01)
-        elif p.dim() <= 1 and any(k in leaf for k in ("scale", "weight")):
-            p.fill_(1.0)
-        else:
-            p.normal_(0, 0.02)
-    return out.eval()
+    return random_weights_like(model, seed=seed)
 
 
 # ============================================================================ summaries

@@ -8,8 +8,12 @@ and where to download it.
 
 from __future__ import annotations
 
+import copy
 import importlib
 from pathlib import Path
+
+import torch
+from torch import nn
 
 from .hooks import AttentionSite, HookedModel, HookPoint, Knockout, Patch, Prediction, Trace
 
@@ -38,5 +42,65 @@ def load(name: str, checkpoint: str | Path | None = None, **config) -> HookedMod
     return model.eval()
 
 
-__all__ = ["load", "MODELS", "AttentionSite", "HookedModel", "HookPoint", "Knockout", "Patch",
+def random_weights_like(model: nn.Module, seed: int = 0) -> nn.Module:
+    """The random-weights control: a copy of ``model`` re-initialised with ``seed``.
+
+    Every submodule with ``reset_parameters`` (Linear, Conv, LayerNorm, ...) is reset to its
+    PyTorch default initialisation; parameters owned by no such module (tokens, position
+    embeddings) are drawn from N(0, 0.02^2); then the model's own ``_init_weights`` runs where it
+    has one (the organism's: what training started from). Hook points and buffers are unchanged.
+    """
+    rnd = copy.deepcopy(model)
+    g = torch.Generator().manual_seed(seed)
+    state = torch.random.get_rng_state()
+    torch.manual_seed(seed)
+    try:
+        reset: set[int] = set()
+        for m in rnd.modules():
+            if hasattr(m, "reset_parameters") and callable(m.reset_parameters):
+                m.reset_parameters()
+                reset.update(id(p) for p in m.parameters(recurse=False))
+        with torch.no_grad():
+            for p in rnd.parameters():
+                if id(p) not in reset:
+                    p.copy_((torch.randn(p.shape, generator=g) * 0.02).to(p))
+        if callable(getattr(rnd, "_init_weights", None)):
+            rnd._init_weights()  # the model's own initialisation, where it defines one
+    finally:
+        torch.random.set_rng_state(state)
+    return rnd.eval()
+
+def load_or_untrained(name: str, checkpoint: str | Path | None = None) -> tuple[HookedModel, str]:
+    """``load(name, checkpoint)``, except that a missing *organism* checkpoint gives an untrained
+    organism and a warning (a clone whose shipped weights were not fetched still runs every
+    chapter, and says so); ``(model, warning or "")``. Missing real checkpoints still raise."""
+    try:
+        return load(name, checkpoint), ""
+    except FileNotFoundError as err:
+        if name != "organism":
+            raise
+        from .organism import load_organism
+
+        return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
+
+
+def untrained_twin(model: HookedModel, name: str, checkpoint: str | Path | None = None,
+                   seed: int = 1) -> tuple[HookedModel, str]:
+    """The random-weights control of every chapter, and what it is.
+
+    For the organism: its shipped untrained snapshot ``"init"`` (the weights training started
+    from), or ``organism_init.safetensors`` beside a checkpoint file given as ``checkpoint``; for
+    every other model (or when no such snapshot exists): :func:`random_weights_like`.
+    """
+    if name == "organism":
+        beside = None if checkpoint is None else Path(checkpoint).with_name("organism_init.safetensors")
+        try:
+            return (load(name, beside if beside is not None and beside.is_file() else "init"),
+                    "the untrained initial weights of the training run")
+        except (FileNotFoundError, ValueError):
+            pass
+    return random_weights_like(model, seed=seed), "a re-initialised copy (random_weights_like)"
+
+
+__all__ = ["load", "MODELS", "load_or_untrained", "random_weights_like", "untrained_twin", "AttentionSite", "HookedModel", "HookPoint", "Knockout", "Patch",
            "Prediction", "Trace"]
