@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from . import geometry
+from .datasets.pairs import views_from_samples
 
 
 def _np(x) -> np.ndarray:
@@ -142,18 +143,12 @@ def _subsample(c, n: int, rng: np.random.Generator):
 # Scoring a model's cameras on PairSamples, beside SIFT + RANSAC and the fixed pose
 
 
-def views_of(samples) -> torch.Tensor:
-    """``(B, 2, 3, H, W)`` float in [0, 1] from samples with ``images (2, H, W, 3) uint8``."""
-    imgs = np.stack([np.asarray(s.images) for s in samples])
-    return torch.from_numpy(imgs).permute(0, 1, 4, 2, 3).float() / 255.0
-
-
 @torch.no_grad()
 def predict_cameras(model, samples, batch_size: int = 8, device="cpu") -> dict[str, np.ndarray]:
     """``extrinsics (N, 2, 3, 4)``, ``intrinsics (N, 2, 3, 3)``, ``valid (N,)`` of ``model`` on pairs."""
     ext, K, valid = [], [], []
     for i in range(0, len(samples), batch_size):
-        pred = model(views_of(samples[i:i + batch_size]).to(device))
+        pred = model(views_from_samples(samples[i:i + batch_size], device))
         ext.append(_np(pred.extrinsics))
         K.append(_np(pred.intrinsics))
         valid.append(pred.valid.cpu().numpy())

@@ -127,12 +127,11 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
 # ----------------------------------------------------------------------------------------------
 
 def mean_root_sampson(F: np.ndarray, sample) -> float:
-    """Mean root Sampson distance (px) of ``F`` on the pair's ground-truth correspondences."""
-    from .geometry import sampson_distance
+    """Mean root Sampson distance (px) of ``F`` on the pair's ground-truth correspondences:
+    :func:`helpers.evaluation.sampson_rms`, the per-pair score every chapter uses."""
+    from .evaluation import sampson_rms
 
-    d = sampson_distance(np.asarray(sample.pts1, np.float64), np.asarray(sample.pts2, np.float64),
-                         np.asarray(F, np.float64), squared=False)
-    return float(np.mean(d))
+    return sampson_rms(sample.pts1, sample.pts2, F)
 
 
 @torch.no_grad()
@@ -158,36 +157,19 @@ def baseline_errors(samples: Sequence, method: str = "sift_ransac", upsample: in
                     threshold_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """SIFT matches then F by OpenCV: ``"sift_ransac"`` (8-point inside RANSAC) or ``"sift_magsac"``.
 
+    The classical baseline of chapter 3 (:func:`helpers.evaluation.sift_rows`) as arrays.
     upsample: SIFT runs on images enlarged by this factor (points scaled back), since it finds
         few keypoints in the small images the organism uses; 1 = the images as the model sees them.
     Returns ``(errors (N,), valid (N,))``; no F (too few matches, RANSAC failure) is invalid.
     """
-    import cv2
-
-    from .matching import estimate_fundamental, sift_matches
+    from .evaluation import sift_rows
 
     cv_method = {"sift_ransac": "ransac", "sift_magsac": "magsac"}
     if method not in cv_method:
         raise ValueError(f"unknown baseline {method!r}; choose one of {BASELINES}")
-    errors = np.full(len(samples), np.nan)
-    valid = np.zeros(len(samples), bool)
-    for i, s in enumerate(samples):
-        img1, img2 = s.images[0], s.images[1]
-        if upsample > 1:
-            img1 = cv2.resize(img1, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_CUBIC)
-            img2 = cv2.resize(img2, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_CUBIC)
-        pts1, pts2 = sift_matches(img1, img2)
-        if len(pts1) < 8:
-            continue
-        # back to the model's pixel grid: centre-convention scaling x = (x' + 0.5) / s - 0.5
-        pts1 = (pts1 + 0.5) / upsample - 0.5
-        pts2 = (pts2 + 0.5) / upsample - 0.5
-        F, _ = estimate_fundamental(pts1, pts2, method=cv_method[method], threshold=threshold_px)
-        if F is None or not np.all(np.isfinite(F)):
-            continue
-        errors[i] = mean_root_sampson(F, s)
-        valid[i] = np.isfinite(errors[i])
-    return errors, valid
+    rows = sift_rows(samples, method=cv_method[method], threshold=threshold_px, upsample=upsample)
+    errors = np.array([r["sampson"] for r in rows], float).reshape(len(samples))
+    return errors, np.isfinite(errors)
 
 
 class LoFTRMatcher:
