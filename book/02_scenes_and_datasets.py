@@ -151,8 +151,10 @@ show_row([scenes.render_pair("chair", i, "small", 40, RES, seed=SEED).images[0] 
 # | large | 90–120° |
 #
 # Camera 1 looks at the object from 3.6–4.4 object radii away, 10–40° above the floor; camera 2
-# is rotated about the object by the configuration's angle (staying 5–75° above the floor). Five
-# pairs are drawn per scene and configuration (at full scale).
+# is rotated about the object by the configuration's angle (staying 5–75° above the floor), to the
+# left or to the right with equal probability: a model that has not read the images cannot know
+# which way the camera turned, so no single relative rotation is a good blind guess. Five pairs are
+# drawn per scene and configuration (at full scale).
 
 # %%
 ims, titles = [], []

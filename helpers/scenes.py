@@ -80,8 +80,14 @@ def _elevation(u):
 
 
 def sample_pair_cameras(config: str, rng: np.random.Generator, target=(0, 0, 0.5),
-                        distance: float = 4.0):
-    """Two camera-from-world ``(3, 4)`` matrices in configuration ``config`` (see ``CONFIGS``)."""
+                        distance: float = 4.0, angle_range: tuple[float, float] | None = None):
+    """Two camera-from-world ``(3, 4)`` matrices in configuration ``config`` (see ``CONFIGS``).
+
+    The second camera moves along the sphere by the configuration's angle, heading within 35 deg of
+    horizontal, to the left or to the right with equal probability (cameras circle both ways, so
+    the relative rotation says nothing until the images are read). ``angle_range`` (deg) replaces
+    the configuration's range (training data with continuous angles; ``config`` must not be stereo).
+    """
     if config not in CONFIGS:
         raise ValueError(f"unknown config {config!r}; expected one of {tuple(CONFIGS)}")
     target = np.asarray(target, float)
@@ -95,9 +101,10 @@ def sample_pair_cameras(config: str, rng: np.random.Generator, target=(0, 0, 0.5
             T2 = T1.copy()
             T2[:, 3] -= T1[:, :3] @ (b * T1[0, :3])  # centre moves by b along camera x
             return T1, T2
-        lo, hi = CONFIGS[config]
+        lo, hi = CONFIGS[config] if angle_range is None else angle_range
         theta = np.radians(rng.uniform(lo, hi))
-        u2 = _rotate_towards(u1, theta, np.radians(rng.uniform(-35, 35)) * rng.choice([-1, 1]))
+        heading = np.radians(rng.uniform(-35, 35)) + np.pi * rng.choice([0, 1])   # left or right
+        u2 = _rotate_towards(u1, theta, heading)
         if not 5 <= _elevation(u2) <= 75:
             continue
         T2 = look_at_np(target + distance * rng.uniform(0.9, 1.1) * u2, target + jit[1])
@@ -281,14 +288,15 @@ def make_pair(images, K, T, depth, normals, ids, meta) -> PairSample:
 
 
 def pair_cameras(category: str, instance: int = 0, config: str = "small", seed: int = 0,
-                 pair_index: int = 0, *, copies: int = 1, floor: bool = True):
+                 pair_index: int = 0, *, copies: int = 1, floor: bool = True,
+                 angle_range: tuple[float, float] | None = None):
     """The scene and cameras :func:`render_pair` uses, without rendering (cheap: for angle
     statistics of a whole split). Returns ``(SceneSpec, (T1, T2), light_azimuth_deg)``."""
     rs = _rng("scene", category, instance, copies, seed)
     spec = _scene_spec(category, instance, copies, rs, floor)
     light_az = float(rs.uniform(0, 360))
     rc = _rng("pair", category, instance, copies, seed, config, pair_index)
-    return spec, sample_pair_cameras(config, rc, spec.target, 4.0 * spec.extent), light_az
+    return spec, sample_pair_cameras(config, rc, spec.target, 4.0 * spec.extent, angle_range), light_az
 
 
 def split_angles(split: str, scale: str = "ci", seed: int = 0) -> np.ndarray:
@@ -301,7 +309,7 @@ def split_angles(split: str, scale: str = "ci", seed: int = 0) -> np.ndarray:
 def render_pair(category: str, instance: int = 0, config: str = "small", focal_mm=50,
                 resolution=224, lighting="three_point", seed: int = 0, pair_index: int = 0, *,
                 copies: int = 1, floor: bool = True, pair_id: str | None = None,
-                supersample: int = 1) -> PairSample:
+                supersample: int = 1, angle_range: tuple[float, float] | None = None) -> PairSample:
     """Render one ground-truth pair.
 
     category, instance: the asset (``helpers.assets.CATEGORIES``; instance = its seeded variant).
@@ -310,10 +318,11 @@ def render_pair(category: str, instance: int = 0, config: str = "small", focal_m
     or ``(name1, name2)`` (a variant on one view only). seed: the scene (object yaw, light
     azimuth); pair_index: which of the scene's camera pairs. copies: > 1 makes a repetition
     scene (``copies`` instances on a circle). supersample: odd s > 1 anti-aliases the images
-    (s^2 times the cost; the geometry is unchanged). Deterministic in all arguments.
+    (s^2 times the cost; the geometry is unchanged). angle_range: see :func:`sample_pair_cameras`.
+    Deterministic in all arguments.
     """
     spec, (T1, T2), light_az = pair_cameras(category, instance, config, seed, pair_index,
-                                            copies=copies, floor=floor)
+                                            copies=copies, floor=floor, angle_range=angle_range)
     views = render_views(spec, [T1, T2], focal_mm, resolution, lighting, light_az, supersample)
     f = [float(focal_mm)] * 2 if np.isscalar(focal_mm) else [float(x) for x in focal_mm]
     meta = dict(scene_id=f"{category}-{instance:03d}-r{copies}-s{seed}", category=category,

@@ -202,3 +202,21 @@ def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
     finally:
         scenes.use_shapenet(None)
     assert len(scenes._asset("chair", 0)) > 1  # procedural again
+
+
+def test_cameras_circle_both_ways():
+    """The second camera moves left or right of the first with equal probability (and within the
+    configuration's range of angles), so no constant relative rotation is a good blind guess."""
+    from helpers.scenes import CONFIGS, camera_angle_np, sample_pair_cameras
+
+    rng = np.random.default_rng(0)
+    side = []
+    for _ in range(300):
+        T1, T2 = sample_pair_cameras("small", rng)
+        lo, hi = CONFIGS["small"]
+        assert lo <= camera_angle_np(T1, T2) <= hi
+        c1, c2 = -T1[:, :3].T @ T1[:, 3], -T2[:, :3].T @ T2[:, 3]
+        side.append(np.sign((c2 - c1) @ T1[0, :3]))      # along view 1's x axis: right (+) or left (-)
+    assert 0.4 < np.mean(np.array(side) > 0) < 0.6
+    T1, T2 = sample_pair_cameras("medium", rng, angle_range=(30.0, 35.0))
+    assert 30.0 <= camera_angle_np(T1, T2) <= 35.0
