@@ -22,6 +22,7 @@ import numpy as np
 FOCALS_MM = (24, 35, 40, 50, 70, 85, 100)
 CONFIG_ANGLES = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
 CONFIGS = tuple(CONFIG_ANGLES)
+ORBIT_ANGLES = (3.0, 120.0)   # training pairs: any angle in this range (config "orbit"), not only the four bins
 
 
 @dataclass
@@ -242,10 +243,12 @@ def render(scene: dict, K: np.ndarray, T: np.ndarray, hw: tuple[int, int]) -> tu
     return img.reshape(h, w, 3), depth.reshape(h, w)
 
 
-def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None):
+def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None, focal_mm: float | None = None):
     el1 = np.deg2rad(rng.uniform(15, 55))
     az1 = rng.uniform(0, 2 * np.pi)
     focal = [float(rng.choice(FOCALS_MM)) for _ in range(2)]
+    if focal_mm is not None:
+        focal = [float(focal_mm)] * 2
     if config == "stereo":
         focal[1] = focal[0]
     dist = rng.uniform(3.5, 5.0) * (focal[0] / 35.0) ** 0.6
@@ -257,7 +260,7 @@ def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None)
         eye2 = eye1 + T1[0, :3] * base * rng.choice([-1, 1])
         T2 = np.concatenate([T1[:, :3], -T1[:, :3] @ eye2[:, None]], axis=1)
         return T1, T2, focal
-    lo, hi = CONFIG_ANGLES[config]
+    lo, hi = ORBIT_ANGLES if config == "orbit" else CONFIG_ANGLES[config]
     if max_angle is not None:
         hi = max(lo, min(hi, max_angle))
     for attempt in range(100):
@@ -287,8 +290,12 @@ def angle_between(T1: np.ndarray, T2: np.ndarray) -> float:
 
 
 def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float | None = None,
-         config_probs: dict | None = None, min_overlap: float = 0.15) -> Pair:
-    """Render one pair from ``seed`` (deterministic). Re-draws (up to 8 times) pairs with little overlap."""
+         config_probs: dict | None = None, min_overlap: float = 0.15, focal_mm: float | None = None) -> Pair:
+    """Render one pair from ``seed`` (deterministic). Re-draws (up to 8 times) pairs with little overlap.
+
+    ``config``: one of :data:`CONFIGS`, or ``"orbit"`` (any angle in :data:`ORBIT_ANGLES`);
+    ``focal_mm``: both views at this focal length (default: random from :data:`FOCALS_MM`).
+    """
     rng = np.random.default_rng(seed)
     for attempt in range(8):
         cfg = config
@@ -296,7 +303,7 @@ def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float
             probs = config_probs or {c: 0.25 for c in CONFIGS}
             cfg = str(rng.choice(list(probs), p=np.array(list(probs.values())) / sum(probs.values())))
         scene = random_scene(rng)
-        T1, T2, focal = _camera_pair(rng, cfg, max_angle)
+        T1, T2, focal = _camera_pair(rng, cfg, max_angle, focal_mm)
         K = np.stack([np.array([[f / 36.0 * size, 0, (size - 1) / 2], [0, f / 36.0 * size, (size - 1) / 2],
                                 [0, 0, 1.0]]) for f in focal])
         im1, d1 = render(scene, K[0], T1, (size, size))
@@ -313,10 +320,11 @@ def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float
 SPLIT_SEEDS = {"train": 0, "val": 10_000_000, "test": 20_000_000}
 
 
-def split(name: str, n_per_config: int, size: int = 128) -> list[Pair]:
-    """Fixed evaluation pairs: ``n_per_config`` of each camera configuration, disjoint seeds per split."""
+def split(name: str, n_per_config: int, size: int = 128, focal_mm: float | None = None) -> list[Pair]:
+    """Fixed evaluation pairs: ``n_per_config`` of each camera configuration, disjoint seeds per split
+    (``focal_mm``: both views at this focal length; default random per pair)."""
     base = SPLIT_SEEDS[name]
-    return [pair(base + 1000 * k + i, config=c, size=size) for k, c in enumerate(CONFIGS)
+    return [pair(base + 1000 * k + i, config=c, size=size, focal_mm=focal_mm) for k, c in enumerate(CONFIGS)
             for i in range(n_per_config)]
 
 
@@ -339,7 +347,8 @@ def targets(p: Pair, patch: int = 16, stride: int = 4) -> dict:
 
     ``ext (2, 3, 4)``, ``K (2, 3, 3)``, ``points (2, h, w, 3)`` at 1/stride resolution with
     ``point_mask (2, h, w)``, ``track (2, P)``: for each patch centre of view a, the patch of
-    view 1-a it is seen in (-1: not visible there), ``scale``.
+    view 1-a it is seen in (-1: not visible there), ``track_xy (2, P, 2)``: where exactly (in
+    :func:`normalized_xy` units; 0 where ``track`` is -1), ``scale``.
     """
     ext = relative_cameras(p.extrinsics)
     H, W = p.depth.shape[1:]
@@ -358,6 +367,7 @@ def targets(p: Pair, patch: int = 16, stride: int = 4) -> dict:
     ext[:, :, 3] /= scale
     gh, gw = H // patch, W // patch
     track = np.full((2, gh * gw), -1, dtype=np.int64)
+    track_xy = np.zeros((2, gh * gw, 2), dtype=np.float32)
     for a in range(2):
         src, dst = p.correspondences(stride=1, direction="12" if a == 0 else "21")
         # patch-centre pixels of view a (the pixel just below-right of the centre)
@@ -366,9 +376,16 @@ def targets(p: Pair, patch: int = 16, stride: int = 4) -> dict:
         dj = np.clip(np.floor((dst[cx, 1] + 0.5) / patch), 0, gh - 1).astype(int) * gw + \
             np.clip(np.floor((dst[cx, 0] + 0.5) / patch), 0, gw - 1).astype(int)
         track[a, si] = dj
+        track_xy[a, si] = normalized_xy(dst[cx], (H, W))
     return {"ext": ext.astype(np.float32), "K": p.K.astype(np.float32),
             "points": (np.stack(pts) / scale).astype(np.float32), "point_mask": np.stack(masks),
-            "track": track, "scale": scale}
+            "track": track, "track_xy": track_xy, "scale": scale}
+
+
+def normalized_xy(xy: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Pixel coordinates (pixel centres at integers) -> ``[-1, 1]`` across the image (the match head's units)."""
+    h, w = hw
+    return np.stack([(xy[..., 0] + 0.5) / w * 2 - 1, (xy[..., 1] + 0.5) / h * 2 - 1], -1).astype(np.float32)
 
 
 def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
@@ -376,7 +393,7 @@ def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
     import torch
 
     tg = [targets(p, patch, stride) for p in pairs]
-    out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in ("ext", "K", "points", "point_mask", "track")}
+    out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in ("ext", "K", "points", "point_mask", "track", "track_xy")}
     out["scale"] = torch.tensor([t["scale"] for t in tg])
     out["views"] = torch.as_tensor(np.stack([p.images for p in pairs])).permute(0, 1, 4, 2, 3).float() / 255
     return out
@@ -394,9 +411,12 @@ def from_sample(sample) -> Pair:
                 extrinsics=np.asarray(sample.extrinsics, dtype=np.float64), depth=depth, meta=dict(sample.meta))
 
 
-def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None) -> Pair:
+def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None, focal_mm: float | None = None,
+                vary_lighting: bool = True) -> Pair:
     """A random *train-split* pair of :mod:`helpers.scenes` (train instances only, random category,
-    configuration, focal lengths, lighting and scene seed)."""
+    configuration, focal lengths, lighting and scene seed). ``config_probs`` may name ``"orbit"``
+    (any angle in :data:`ORBIT_ANGLES`); ``focal_mm`` fixes both focal lengths; ``vary_lighting=False``
+    keeps the default three-point lighting."""
     from helpers import assets, scenes
     from helpers.render import LIGHTINGS
 
@@ -407,10 +427,28 @@ def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None) ->
     instance = int(rng.choice(list(scenes.TRAIN)))
     f1 = float(rng.choice(FOCALS_MM))
     f2 = f1 if config == "stereo" or rng.random() < 0.5 else float(rng.choice(FOCALS_MM))
-    light = str(rng.choice(LIGHTINGS)) if rng.random() < 0.3 else "three_point"
-    s = scenes.render_pair(category, instance, config, (f1, f2), size, light, seed=int(rng.integers(1000, 10**6)),
-                           pair_index=int(rng.integers(0, 5)))
+    if focal_mm is not None:
+        f1 = f2 = float(focal_mm)
+    light = str(rng.choice(LIGHTINGS)) if rng.random() < 0.3 and vary_lighting else "three_point"
+    orbit = config == "orbit"
+    s = scenes.render_pair(category, instance, "medium" if orbit else config, (f1, f2), size, light,
+                           seed=int(rng.integers(1000, 10**6)), pair_index=int(rng.integers(0, 5)),
+                           angle_range=ORBIT_ANGLES if orbit else None)
     p = from_sample(s)
-    p.meta["source"] = "helpers.scenes"
-    p.meta["overlap"] = len(s.pts1) / size ** 2
+    p.meta.update(source="helpers.scenes", config=config, overlap=len(s.pts1) / size ** 2,
+                  angle_deg=angle_between(p.extrinsics[0], p.extrinsics[1]))
     return p
+
+
+TRAIN_CONFIG_PROBS = {"stereo": 0.15, "orbit": 0.85}
+
+
+def training_pair(seed: int, size: int = 128, scenes_frac: float = 0.5, focal_mm: float | None = 50.0,
+                  config_probs: dict | None = None) -> Pair:
+    """One training pair from ``seed``: the book's scenes (train instances) or the organism's textured
+    primitives, stereo or an orbit of any angle in :data:`ORBIT_ANGLES`, cameras circling either way,
+    view 0 the reference. Fixed focal length and default lighting unless ``focal_mm=None``."""
+    probs = config_probs or TRAIN_CONFIG_PROBS
+    if (seed % 1000) / 1000 < scenes_frac:
+        return scenes_pair(seed, size=size, config_probs=probs, focal_mm=focal_mm, vary_lighting=focal_mm is None)
+    return pair(seed, size=size, config_probs=probs, focal_mm=focal_mm)
