@@ -1,12 +1,14 @@
-"""Evaluate the model organism as issue 4 / chapter 3 asks (the table of "Quality that must be measured").
+"""Evaluate the model organism on held-out pairs, as chapter 3 does.
 
-On the synthetic test split (helpers.datasets.synthetic_split, rendered at the organism's
-resolution), per camera configuration: rotation and translation-direction error (deg) of the
-predicted relative pose; median and mean Sampson error (px) of the F from the predicted cameras
-against the ground-truth correspondences; beside it SIFT + RANSAC and the best single fixed
-relative pose fitted on the train split; and the QK-argmax correspondence accuracy of every global
-attention head vs chance, vs the untrained model ("init" snapshot), vs the same-position guess,
-on all and on displaced matches.
+On a test split (``--data scenes``: helpers.datasets.synthetic_split, rendered at the organism's
+resolution; ``--data own``: organism_data's primitive scenes, unseen seeds), per camera
+configuration, medians with 95% bootstrap intervals: rotation and translation-direction error (deg)
+of the predicted relative pose; Sampson error (px) of the F from the predicted cameras against the
+ground-truth correspondences; the same for the pose recovered from the point map by PnP; beside it
+the identity, the best single fixed relative pose and the best fixed pose per configuration (fitted
+on the train split), SIFT + RANSAC on the images and 4x upsampled; and the QK-argmax correspondence
+accuracy of every global attention head vs chance, vs the untrained model, vs the same-position
+guess, on all and on displaced matches.
 
     python data_scripts/eval_organism.py                      # shipped final checkpoint, ci scale
     python data_scripts/eval_organism.py --checkpoint step-500 --scale full --json out.json
@@ -40,6 +42,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--data", default="scenes", choices=["scenes", "own"],
                     help="scenes: helpers.scenes splits; own: organism_data's primitive scenes")
     ap.add_argument("--own-per-config", type=int, default=10)
+    ap.add_argument("--own-focal-mm", type=float, default=50.0,
+                    help="--data own: both views at this focal length (the organism's training set); 0 = random")
     ap.add_argument("--no-sift", action="store_true")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=None)
@@ -56,8 +60,9 @@ def main(argv=None) -> dict:
         train = synthetic_split("train", a.scale, resolution=res)
     else:
         from helpers.models import organism_data as od
-        test = [p.to_sample() for p in od.split("test", a.own_per_config, size=res)]
-        train = [p.to_sample() for p in od.split("train", a.own_per_config, size=res)]
+        f = a.own_focal_mm or None
+        test = [p.to_sample() for p in od.split("test", a.own_per_config, size=res, focal_mm=f)]
+        train = [p.to_sample() for p in od.split("train", a.own_per_config, size=res, focal_mm=f)]
     out = ev.evaluate(model, test, train, control=control, sift=not a.no_sift)
     step = getattr(model, "checkpoint_meta", {}).get("step")
     print(f"organism checkpoint {a.checkpoint or 'final'} (step {step}), {a.data} {a.split} split, "

@@ -197,15 +197,90 @@ def sift_rows(samples, method: str = "ransac", threshold: float = 1.0, upsample:
     return rows
 
 
-def fixed_pose_rows(baseline: "FixedPoseBaseline", samples) -> list[dict]:
+def fixed_pose_rows(baseline: "FixedPoseBaseline", samples, label: str = "fixed pose") -> list[dict]:
     F = baseline.fundamental()
     rows = []
     for s in samples:
         e = pose_errors(np.stack([np.eye(4)[:3], baseline.T2])[None], np.asarray(s.extrinsics)[None])
-        rows.append({"method": "fixed pose", "config": _config(s), "rot_err": float(e["rot_err"][0]),
+        rows.append({"method": label, "config": _config(s), "rot_err": float(e["rot_err"][0]),
                      "trans_err": float(e["trans_err"][0]), "valid": True,
                      "sampson": sampson_rms(s.pts1, s.pts2, F)})
     return rows
+
+
+def fixed_pose_per_config_rows(train, test, **fit_kwargs) -> list[dict]:
+    """The best fixed pose fitted separately on each configuration's train pairs and applied to the
+    test pairs of that configuration: the image-blind prior that knows the configuration."""
+    rows = []
+    for c in dict.fromkeys(_config(s) for s in test):
+        tr = [s for s in train if _config(s) == c]
+        if tr:
+            rows += fixed_pose_rows(FixedPoseBaseline.fit(tr, **fit_kwargs), [s for s in test if _config(s) == c],
+                                    label="fixed pose per configuration")
+    return rows
+
+
+def identity_rows(samples) -> list[dict]:
+    """The identity rotation (no image information): its rotation error is each pair's own rotation.
+    It has no translation direction and no F, so those are NaN."""
+    rows = []
+    for s in samples:
+        R, _ = relative_pose(_np(s.extrinsics)[0], _np(s.extrinsics)[1])
+        rows.append({"method": "identity", "config": _config(s),
+                     "rot_err": float(rotation_error_deg(np.eye(3)[None], R[None])[0]),
+                     "trans_err": float("nan"), "valid": False, "sampson": float("nan")})
+    return rows
+
+
+@torch.no_grad()
+def pnp_rows(model, samples, batch_size: int = 8, device="cpu", threshold_px: float = 2.0,
+             label: str = "organism, PnP from points") -> list[dict]:
+    """Relative pose recovered from the model's point map, DUSt3R's way: view 2's predicted points
+    (in view 1's frame) against their pixels, by OpenCV's PnP + RANSAC with the predicted K of view 2.
+
+    Needs a model whose ``Prediction.extras["world_points"]`` is ``(B, S, h, w, 3)`` on a regular grid
+    of the image (the organism's: pixel ``(s*j + s//2, s*i + s//2)`` for stride ``s = H / h``).
+    """
+    import cv2
+
+    rows = []
+    for i in range(0, len(samples), batch_size):
+        chunk = samples[i:i + batch_size]
+        pred = model(views_from_samples(chunk, device))
+        pts = _np(pred.extras["world_points"])[:, 1]                      # (B, h, w, 3)
+        K = _np(pred.intrinsics)[:, 1]
+        h, w = pts.shape[1:3]
+        st = pred.image_hw[0] // h
+        ys, xs = np.mgrid[0:h, 0:w]
+        pix = np.stack([st * xs + st // 2, st * ys + st // 2], -1).reshape(-1, 2).astype(np.float64)
+        for k, s in enumerate(chunk):
+            obj = pts[k].reshape(-1, 3).astype(np.float64)
+            keep = np.linalg.norm(obj, axis=1) > 1e-6          # a point at the origin is a non-answer
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(obj[keep], pix[keep], K[k].astype(np.float64), None,
+                                                     reprojectionError=threshold_px, iterationsCount=200)
+            row = {"method": label, "config": _config(s), "valid": bool(ok), "rot_err": float("nan"),
+                   "trans_err": float("nan"), "sampson": float("nan")}
+            if ok:
+                R = cv2.Rodrigues(rvec)[0]
+                T2 = np.concatenate([R, tvec.reshape(3, 1)], 1)
+                e = pose_errors(np.stack([np.eye(4)[:3], T2])[None], np.asarray(s.extrinsics)[None])
+                F = pose_fundamental(_np(pred.intrinsics)[k, 0], np.eye(4)[:3], K[k], T2)
+                row.update(rot_err=float(e["rot_err"][0]), trans_err=float(e["trans_err"][0]),
+                           sampson=sampson_rms(s.pts1, s.pts2, F) if np.isfinite(F).all() else float("nan"))
+            rows.append(row)
+    return rows
+
+
+def median_interval(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """Percentile-bootstrap interval of the median of ``values`` (NaN, NaN when empty)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not len(v):
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    meds = np.median(v[rng.integers(0, len(v), (n_boot, len(v)))], axis=1)
+    a = (1 - level) / 2
+    return float(np.quantile(meds, a)), float(np.quantile(meds, 1 - a))
 
 
 def summarize(rows: list[dict], configs=("stereo", "small", "medium", "large")) -> list[dict]:
@@ -227,21 +302,29 @@ def summarize(rows: list[dict], configs=("stereo", "small", "medium", "large")) 
                 v = v[np.isfinite(v)]
                 row[f"{key}_med"] = float(np.median(v)) if len(v) else float("nan")
                 row[f"{key}_mean"] = float(v.mean()) if len(v) else float("nan")
+                row[f"{key}_med_lo"], row[f"{key}_med_hi"] = median_interval(v)
             out.append(row)
     return out
 
 
 def format_table(summary: list[dict], digits: int = 3) -> str:
-    """A plain-text table of :func:`summarize` output (rounded to ``digits`` significant digits)."""
+    """A plain-text table of :func:`summarize` output (rounded to ``digits`` significant digits); medians
+    with their 95% bootstrap interval where :func:`summarize` computed one."""
     from tabulate import tabulate
 
     def f(x):
         return "-" if not np.isfinite(x) else f"{x:.{digits}g}"
 
-    head = ["method", "config", "n", "solved", "rot med", "rot mean", "t-dir med", "t-dir mean",
-            "Sampson med", "Sampson mean"]
-    body = [[r["method"], r["config"], r["n"], r["solved"], f(r["rot_err_med"]), f(r["rot_err_mean"]),
-             f(r["trans_err_med"]), f(r["trans_err_mean"]), f(r["sampson_med"]), f(r["sampson_mean"])]
+    def med(r, key):
+        lo, hi = r.get(f"{key}_med_lo", np.nan), r.get(f"{key}_med_hi", np.nan)
+        if not np.isfinite(r[f"{key}_med"]) or not np.isfinite(lo):
+            return f(r[f"{key}_med"])
+        return f"{f(r[f'{key}_med'])} [{f(lo)}, {f(hi)}]"
+
+    head = ["method", "config", "n", "solved", "rot med [95% CI]", "rot mean", "t-dir med [95% CI]", "t-dir mean",
+            "Sampson med [95% CI]", "Sampson mean"]
+    body = [[r["method"], r["config"], r["n"], r["solved"], med(r, "rot_err"), f(r["rot_err_mean"]),
+             med(r, "trans_err"), f(r["trans_err_mean"]), med(r, "sampson"), f(r["sampson_mean"])]
             for r in summary]
     return tabulate(body, head, tablefmt="simple")
 
@@ -271,19 +354,24 @@ def head_summary(acc, direction: str = "12") -> dict:
 
 
 def evaluate(model, test, train, control=None, sift: bool = True, batch_size: int = 8, device="cpu",
-             heads: bool = True, sift_upsample: tuple[int, ...] = (1, 4)) -> dict:
+             heads: bool = True, sift_upsample: tuple[int, ...] = (1, 4), pnp: bool = True) -> dict:
     """Cameras of ``model`` on ``test`` pairs beside SIFT + RANSAC (on the images and on ``sift_upsample``
-    times upsampled copies) and the fixed-pose baseline fitted on
-    ``train``, and the correspondence accuracy of its cross-view heads (and of ``control``, e.g.
-    the untrained model).
+    times upsampled copies), the image-blind baselines (the identity; the best fixed pose fitted on
+    ``train``, over all configurations and per configuration), the pose recovered from the model's
+    point map by PnP (``pnp``, models with a ``world_points`` output), and the correspondence
+    accuracy of its cross-view heads (and of ``control``, e.g. the untrained model).
 
     Returns ``{"rows": per-pair rows, "summary": summarize(...), "table": str, "fixed": FixedPoseBaseline,
     "heads": HeadAccuracy | None, "heads_summary": dict, "control_heads": ..., "control_summary": ...}``.
     """
     test, train = list(test), list(train)
     rows = camera_rows(model, test, batch_size, device, label="organism")
+    if pnp:
+        rows += pnp_rows(model, test, batch_size, device)
+    rows += identity_rows(test)
     base = FixedPoseBaseline.fit(train)
     rows += fixed_pose_rows(base, test)
+    rows += fixed_pose_per_config_rows(train, test)
     if sift:
         srows = []
         for u in sift_upsample:
@@ -428,15 +516,22 @@ def plot_training(rows: list[dict], axes=None):
     axes[0].legend(fontsize=7)
     val = [r for r in rows if "val_rot_med" in r]
     vs = [r["step"] for r in val]
-    for prefix, name in (("val_", "primitives val"), ("sval_", "scenes val (ci)")):
-        if val and f"{prefix}rot_med" in val[0]:
-            axes[1].plot(vs, [r[f"{prefix}rot_med"] for r in val], "o-", label=f"rotation, {name}")
-            axes[1].plot(vs, [r[f"{prefix}trans_med"] for r in val], "s--", label=f"t direction, {name}")
-            axes[2].plot(vs, [r[f"{prefix}track_acc"] for r in val], "o-", label=name)
-    axes[1].set(xlabel="step", ylabel="median error (deg)", title="validation pose error")
+    bars = next((r for r in rows if any(k.startswith("baseline_") for k in r)), {})
+    for k, c in enumerate(("stereo", "small", "medium", "large")):
+        key = f"val_rot_med_{c}"
+        if val and key in val[0]:
+            line, = axes[1].plot(vs, [r.get(key, np.nan) for r in val], "o-", ms=3, label=f"{c}")
+            if f"baseline_constant_{c}" in bars and c != "stereo":
+                axes[1].axhline(bars[f"baseline_constant_{c}"], ls="--", lw=1, color=line.get_color())
+    axes[1].set(xlabel="step", ylabel="median rotation error (deg)", yscale="log",
+                title="validation rotation error\n(dashed: best constant per configuration)")
     axes[1].legend(fontsize=7)
+    if val:
+        axes[2].plot(vs, [r["val_track_acc"] for r in val], "o-", ms=3)
     axes[2].set(xlabel="step", ylabel="exact patch hit rate", title="validation track-head accuracy")
-    axes[2].legend(fontsize=7)
+    if len(steps) and steps.max() > 20 * max(1, steps.min()):
+        for ax in axes:
+            ax.set_xscale("log")
     return axes
 
 
