@@ -23,13 +23,11 @@ It has VGGT's shape (Wang et al. 2025) at a size a laptop CPU runs in millisecon
 * ``track_head``: a linear projection of the final patch tokens; the dot products between views score
   patch correspondences. It stands in for VGGT's track head and gives training a direct
   cross-view matching signal.
-* ``track_flow`` (config ``camera_from_tracks``, on in the shipped checkpoint): **a departure from
-  VGGT**. The camera head reads the camera token *plus* a summary of the track head's matches
-  (:class:`TrackFlow`). Trained on ~1 CPU-hour, the camera token alone collapsed to predicting the
-  identity rotation (training phases 1-2, see helpers/weights/README.md); reading the matches it
-  learns relative pose quickly. Every path into the cameras still runs through the global
-  attention (the track features are the last layer's patch tokens).
-
+* ``match_head`` (config ``match_head``): a linear head on the final patch tokens that regresses, for every patch, *where* its
+  surface point lands in the other view (view 0's patches -> view 1, the other views' -> view 0), in
+  ``[-1, 1]`` image units (``match_xy (B, S, P, 2)``): VGGT's track head is trained with an L1 loss on
+  predicted track coordinates, and this is that loss at patch resolution. It asks every patch token
+  to carry its own displacement between the views, which is what relative pose is read from.
 "Layer i" (the study's unit, see :mod:`helpers.models.hooks`) is frame block i followed by global
 block i; ``layers.{i}.hook_camera_token`` and ``layers.{i}.hook_features`` read the tokens after it.
 
@@ -61,25 +59,25 @@ FINAL = "final"
 class OrganismConfig:
     """Sizes of the organism. The shipped checkpoint stores its own config; these are its defaults."""
 
-    image_size: int = 128          # nominal training resolution (any multiple of patch_size works)
-    patch_size: int = 16
-    dim: int = 128
-    depth: int = 6                 # number of layers (frame + global block pairs)
+    image_size: int = 96           # nominal training resolution (any multiple of patch_size works)
+    patch_size: int = 8
+    dim: int = 96
+    depth: int = 8                 # number of layers (frame + global block pairs)
     num_heads: int = 4
     mlp_ratio: float = 4.0
     num_register_tokens: int = 4
     rope_freq: float = 100.0
-    init_values: float = 0.01      # LayerScale init, as VGGT
+    init_values: float = 1.0       # LayerScale init (VGGT: 0.01, which stalls the camera token when training from scratch)
     point_stride: int = 4          # point map resolution = image / point_stride
     track_dim: int = 64
     stem_channels: tuple[int, int] = (32, 64)
-    camera_from_tracks: bool = False  # camera head also reads the track head's correspondences (see Organism)
-    reference_identity: bool = False  # view 0's rotation and translation are the identity by construction
+    reference_identity: bool = True   # view 0's rotation and translation are the identity by construction
+    match_head: bool = False          # a head regressing where each patch lands in the other view (see Organism)
 
     @classmethod
     def tiny(cls) -> "OrganismConfig":
         """A configuration for fast tests."""
-        return cls(image_size=32, dim=32, depth=2, num_heads=2, num_register_tokens=1,
+        return cls(image_size=32, patch_size=16, dim=32, depth=2, num_heads=2, num_register_tokens=1,
                    track_dim=16, stem_channels=(8, 16))
 
 
@@ -175,45 +173,6 @@ def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, in
 # The model
 
 
-class TrackFlow(nn.Module):
-    """What the track head's matches say about the motion between view 0 and view k, as a vector.
-
-    For every patch of view 0 (and, in reverse, of view k): its position, the expected position of
-    its match (soft-argmax of the track scores), the displacement and the match confidence, through
-    a small shared MLP, averaged over patches with the confidence as weight. The result
-    (``(B, S, C)``, zero for view 0) is added to the normalised camera tokens the camera head reads. The last
-    layer starts at zero, so a model trained without it is unchanged at first.
-    """
-
-    def __init__(self, dim: int, hidden: int = 64) -> None:
-        super().__init__()
-        self.mlp = nn.Sequential(nn.Linear(7, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU())
-        self.out = nn.Linear(2 * hidden, dim)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
-        self.hook_flow = HookPoint()   # (B, S, C): what the camera head receives from the matches
-
-    def _direction(self, fa: Tensor, fb: Tensor, scale: Tensor, xy: Tensor) -> Tensor:
-        prob = (scale * fa @ fb.transpose(-1, -2)).softmax(-1)        # (B, P, P)
-        expect = prob @ xy                                             # (B, P, 2)
-        conf = prob.amax(-1, keepdim=True)                             # (B, P, 1)
-        h = self.mlp(torch.cat([xy.expand_as(expect), expect, expect - xy, conf], -1))
-        return (h * conf).sum(1) / conf.sum(1).clamp_min(1e-6)
-
-    def forward(self, track: Tensor, scale: Tensor, grid: tuple[int, int]) -> Tensor:
-        b, s = track.shape[:2]
-        rows, cols = grid
-        yy, xx = torch.meshgrid(torch.linspace(-1, 1, rows, device=track.device),
-                                torch.linspace(-1, 1, cols, device=track.device), indexing="ij")
-        xy = torch.stack([xx.flatten(), yy.flatten()], -1).to(track.dtype)[None]   # (1, P, 2)
-        out = [track.new_zeros(b, self.out.out_features)]
-        for k in range(1, s):
-            fwd = self._direction(track[:, 0], track[:, k], scale, xy)
-            bwd = self._direction(track[:, k], track[:, 0], scale, xy)
-            out.append(self.out(torch.cat([fwd, bwd], -1)))
-        return self.hook_flow(torch.stack(out, 1))
-
-
 class Organism(HookedModel):
     """Tiny VGGT. ``forward(views (B, S, 3, H, W) in [0, 1]) -> Prediction``.
 
@@ -235,8 +194,8 @@ class Organism(HookedModel):
         self.point_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, 3 * r * r))
         self.track_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, cfg.track_dim))
         self.track_temperature = nn.Parameter(torch.tensor(math.log(10.0)))
-        if cfg.camera_from_tracks:
-            self.track_flow = TrackFlow(cfg.dim)
+        if cfg.match_head:
+            self.match_head = nn.Sequential(nn.LayerNorm(cfg.dim), nn.Linear(cfg.dim, 2))
         self._init_weights()
         self.setup_hooks()
 
@@ -245,9 +204,10 @@ class Organism(HookedModel):
             if isinstance(m, nn.Linear):
                 nn.init.trunc_normal_(m.weight, std=0.02)
                 nn.init.zeros_(m.bias)
-        # start the camera head at identity rotation and a 50-degree field of view
+        # start the camera head near the identity rotation and a 50-degree field of view; small
+        # (not zero) weights, so the camera loss reaches the trunk from the first step
         last = self.camera_head[-1]
-        nn.init.zeros_(last.weight)
+        nn.init.trunc_normal_(last.weight, std=0.002)
         with torch.no_grad():
             last.bias.copy_(torch.tensor([0, 0, 0, 0, 0, 0, 1, 0.87, 0.87]))
 
@@ -277,10 +237,7 @@ class Organism(HookedModel):
                 x = torch.cat([cam[:, :, None], x[:, :, 1:agg.patch_start_idx], feats], dim=2)
         cam, feats = x[:, :, 0], x[:, :, agg.patch_start_idx:]
         track = F.normalize(self.track_head(feats), dim=-1)
-        cam = self.camera_head[0](cam)                                  # LayerNorm of the camera token
-        if self.cfg.camera_from_tracks:  # added after the norm, so the matches are not scaled away
-            cam = cam + self.track_flow(track, self.track_temperature.exp(), (rows, cols))
-        enc = self.camera_head[1:](cam)
+        enc = self.camera_head(cam)
         if self.cfg.reference_identity:  # world = view 0's camera: only its fields of view are predicted
             ident = enc.new_tensor([0, 0, 0, 0, 0, 0, 1.0]).expand(b, 1, 7)
             enc = torch.cat([torch.cat([ident, enc[:, :1, 7:]], -1), enc[:, 1:]], 1)
@@ -289,8 +246,10 @@ class Organism(HookedModel):
         pts = self.point_head(feats).reshape(b, s, rows, cols, r, r, 3)
         pts = pts.permute(0, 1, 2, 4, 3, 5, 6).reshape(b, s, rows * r, cols * r, 3)
         valid = torch.isfinite(ext).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
-        return Prediction(extrinsics=ext, intrinsics=K, valid=valid, image_hw=(h, w),
-                          extras={"pose_enc": enc, "world_points": pts, "track_features": track})
+        extras = {"pose_enc": enc, "world_points": pts, "track_features": track}
+        if self.cfg.match_head:
+            extras["match_xy"] = self.match_head(feats)
+        return Prediction(extrinsics=ext, intrinsics=K, valid=valid, image_hw=(h, w), extras=extras)
 
     def track_logits(self, pred: Prediction, src: int = 0, dst: int = 1) -> Tensor:
         """``(B, P_src, P_dst)`` correspondence scores of the track head (softmax over dst patches)."""
@@ -401,6 +360,7 @@ def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = Tr
     state, meta = read_checkpoint(path)
     cfg_dict = json.loads(meta["config"])
     cfg_dict["stem_channels"] = tuple(cfg_dict["stem_channels"])
+    cfg_dict.setdefault("match_head", any(k.startswith("match_head.") for k in state))
     model = Organism(OrganismConfig(**cfg_dict))
     if "aggregator.patch_embed.pos_embed" not in state:  # checkpoints from before the position embedding
         state["aggregator.patch_embed.pos_embed"] = torch.zeros_like(model.aggregator.patch_embed.pos_embed)
