@@ -78,11 +78,10 @@ print(f"{MODEL} loaded: {getattr(model, 'checkpoint_path', CHECKPOINT)}; trained
 # * **DA3** uses one DINOv2 ViT whose later odd blocks attend globally across views, and a camera
 #   decoder on the camera token.
 # * The **organism** is VGGT's recipe at a tiny size: a convolutional stem (with a learned absolute
-#   position embedding, as DINOv2 gives VGGT) instead of DINOv2, six layers of (frame block, global
-#   block) built from VGGT's own block code, a camera token and registers per view, a point-map head,
-#   a *track head* (below) and a small MLP camera head. One departure from VGGT: its camera head
-#   reads the camera token **plus a summary of the track head's matches** (`TrackFlow`), because
-#   with the compute we had the camera token alone did not learn relative pose (next section).
+#   position embedding, as DINOv2 gives VGGT) instead of DINOv2, eight layers of (frame block, global
+#   block) built from VGGT's own block code, a camera token and registers per view, a small MLP
+#   camera head that reads only the camera token (as VGGT's reads only its camera tokens), a
+#   point-map head and a *track head* (below).
 #
 # The parameter counts below are computed from the model definitions in `helpers.models` (built on
 # PyTorch's `meta` device: no memory, no weights).
@@ -97,39 +96,50 @@ for r in zoo:
     print(f"{r['model']:>15}: {r['layout']}")
 
 # %% [markdown]
-# The organism is over 400 times smaller than VGGT, and its input is 128 pixels, not 518: an
-# 8 x 8 grid of patches per view instead of 37 x 37. What it shares with VGGT is the *shape of the
-# computation*: per-view camera tokens, alternating frame/global attention with 2D rotary position
-# embeddings and q/k normalisation, and a camera read out of the camera token. That is what the
-# study's questions are about (where does epipolar geometry become readable, which heads match
-# patches, what breaks when they are knocked out), so the organism lets every chapter ask them on a
-# CPU. Its answers are the organism's, not VGGT's; the book says where they differ.
+# The organism is several hundred times smaller than VGGT, and its input is 96 pixels, not 518: a
+# 12 x 12 grid of 8-pixel patches per view instead of 37 x 37. What it shares with VGGT is the
+# *shape of the computation*: per-view camera tokens, alternating frame/global attention with 2D
+# rotary position embeddings and q/k normalisation, and a camera read out of the camera token. That
+# is what the study's questions are about (where does epipolar geometry become readable, which heads
+# match patches, what breaks when they are knocked out), so the organism lets every chapter ask them
+# on a CPU. Its answers are the organism's, not VGGT's; the book says where they differ.
 #
 # ## How the organism was trained
 #
-# `data_scripts/train_organism.py` trains it from scratch on pairs rendered on the fly: half from
-# the book's scene generator (chapter 2; *training* instances only, random camera configuration,
-# focal lengths and lighting), half from a faster renderer of textured primitives
-# (`helpers.models.organism_data`), at 112 and 128 px, a few pairs per step into a replay pool.
-# The losses are VGGT's, minus what we could not afford:
+# A model can look right without having read the images. If every training pair turned the camera
+# the same way, predicting "about 15 degrees to the left" for every small-baseline pair would score
+# well; if the pairs turn both ways equally, predicting *no* rotation would. So the training data are
+# built to leave no good image-blind answer, and the blind answers are measured beside the model:
 #
-# * **camera**: L1 on the quaternion, Huber on the translation and L1 on the fields of view of both
-#   views' pose encodings (world = view 1's camera, scale: view 1's points have mean distance 1);
-# * **point map**: L1 on both views' 3D points in view 1's frame (at 1/4 resolution);
-# * **track**: VGGT is also trained to *track* points across views. Our stand-in: a linear head on
-#   the last patch tokens gives each patch a descriptor, and a cross-entropy asks the descriptor of
-#   each view-1 patch to be most similar to the view-2 patch that shows the same surface point (and
-#   the reverse). This gives the network a direct signal to match patches across views.
+# * **data** (`data_scripts/render_organism_data.py`): a fixed set of 10,000 pairs at 96 px, rendered
+#   once. Half come from the book's scene generator (chapter 2, *training* instances only), half from
+#   a faster ray caster of textured primitives (`helpers.models.organism_data`). 15 % are stereo pairs;
+#   the others orbit the scene by **any** angle from 3 to 120 degrees (not only the study's four bins),
+#   **to the left or to the right** with equal probability, and view 1 is always the reference. Both
+#   views have a 50 mm lens and the default lighting: varying focal length and light is left for a
+#   later phase of training (chapter 7 shows what that costs).
+# * **losses**, as VGGT's minus what we could not afford: L1 on the quaternion, Huber on the translation
+#   and L1 on the fields of view of the pose encoding (world = view 1's camera, scale: view 1's points
+#   have mean distance 1); L1 on both views' 3D points in view 1's frame (at 1/4 resolution); and a
+#   **track** loss: VGGT is also trained to track points across views, and our stand-in gives each patch
+#   a descriptor and asks (cross-entropy) the descriptor of each view-1 patch to be most similar to
+#   the view-2 patch that shows the same surface point, and the reverse.
+# * **a curriculum** over angle: the largest angle grows from 30 degrees to all angles over the first
+#   fifth of training.
 #
-# It was trained in three phases on two shared CPU cores (about an hour in all; the weights README
-# records the commands). In phases 1 and 2 the camera head read only the camera token, as VGGT's
-# does: the point maps and the track head improved, but the predicted rotation stayed at the
-# identity for every pair (the median of a left/right-symmetric target, a classic collapse of pose
-# regression trained too briefly). Phase 2 added the position embedding; phase 3 let the camera head
-# also read the track head's matches. The curves below show all three phases (steps counted across
-# phases).
-#
-# The log of the shipped run is in `helpers/weights/organism_log.jsonl`.
+# One departure from VGGT's initialisation was needed. VGGT starts every residual branch scaled by
+# 0.01 (LayerScale). In a network trained from scratch, that leaves the camera token almost the same
+# for every input (its variation between pairs is about 2 % of its size at initialisation, against
+# about 30 % at 1.0), so the camera head first learns the best blind answer and sits there: on 64
+# fixed pairs, the camera loss did not move in 250 steps at 0.01, while at 1.0 the model left the
+# blind answer after about 120 steps and memorised the poses (`data_scripts/diagnose_organism.py`,
+# which also checks that every loss sends gradient to its head and to the trunk). The organism is
+# trained with LayerScale 1.0. Even so, on the 10,000 pairs the validation rotation error stays at
+# the blind answer for the first two thousand steps (the *plateau* of the curves below) before the
+# model starts to read the images. The commands and the steps that led to this recipe are in
+# `helpers/weights/README.md`; the log of the shipped run is `helpers/weights/organism_log.jsonl`.
+# The dashed lines in the middle panel are the best image-blind rotation per configuration, fitted
+# on the training set.
 
 # %%
 log_path = WEIGHTS_DIR / "organism_log.jsonl"
@@ -139,10 +149,13 @@ if MODEL == "organism" and log_path.exists():
     plt.tight_layout()
     plt.show()
     last = [r for r in rows if "val_rot_med" in r][-1]
-    print(f"{rows[-1]['step']} steps of batch {meta.get('batch')} in {rows[-1].get('phase', 1)} phases; "
-          f"last validation: median rotation error {last['val_rot_med']:.1f} deg (primitives), "
-          f"{last.get('sval_rot_med', float('nan')):.1f} deg (book scenes); "
-          f"track-head hit rate {last.get('sval_track_acc', float('nan')):.2f}")
+    bars = next((r for r in rows if "baseline_constant_small" in r), {})
+    print(f"{rows[-1]['step']} steps of batch {meta.get('batch')}, {rows[-1].get('time', 0) / 60:.0f} min; "
+          f"track-head hit rate {last['val_track_acc']:.2f}; last validation, median rotation error (deg):")
+    for c in ("stereo", "small", "medium", "large"):
+        print(f"  {c:>6}: organism {last.get(f'val_rot_med_{c}', float('nan')):6.1f}   identity "
+              f"{bars.get(f'baseline_identity_{c}', float('nan')):6.1f}   best constant "
+              f"{bars.get(f'baseline_constant_{c}', float('nan')):6.1f}")
     print("shipped snapshots:", ", ".join(available_checkpoints()))
 else:
     print("no training log for", MODEL)

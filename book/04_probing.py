@@ -100,7 +100,7 @@ if features_root is None:
         print(note)
     if P.weights_fingerprint(model) == P.weights_fingerprint(twin):
         print("WARNING: the loaded weights equal the untrained snapshot: every curve below is a control")
-    RES = model_resolution(model)       # the model's nominal input size (organism 128, VGGT 518, ...)
+    RES = model_resolution(model)       # the model's nominal input size (organism 96, VGGT 518, ...)
     print(f"{MODEL}: {model.num_layers} layers; probing {P.hook_kind(model)} at {RES} px")
 
 # %% [markdown]

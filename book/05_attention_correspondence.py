@@ -82,7 +82,7 @@ if note:
 control, control_note = untrained_twin(model, MODEL, CHECKPOINT, seed=SEED + 1)
 control = control.to(DEVICE)
 print("random-weights control:", control_note)
-RES = C.model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
+RES = C.model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
 sites = model.attention_sites(2, (RES, RES))
 print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention sites, "
       f"{RES}x{RES} px input, patch {model.patch_size} -> {sites[0].grid[0]}x{sites[0].grid[1]} patches per view")

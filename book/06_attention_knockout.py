@@ -70,7 +70,7 @@ BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size mo
 # The study's setting: its test set of 5 categories ("test_small"), every camera configuration, at
 # a 50 mm focal length. `split_specs` lists the split's pairs; we render each at 50 mm (seconds at
 # SCALE="ci": one pair per scene and configuration; "full": five, as the study).
-RES = model_resolution(model)  # the model's nominal input size (organism 128, VGGT 518, ...)
+RES = model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
 specs = split_specs("test_small", SCALE, seed=SEED, resolution=RES)
 pairs = [render_spec(dict(spec, focal_mm=50)) for spec in specs]
 configs = sorted({p.meta["config"] for p in pairs})

@@ -58,7 +58,7 @@ from helpers.models import load
 from helpers.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, render_pair
 
 torch.manual_seed(SEED)
-torch.set_num_threads(2)
+torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())  # one thread: faster on shared cores
 model = load(MODEL, CHECKPOINT).to(DEVICE)
 size = RESOLUTION or getattr(getattr(model, "cfg", None), "image_size", None) or 224
 patch = model.patch_size
