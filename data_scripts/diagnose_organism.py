@@ -143,7 +143,7 @@ def main(argv=None) -> None:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    a.tiny, a.device, a.w_match = False, "cpu", 1.0
+    a.tiny, a.device, a.w_match, a.match_head = False, "cpu", 1.0, 1
     model = T.build_model(a)
     train = T.load_train_set(a.data, model.cfg.patch_size)
     pairs = fixed_pairs(train, a.overfit, a.seed)

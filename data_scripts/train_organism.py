@@ -256,7 +256,30 @@ def log_spaced(steps: int, first: int = 50, n: int = 10) -> list[int]:
     return sorted({int(round(first * (steps / first) ** (i / (n - 1)) / 10) * 10) or 1 for i in range(n)})
 
 
-def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = ()) -> None:
+def _copy_checkpoint(src: Path, dst: Path, drop: tuple[str, ...]) -> None:
+    """Copy an organism checkpoint, without the parameters whose names start with ``drop`` (heads that
+    were built but never trained); their config flags are switched off."""
+    import shutil
+
+    if not drop:
+        shutil.copy(src, dst)
+        return
+    from safetensors.torch import save_file
+
+    from helpers.models.organism import read_checkpoint
+
+    state, meta = read_checkpoint(src)
+    kept = {k: v.half().contiguous() for k, v in state.items() if not k.startswith(drop)}
+    cfg = json.loads(meta["config"])
+    for prefix in drop:
+        cfg[prefix.rstrip(".")] = False
+    meta = dict(meta, config=json.dumps(cfg))
+    tmp = dst.with_suffix(".tmp")
+    save_file(kept, str(tmp), metadata=meta)
+    os.replace(tmp, dst)
+
+
+def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = (), drop: tuple[str, ...] = ()) -> None:
     """Copy the final weights, the chosen snapshots (``init``, ``step-500``, ...) and the log into ``dest``,
     after removing the organism weights already there.
 
@@ -272,19 +295,27 @@ def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = ()
     dest.mkdir(parents=True, exist_ok=True)
     for old in dest.glob("organism_*.safetensors"):
         old.unlink()
-    shutil.copy(final, dest / "organism_final.safetensors")
+    _copy_checkpoint(final, dest / "organism_final.safetensors", drop)
     for name in snapshots:
-        found = [r / "snapshots" / f"organism_{name}.safetensors" for r in [run, *earlier]]
+        # oldest phase first: "init" is where the first phase started
+        found = [r / "snapshots" / f"organism_{name}.safetensors" for r in [*earlier, run]]
         found = [p for p in found if p.exists()]
         if not found:
             raise FileNotFoundError(f"no snapshot organism_{name} in {[run, *earlier]}")
-        shutil.copy(found[0], dest / f"organism_{name}.safetensors")
+        _copy_checkpoint(found[0], dest / f"organism_{name}.safetensors", drop)
     phases = [ev.read_log(r / "log.jsonl") for r in [*earlier, run]]
     rows, t0 = [], 0.0
     for k, ph in enumerate(phases):
         later = [r["step"] for r in phases[k + 1] if "loss" in r] if k + 1 < len(phases) else []
         stop = min(later) - 1 if later else float("inf")
-        ph = [dict(r, time=r.get("time", 0.0) + t0, phase=k + 1) for r in ph if r["step"] <= stop]
+        ph = [r for r in ph if r["step"] <= stop]
+        resumed, last = 0.0, 0.0   # a resumed process restarts its clock: keep wall time cumulative
+        for r in ph:
+            if "time" in r and r["time"] + resumed < last:
+                resumed = last
+            last = r["time"] + resumed if "time" in r else last
+            r["time"] = last
+        ph = [dict(r, time=r["time"] + t0, phase=k + 1) for r in ph]
         t0 = max((r["time"] for r in ph), default=t0)
         rows += ph
     keep = [{k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()} for r in rows
@@ -302,7 +333,7 @@ def build_model(a) -> Organism:
         cfg = OrganismConfig(image_size=a.size, patch_size=a.patch, depth=a.depth, dim=a.dim,
                              num_heads=a.heads, init_values=a.layerscale)
     cfg.reference_identity = bool(a.reference_identity)
-    cfg.match_head = a.w_match > 0
+    cfg.match_head = a.w_match > 0 if a.match_head < 0 else bool(a.match_head)
     torch.manual_seed(a.seed)
     return Organism(cfg).to(a.device)
 
@@ -343,6 +374,8 @@ def main(argv=None) -> None:
     ap.add_argument("--finalize", action="store_true", help="write organism_final from the current state and exit")
     ap.add_argument("--export", type=Path, default=None, help="copy final + snapshots + log to this folder and exit")
     ap.add_argument("--export-snapshots", type=str, default="init")
+    ap.add_argument("--drop-heads", type=str, default="",
+                    help="with --export: heads built but never trained, left out of the shipped files (e.g. match_head)")
     ap.add_argument("--earlier-runs", type=Path, nargs="*", default=[],
                     help="with --export: run folders of earlier phases, oldest first (snapshots, log)")
     ap.add_argument("--threads", type=int, default=2)
@@ -350,11 +383,15 @@ def main(argv=None) -> None:
     ap.add_argument("--w-camera", type=float, default=4.0)
     ap.add_argument("--w-points", type=float, default=1.0)
     ap.add_argument("--w-track", type=float, default=0.5)
-    ap.add_argument("--w-match", type=float, default=1.0, help="match-head loss weight (0: off)")
+    ap.add_argument("--w-match", type=float, default=0.0, help="match-head loss weight (0: off)")
+    ap.add_argument("--match-head", type=int, default=-1,
+                    help="1/0: build the match head or not (default: when --w-match > 0); a head without loss "
+                         "is not trained (the first shipped run carried one from an earlier version of this script)")
     a = ap.parse_args(argv)
 
     if a.export is not None:
-        export(a.out, a.export, [s for s in a.export_snapshots.split(",") if s], a.earlier_runs)
+        export(a.out, a.export, [s for s in a.export_snapshots.split(",") if s], a.earlier_runs,
+               tuple(f"{d}." for d in a.drop_heads.split(",") if d))
         return
     if a.data is None:
         raise SystemExit("--data is required: the folder written by data_scripts/render_organism_data.py")

@@ -151,7 +151,7 @@ def test_training_smoke(tiny_set, tmp_path):
     out = tmp_path / "run"
     common = ["--out", str(out), "--data", str(tiny_set), "--tiny", "--batch", "2", "--val-per-config", "1",
               "--warmup", "1", "--threads", "1"]
-    main(common + ["--steps", "3", "--val-every", "2", "--snapshots", "2"])
+    main(common + ["--steps", "3", "--val-every", "2", "--snapshots", "2", "--w-match", "1"])
     rows = [json.loads(line) for line in open(out / "log.jsonl")]
     assert "baseline_identity_small" in rows[0]
     assert [r["step"] for r in rows[1:]] == [1, 2, 3] and "val_rot_med" in rows[2]
@@ -160,13 +160,18 @@ def test_training_smoke(tiny_set, tmp_path):
     assert m.cfg.dim == OrganismConfig.tiny().dim
     with pytest.raises(SystemExit, match="--resume"):
         main(common + ["--steps", "4"])
-    main(common + ["--steps", "4", "--resume"])
+    main(common + ["--steps", "4", "--resume", "--w-match", "1"])
     rows = [json.loads(line) for line in open(out / "log.jsonl")]
     assert rows[-1]["step"] == 4
     dest = tmp_path / "weights"
     main(["--out", str(out), "--export", str(dest), "--export-snapshots", "init,step-2"])
     assert sorted(p.name for p in dest.iterdir()) == ["organism_final.safetensors", "organism_init.safetensors",
                                                      "organism_log.jsonl", "organism_step-2.safetensors"]
+    assert load_organism(dest / "organism_final.safetensors").cfg.match_head
+    main(["--out", str(out), "--export", str(dest), "--export-snapshots", "init", "--drop-heads", "match_head"])
+    slim = load_organism(dest / "organism_final.safetensors")
+    assert not slim.cfg.match_head and not hasattr(slim, "match_head")
+    assert not (dest / "organism_step-2.safetensors").exists()      # earlier exports are replaced
 
 
 def test_log_spaced_snapshots():
