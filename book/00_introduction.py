@@ -100,9 +100,11 @@ plt.show()
 # repository (chapter 3 shows how it was trained and how good it is). Its phenomena are real and
 # computed when the chapter runs, but they are the organism's: where it disagrees with what the
 # study reports for VGGT, DA3 or DUSt3R, the chapter says so. Chapter 3 measures how well it
-# learned; in this version of the book it learned point maps and a matching track head, but its
-# predicted relative poses are still worse than the best single fixed pose, so most of the
-# study's claims do *not* reproduce on it, and the experiment chapters say so with their numbers.
+# learned, against answers that never look at the images: its cameras read relative pose off the
+# pair (a few degrees of rotation error on small baselines, about ten on medium ones, far below any
+# blind guess) and some of its attention heads match patches across the views, but it is a small
+# network trained for about a hundred CPU-minutes, and the experiment chapters say with their
+# numbers where its answers differ from the study's.
 #
 # ## Running a chapter
 #
