@@ -530,8 +530,11 @@ def plot_training(rows: list[dict], axes=None):
         axes[2].plot(vs, [r["val_track_acc"] for r in val], "o-", ms=3)
     axes[2].set(xlabel="step", ylabel="exact patch hit rate", title="validation track-head accuracy")
     if len(steps) and steps.max() > 20 * max(1, steps.min()):
+        from matplotlib.ticker import NullFormatter
+
         for ax in axes:
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())   # decade labels only
     return axes
 
 
