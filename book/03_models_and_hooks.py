@@ -60,7 +60,8 @@ torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
 
 model = load(MODEL, CHECKPOINT).to(DEVICE)
 meta = getattr(model, "checkpoint_meta", {})
-print(f"{MODEL} loaded: {getattr(model, 'checkpoint_path', CHECKPOINT)}; trained steps: {meta.get('step', 'n/a')}")
+loaded_from = getattr(model, "checkpoint_path", CHECKPOINT)
+print(f"{MODEL} loaded: {getattr(loaded_from, 'name', loaded_from)}; trained steps: {meta.get('step', 'n/a')}")
 
 # %% [markdown]
 # ## Four feed-forward models

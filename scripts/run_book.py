@@ -105,7 +105,13 @@ def html(src: Path, out: Path) -> Path:
     if not executed:
         raise SystemExit(f"no executed chapters in {src}: run `execute` first")
     for nb in executed:
-        shutil.copy(nb, stage / "book" / nb.name)
+        # papermill's injected-parameters cell holds this machine's absolute paths: not the reader's book
+        data = json.loads(nb.read_text())
+        for cell in data["cells"]:
+            tags = cell.setdefault("metadata", {}).setdefault("tags", [])
+            if "injected-parameters" in tags and "remove-cell" not in tags:
+                tags.append("remove-cell")
+        (stage / "book" / nb.name).write_text(json.dumps(data))
     shutil.rmtree(out, ignore_errors=True)
     cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(stage), "--path-output", str(out.parent / (out.name + "_jb"))]
     subprocess.run(cmd, check=True)
