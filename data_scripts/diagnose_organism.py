@@ -106,11 +106,7 @@ def overfit(model, pairs: dict, steps: int, lr: float = 1e-3, batch: int = 8, w:
 def fixed_pairs(train: dict, n: int, seed: int = 0) -> dict:
     """``n`` pairs of a training set (``train_organism.load_train_set``) as float tensors, all angles."""
     idx = np.sort(np.random.default_rng(seed).choice(len(train["views"]), size=n, replace=False))
-    b = {k: torch.as_tensor(train[k][idx]) for k in T.TARGET_KEYS}
-    b["points"] = b["points"].float()
-    b["point_mask"] = b["point_mask"].float()
-    b["views"] = torch.as_tensor(train["views"][idx]).permute(0, 1, 4, 2, 3).float() / 255
-    return b
+    return T.batch_of(train, idx)
 
 
 def check_overfit(rows: list[dict], max_rot_deg: float = 1.0, fall: float = 0.5) -> list[str]:

@@ -41,7 +41,7 @@ from helpers.models import organism_data as od  # noqa: E402
 from helpers.models.organism import (Organism, OrganismConfig, extri_intri_to_pose_encoding,  # noqa: E402
                                      save_checkpoint)
 
-TARGET_KEYS = ("ext", "K", "points", "point_mask", "track", "track_xy")
+TARGET_KEYS = od.TARGET_KEYS
 
 
 # ----------------------------------------------------------------------------------------------
@@ -106,6 +106,11 @@ def make_batch(data: dict, step: int, seed: int, batch: int, max_angle: float, d
     rng = np.random.default_rng([seed, step])
     allowed = np.flatnonzero(data["angle"] <= max_angle)
     idx = np.sort(rng.choice(allowed, size=batch, replace=len(allowed) < batch))
+    return batch_of(data, idx, device)
+
+
+def batch_of(data: dict, idx: np.ndarray, device="cpu") -> dict:
+    """Pairs ``idx`` of a training set as tensors: ``views (B, 2, 3, H, W)`` in [0, 1] and the targets."""
     b = {k: torch.as_tensor(data[k][idx]) for k in TARGET_KEYS}
     b["points"] = b["points"].float()
     b["views"] = torch.as_tensor(data["views"][idx]).permute(0, 1, 4, 2, 3).float() / 255
@@ -210,7 +215,6 @@ def validate(model: Organism, val: dict, w: dict, chunk: int = 16, device="cpu")
     keys = [k for k in ("views", *TARGET_KEYS) if k in val]
     for i in range(0, len(val["views"]), chunk):
         b = {k: val[k][i:i + chunk].to(device) for k in keys}
-        b["point_mask"] = b["point_mask"].float()
         pred = model(b["views"])
         for k, v in losses(model, pred, b, w).items():
             loss_sum[k] = loss_sum.get(k, 0.0) + float(v) * len(b["views"])
@@ -287,7 +291,6 @@ def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = ()
     first; their snapshots are looked up too, and the log joins each phase's rows up to the step
     where the next one started.
     """
-    import shutil
 
     final = run / "snapshots" / "organism_final.safetensors"
     if not final.exists():

@@ -217,14 +217,22 @@ def test_image_blind_baselines():
             assert rows["baseline_constant_small"] > 0.8 * rows["baseline_identity_small"]
 
 
-def test_every_loss_reaches_its_head_and_the_trunk(tiny_set):
+def _tiny_on_set(tiny_set, **overrides):
+    """The diagnostics module, the tiny set's training targets and a seeded tiny organism (patch 8,
+    match head) with ``overrides`` of its config."""
     D = _script("diagnose_organism")
     train = D.T.load_train_set(tiny_set, patch=8)
     torch.manual_seed(0)
     cfg = OrganismConfig.tiny()
     cfg.patch_size = 8
     cfg.match_head = True
-    model = Organism(cfg)
+    for k, v in overrides.items():
+        setattr(cfg, k, v)
+    return D, train, Organism(cfg)
+
+
+def test_every_loss_reaches_its_head_and_the_trunk(tiny_set):
+    D, train, model = _tiny_on_set(tiny_set)
     grads = D.gradient_report(model, D.fixed_pairs(train, 4), {"camera": 4.0, "points": 1.0, "track": 0.5,
                                                                 "match": 1.0})
     own = {"camera": "camera_head", "points": "point_head", "track": "track_head", "match": "match_head"}
@@ -238,15 +246,7 @@ def test_every_loss_reaches_its_head_and_the_trunk(tiny_set):
 def test_overfit_a_few_pairs(tiny_set):
     """Diagnostic before any long run: the tiny organism memorises 8 fixed pairs (every loss falls and
     the median rotation error on them reaches < 1 deg)."""
-    D = _script("diagnose_organism")
-    train = D.T.load_train_set(tiny_set, patch=8)
-    torch.manual_seed(0)
-    cfg = OrganismConfig.tiny()
-    cfg.patch_size = 8
-    cfg.match_head = True
-    cfg.init_values = OVERFIT_LAYERSCALE
-    cfg.reference_identity = True
-    model = Organism(cfg)
+    D, train, model = _tiny_on_set(tiny_set, init_values=OVERFIT_LAYERSCALE, reference_identity=True)
     rows = D.overfit(model, D.fixed_pairs(train, 8), steps=OVERFIT_STEPS, lr=2e-3, batch=8, every=50,
                      log=lambda _: None)
     assert D.check_overfit(rows) == [], (D.check_overfit(rows), rows[-1])

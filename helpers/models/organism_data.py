@@ -342,6 +342,9 @@ def relative_cameras(ext: np.ndarray) -> np.ndarray:
     return np.stack(out)
 
 
+TARGET_KEYS = ("ext", "K", "points", "point_mask", "track", "track_xy")   # the arrays of targets() that batch
+
+
 def targets(p: Pair, patch: int = 16, stride: int = 4) -> dict:
     """Training targets of one pair, in view 0's frame at the scale where view 0's points have mean norm 1.
 
@@ -393,7 +396,7 @@ def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
     import torch
 
     tg = [targets(p, patch, stride) for p in pairs]
-    out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in ("ext", "K", "points", "point_mask", "track", "track_xy")}
+    out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in TARGET_KEYS}
     out["scale"] = torch.tensor([t["scale"] for t in tg])
     out["views"] = torch.as_tensor(np.stack([p.images for p in pairs])).permute(0, 1, 4, 2, 3).float() / 255
     return out
