@@ -16,5 +16,8 @@ html:
   home_page_in_navbar: true
 sphinx:
   config:
+    # MathJax ships with the book (scripts/run_book.py copies it into _static/mathjax): formulas render
+    # on a machine with no network. A relative path is relative to the built _static folder.
+    mathjax_path: mathjax/tex-chtml.js
     html_show_copyright: false
     suppress_warnings: ["mystnb.unknown_mime_type"]

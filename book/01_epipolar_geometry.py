@@ -84,8 +84,9 @@ def image_axes(ax, title, w=W, h=H):
 # data does: $f_x = f_y = f_{mm} / 36 \cdot W$, principal point at the image centre
 # $((W-1)/2, (H-1)/2)$ because the centre of the top-left pixel is $(0, 0)$.
 #
-# Our scene: a wireframe cube, a sphere and a patch of floor, seen by two 35 mm cameras that look
-# at the origin from directions 35° apart.
+# Our scene: a wireframe cube, a sphere and a patch of floor, seen by two 35 mm cameras placed at
+# azimuths 35° apart around it, both aimed at one point near the cube; the angle between their
+# optical axes (printed under the figure) is a little smaller, because the cameras also differ in height.
 
 # %%
 def toy_scene(rng):
@@ -159,8 +160,7 @@ alg = G.algebraic_error(x1, x2, F)
 # Every projected pair satisfies the constraint to rounding error, and the singular values of
 # $\mathbf E$ are $(|\mathbf t|, |\mathbf t|, 0)$ (H&Z result 9.19):
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print(f"|t| = {np.linalg.norm(t):.4f}; singular values of E: {np.round(np.linalg.svd(E, compute_uv=False), 4)}")
 print(f"max |x2^T F x1| over {len(X)} projected points: {np.abs(alg).max():.1e}")
 
@@ -232,8 +232,7 @@ for ax, Fm, name in ((axes[0], F_noisy, "perturbed F (rank 3)"), (axes[1], F_pro
 plt.tight_layout()
 plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 for name, Fm in (("true F", F), ("perturbed F", F_noisy), ("its rank-2 projection", F_proj)):
     print(f"{name:22s} sigma3/sigma1 = {float(G.singular_value_ratio(Fm)):.1e}   "
           f"median Sampson on the scene = {np.median(G.sampson_distance(x1, x2, Fm, squared=False)):.2f} px")
@@ -313,8 +312,7 @@ axes[1].legend()
 plt.tight_layout()
 plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 ratio = np.median(alg / gold, axis=1)
 print(f"algebraic error per px of geometric error, median per scene: {ratio.min():.1e} to {ratio.max():.1e} "
       f"(a factor {ratio.max() / ratio.min():.0f} between scenes)")
@@ -379,8 +377,7 @@ ax.legend()
 plt.tight_layout()
 plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print("noise (px)    " + "  ".join(f"{s:6.2f}" for s in NOISE))
 for norm, name in ((True, "normalised  "), (False, "unnormalised")):
     print(f"{name}  " + "  ".join(f"{v:6.3f}" for v in np.median(np.array(err_8pt[norm]), 1)))
@@ -407,8 +404,7 @@ print(f"our normalised 8-point vs cv2.findFundamentalMat(FM_8POINT) at sigma = {
 # (the *adaptive* iteration count), and finally refits $\mathbf F$ with the 8-point algorithm on
 # all inliers. The samples are drawn by a seeded generator, 64 at a time, and solved as one batch.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 for w in (0.9, 0.7, 0.5, 0.4, 0.3):
     print(f"inlier ratio {w:.1f}: {np.log(1 - 0.999) / np.log(1 - w ** 8):9.0f} samples for 99.9 % confidence")
 
@@ -450,8 +446,7 @@ axes[1].legend()
 plt.tight_layout()
 plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print("outliers          " + "  ".join(f"{r:5.1f}" for r in OUTLIERS))
 for k, v in res.items():
     print(f"{k:18s}" + "  ".join(f"{m:5.2f}" if m < 100 else f"{m:5.0f}" for m in np.median(v, 1)))
@@ -521,8 +516,7 @@ def show_pair(images, p1, p2, F_gt, F_est, inl, n=8, seed=0):
 
 moto = motorcycle.load_motorcycle()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print("ground-truth F (unit norm):\n", np.round(moto["F"], 4))
 m1, m2, moto_F, moto_inl = real_pair_report(moto["images"], moto["F"], "motorcycle")
 
@@ -547,8 +541,7 @@ if not HAVE_TEMPLE:
           f"{middlebury.DOWNLOAD_HINT}, and set SHARED_DATA to the folder that holds it as "
           "middlebury_temple_sparse_ring/.")
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 if HAVE_TEMPLE:
     temple = middlebury.load_middlebury_pair(TEMPLE, "templeSR0012.png", "templeSR0013.png")
     print(f"{temple['meta']['names']}: {temple['meta']['angle_deg']:.1f} deg between the optical axes")
@@ -575,8 +568,7 @@ if HAVE_TEMPLE:
 # run SIFT + RANSAC on the first eight neighbour pairs; `"full"` runs all of them and the
 # consecutive-file pairs as well.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 def median_on_pair(a, b):
     s = middlebury.load_middlebury_pair(TEMPLE, a, b)
     p1, p2 = matching.sift_matches(*s["images"])

@@ -167,7 +167,8 @@ show_row(ims[:4], titles[:4]); show_row(ims[4:], titles[4:])
 # %% [markdown]
 # Triplets add a third camera. The reference (view 0, in the middle column below) sits in the
 # *middle* of the arc, at its *left* end or at its *right* end; the arc spans 10–25°, 45–75° or
-# 90–140°. Chapter 4 uses them to test whether a probe's two-view geometry is consistent across
+# 90–140° (`scenes.TRIPLET_CONFIGS`: the large arc reaches further than the large pair bin, 90–120°,
+# as in the study). Chapter 4 uses them to test whether a probe's two-view geometry is consistent across
 # the three pairs of a triplet.
 
 # %%
@@ -219,8 +220,7 @@ show_row(list(one.images), ["view 1: three_point", "view 2: neon (one view only)
 # breaks the symmetry only through shading and the direction of the shadows. We check this by
 # rendering both poses under both lights:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 rep = scenes.SceneSpec("vase", 0, copies=5, yaw_deg=10.0, floor_pattern="plain")
 T_rep = scenes.look_at_np((4.6, 1.6, 2.4), rep.target)
 a = np.radians(72)
@@ -257,8 +257,7 @@ show_row([rows["top"][0], rows["top"][1], rows["three_point"][0], rows["three_po
 # Below, a repetition scene at a medium angle: green lines join a sample of correspondences,
 # red marks view-1 pixels whose point is hidden in view 2.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 occ_pair = scenes.render_pair("jar", 0, "medium", 35, RES, seed=2, copies=5)
 K, T, D = occ_pair.K, occ_pair.extrinsics, occ_pair.depth
 pts1, pts2, occluded = dense_correspondences(D[0], K[0], T[0], D[1], K[1], T[1],
@@ -280,7 +279,7 @@ def draw_matches(sample, occluded=None, n=40, seed=0):
         ax.plot([x1, x2 + W], [y1, y2], "-", color="lime", lw=0.7)
         ax.plot([x1, x2 + W], [y1, y2], "o", color="lime", ms=2)
     ax.set_axis_off()
-    ax.legend(loc="lower left", fontsize=8)
+    ax.legend(loc="lower left", fontsize=9)
     plt.show()
 
 
@@ -296,8 +295,7 @@ draw_matches(occ_pair, occluded)
 # the pixel-centre convention all agree, the Sampson distance of the ground-truth
 # correspondences under the ground-truth F is zero up to float32 rounding:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 errors = {}
 for name, s in (("view 1 -> 2", occ_pair), ("view 2 -> 1", occ_pair.swapped())):
     errors[name] = sampson_np(s.pts1, s.pts2, s.F)
@@ -312,16 +310,15 @@ for name, e in errors.items():
     print(f"{name}: Sampson distance median {np.median(e):.1e} px, max {e.max():.1e} px")
 
 # %% [markdown]
-# The transformer models of the next chapters do not see pixels but *patches* (8 or 14 px for
-# the organism, 14 for VGGT, 16 for DUSt3R). Chapters 5–7 therefore need correspondences at the
+# The transformer models of the next chapters do not see pixels but *patches* (8 px for
+# the organism at 96 px, 14 for VGGT, 16 for DUSt3R). Chapters 5–7 therefore need correspondences at the
 # patch level: `patch_correspondences(sample, patch_size)` is a boolean matrix whose entry
 # $(i, j)$ says that patch $i$ of view 1 contains a point whose match falls in patch $j$ of view 2.
 # One source patch usually maps to a few target patches, because its pixels spread over the
 # discretisation of view 2 — and to many when it straddles a depth discontinuity (an object's
 # edge in front of the far floor), whose two sides move apart in the other view:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 ps = 16
 P = patch_correspondences(occ_pair, ps)
 g = RES // ps
@@ -355,8 +352,7 @@ plt.tight_layout(); plt.show()
 # 112 px (a size both the 8 px and the 14 px patches divide), so that the whole book runs on a
 # laptop; `"full"` is the study's size (224 px by default; `resolution` sets any size).
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print(f"{'split':12s} {'ci pairs':>9s} {'full pairs':>11s}")
 for sp in scenes.SPLITS:
     print(f"{sp:12s} {len(scenes.split_specs(sp, 'ci')):9d} {len(scenes.split_specs(sp, 'full')):11d}")
@@ -372,8 +368,7 @@ print(f"rendered the {SCALE} test split: {len(test)} pairs of {test[0].images.sh
 # count them without rendering. The four configurations show up as four clusters (stereo at
 # 0°):
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 angles = np.concatenate([scenes.split_angles(sp, SCALE, SEED) for sp in ("train", "val", "test")])
 print("pairs per angle bin (upper edge, deg):",
       dict(zip(ANGLE_BINS, pair_angle_histogram(angles[angles > 0]).tolist())), "+ stereo:", int((angles == 0).sum()))
@@ -400,8 +395,7 @@ plt.tight_layout(); plt.show()
 # `--help` says what to download). Two small real sets sit next to the repository: the
 # Middlebury *templeSparseRing* (16 views on a ring) and a 4-image COLMAP model.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 shared = Path(SHARED_DATA)
 temple_dir, colmap_dir = shared / "middlebury_temple_sparse_ring", shared / "colmap_maupertuis/reconstruction"
 HAVE_REAL = temple_dir.is_dir() and colmap_dir.is_dir()

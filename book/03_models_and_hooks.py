@@ -87,10 +87,9 @@ print(f"{MODEL} loaded: {getattr(loaded_from, 'name', loaded_from)}; trained ste
 # The parameter counts below are computed from the model definitions in `helpers.models` (built on
 # PyTorch's `meta` device: no memory, no weights).
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 zoo = ev.model_summaries(model if MODEL == "organism" else None)
-print(ev.format_models(zoo))
+ev.format_models(zoo)
 
 # %%
 for r in zoo:
@@ -196,7 +195,7 @@ for ax, i in zip(axes, picks):
     ev.plot_cameras(ax, test[i].extrinsics, cams["extrinsics"][i],
                     title=f"{test[i].meta['config']} ({test[i].meta['category']}): "
                           f"R err {e['rot_err'][0]:.0f}°, t err {e['trans_err'][0]:.0f}°")
-axes[0].legend(fontsize=8)
+axes[0].legend(fontsize=9)
 plt.tight_layout()
 plt.show()
 
@@ -242,10 +241,9 @@ plt.show()
 # image size: an absolute error in pixels proves nothing by itself. A model has learned something
 # about the *pair* only where it beats the fixed pose.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 res = ev.evaluate(model, test, train, control=None, sift=True, device=DEVICE, heads=False)
-print(res["table"])
+res["table"]
 
 # %% [markdown]
 # Has the organism learned the geometry of a pair, or only the prior of its training set? We fix the
@@ -307,8 +305,7 @@ print(f"\ncross-view attention sites: {len(sites)} (one per global block), e.g. 
 #
 # Tracing does not change the outputs, and knocking out every global attention head does:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 views = views_from_samples(test[picks[2]:picks[2] + 1]).to(DEVICE)
 with torch.no_grad():
     plain = model(views)
@@ -341,8 +338,7 @@ control = untrained_twin(model, MODEL, seed=0)[0].to(DEVICE)
 acc = attention_accuracy(model, test, label="trained")
 acc0 = attention_accuracy(control, test, label="untrained")
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 h, h0 = ev.head_summary(acc), ev.head_summary(acc0)
 print(ev.format_heads({"heads_summary": h, "control_summary": h0}))
 best = acc.per_layer("max")[:, 0].numpy()
@@ -412,7 +408,7 @@ if MODEL == "organism":
         axes[0].plot(steps, v, "o-", label=c)
     axes[0].set(xscale="log", yscale="log", xlabel="training step (init at 1)", ylabel="median rotation error (deg)",
                 title="test rotation error over training")
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=9)
     axes[1].plot(steps, disp, "o-")
     axes[1].axhline(1, color="gray", ls=":")
     axes[1].set(xscale="log", xlabel="training step (init at 1)", ylabel="x chance",

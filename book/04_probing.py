@@ -136,8 +136,7 @@ print({s: len(f) for s, f in feats.items()}, "pairs;", L, "layers;",
 # the Sampson distance **in pixels** of $F = N^\top F_n N$. The ground-truth $F$ must score zero,
 # and the best single constant $F$ is the first baseline.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 tg = {s: P.make_targets(f) for s, f in feats.items()}
 Fn_gt = tg["test"].Nm.transpose(-1, -2).inverse() @ tg["test"].F_px @ tg["test"].Nm.inverse()
 d = P.sampson_px(Fn_gt / Fn_gt.flatten(1).norm(dim=1)[:, None, None], tg["test"].x1, tg["test"].x2, tg["test"].s)
@@ -186,7 +185,7 @@ for stat, ax in zip(("median", "mean"), axes):
         ax.plot(x, results[n][stat].numpy(), color=c, ls=ls, marker="o", ms=3, label=lab)
     ax.axhline(float(results["constant"][stat][0]), color="k", lw=1, ls=":", label="best constant F")
     ax.set(xlabel="layer", ylabel=f"{stat} root Sampson error (px)", title=f"{MODEL}: {stat} over test pairs")
-axes[0].legend(fontsize=7)
+axes[0].legend(fontsize=9)
 plt.tight_layout()
 plt.show()
 
@@ -229,7 +228,7 @@ for n in ("mlp", "linear", "shuffled", "random_weights"):
             ax.semilogy(x, results[n]["sv_ratio_px"].median(1).values.numpy(), color=c, ls=":",
                         label="MLP, pixel-space F")
 ax.set(xlabel="layer", ylabel="median σ3/σ1", title="rank-2 check of the predicted F")
-ax.legend(fontsize=7)
+ax.legend(fontsize=9)
 plt.show()
 sv = results["mlp"]["sv_ratio"].median(1).values
 print(f"MLP σ3/σ1 (normalised coords): min {float(sv.min()):.2e} at layer {int(sv.argmin())}; "
@@ -286,7 +285,7 @@ if tri is not None:
         ax.plot(np.arange(L), r["mlp"]["median"].numpy(), marker="o", ms=3, label=f"F of views ({i},{j})")
         ax.axhline(float(r["constant"]["median"][0]), color=f"C{q}", ls=":", lw=1)
     ax.set(xlabel="layer", ylabel="median root Sampson (px)", title="triplets (dotted: constant F)")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=9)
     plt.show()
     for (i, j), r in tri_res.items():
         print(f"pair ({i},{j}): best layer {int(r['mlp']['median'].argmin())}, "

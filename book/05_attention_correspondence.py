@@ -116,8 +116,7 @@ print(f"{len(pairs)} pairs ({', '.join(sorted({p.meta['category'] for p in pairs
 # probability $|\mathcal{T}_i| / P$, so the **chance level** of a set of sources is the mean of
 # $|\mathcal{T}_i| / P$ (just $1/P$ when every source has one target). Three sources, five targets:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 toy_map = torch.tensor([[0, 0, 1, 0, 0],    # one valid target: patch 2
                         [1, 0, 0, 1, 0],    # two valid targets: patches 0 and 3
                         [0, 0, 0, 0, 0]],   # no visible match: not scored
@@ -137,8 +136,7 @@ print("hits:", C.qk_hits(toy_attn, toy_map).item(), "of", C.num_sources(toy_map)
 #
 # ## Every head of every layer
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 acc = C.attention_accuracy(model, pairs, label=MODEL)
 acc_rnd = C.attention_accuracy(control, pairs, label="random weights")
 print(acc.summary(k=6))
@@ -170,7 +168,7 @@ fig, axes = plt.subplots(1, 4, figsize=(15, 3.4), constrained_layout=True)
 both = {MODEL: acc, "random weights": acc_rnd}
 for ax, (d, subset) in zip(axes, [("12", "all"), ("21", "all"), ("12", "displaced"), ("21", "displaced")]):
     C.plot_layer_curves(ax, both, d, subset)
-axes[0].legend(fontsize=7)
+axes[0].legend(fontsize=9)
 plt.show()
 
 # %% [markdown]
@@ -179,8 +177,7 @@ plt.show()
 # same-position column), and a head has to *find* the match; the stereo pairs shift the whole
 # image sideways instead.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print(f"{'config':>8} {'pairs':>5} {'sources':>7} {'chance':>7} {'same pos':>8} {'best head':>9} {'(l, h)':>8} {'random':>7}")
 for config in ("stereo", "small", "medium", "large"):
     sub = [p for p in pairs if p.meta.get("config") == config]
@@ -200,8 +197,7 @@ for config in ("stereo", "small", "medium", "large"):
 # in its first decoder blocks. Chapter 4 measures the probing transition of this model with
 # `helpers.probing.transition_layer`; we place the matching heads on the same layer axis here.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 L = model.num_layers
 best_layer, best_head, best_score = acc.best()          # heads ranked by their mean over F and R
 third = ["early", "middle", "late"][min(2, 3 * best_layer // L)]
@@ -217,8 +213,7 @@ for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance
 # (trained with a correspondence loss, like VGGT's track head). The same hit rule on its scores
 # says how well the *model as a whole* matches, an upper reference for what its heads could show:
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 track = {}
 if hasattr(model, "track_logits"):
     views = views_from_samples(pairs).to(DEVICE)
@@ -240,8 +235,7 @@ else:
 # are asymmetric (decoder 1 attends from view 1 to view 2, decoder 2 the other way) and so are its
 # heads, with the reverse direction stronger. Each point below is one head.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 fig, ax = plt.subplots(figsize=(4, 4))
 for r, marker in ((acc_rnd, "x"), (acc, "o")):
     ax.scatter(r.acc[..., 0].flatten(), r.acc[..., 1].flatten(), marker=marker, s=14, label=r.label)
@@ -251,7 +245,7 @@ ax.axvline(float(acc.chance[0]), color="gray", lw=0.8, ls="--")
 ax.axhline(float(acc.chance[1]), color="gray", lw=0.8, ls="--", label="chance")
 ax.set_xlabel("forward accuracy (1→2)")
 ax.set_ylabel("reverse accuracy (2→1)")
-ax.legend(fontsize=8)
+ax.legend(fontsize=9)
 plt.show()
 print(f"forward/reverse correlation over heads: {acc.symmetry():.3f} (random weights {acc_rnd.symmetry():.3f})")
 print(f"best forward head {acc.top(1, '12')[0]}, best reverse head {acc.top(1, '21')[0]}")
@@ -290,8 +284,7 @@ if C.is_interactive():
 # the study's rule, and add a stricter one: radius 1 on the displaced subset, where the
 # same-position guess cannot hit.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 RULES = {"radius 3, all sources (the study)": (3, "all"), "radius 1, displaced sources": (1, "displaced")}
 
 
@@ -317,7 +310,7 @@ report_features(feat, feat_rnd)
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.4), constrained_layout=True)
 for ax, (name, (r, subset)) in zip(axes, RULES.items()):
     C.plot_feature_curves(ax, {MODEL: feat[r], "random": feat_rnd[r]}, f"feature NN, {name}", subset)
-axes[0].legend(fontsize=7, ncol=2)
+axes[0].legend(fontsize=9, ncol=2)
 plt.show()
 
 # %% [markdown]
@@ -352,8 +345,7 @@ for k, p in enumerate(sem[:2]):
         ax.axis("off")
 plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 sem_feat, sem_rnd = feature_scores(model, sem, MODEL), feature_scores(control, sem, "random weights")
 report_features(sem_feat, sem_rnd, "semantic, ")
 sem_qk = C.attention_accuracy(model, sem, label=MODEL)
@@ -369,8 +361,8 @@ for ax, (name, (r, subset)) in zip(axes, RULES.items()):
     C.plot_feature_curves(ax, {MODEL: sem_feat[r], "random": sem_rnd[r]}, f"semantic: {name}", subset)
 C.plot_layer_curves(axes[2], {MODEL: sem_qk, "random weights": sem_qk_rnd}, "12", "displaced")
 axes[2].set_title("semantic: best QK head per layer (F, displaced)", fontsize=9)
-axes[0].legend(fontsize=7, ncol=2)
-axes[2].legend(fontsize=7)
+axes[0].legend(fontsize=9, ncol=2)
+axes[2].legend(fontsize=9)
 plt.show()
 
 # %% [markdown]
@@ -387,8 +379,7 @@ plt.show()
 # The study's findings, and ours on this model (the verdicts below are computed from the numbers
 # above, not written in advance):
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 best = acc.layer_scores()
 best_rnd = acc_rnd.layer_scores()
 disp_best = acc.layer_scores("displaced")

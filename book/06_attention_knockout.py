@@ -127,8 +127,7 @@ fig = ko.show_localities(pairs[0], patch_size)
 # (The study never meets this: VGGT's and DA3's matching heads sit in the middle layers. DUSt3R's
 # cameras come from its point maps, which every layer's patch tokens feed.)
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 acc = attention_accuracy(model, pairs, batch_size=BATCH, label=MODEL)
 n_layers, n_heads_per_layer = acc.acc.shape[:2]
 n_heads = max(2, min(4, n_heads_per_layer - 1))  # the study knocks out 4 of VGGT's 16 heads per layer
@@ -159,8 +158,7 @@ if exclude and max(acc.top(1)[0][0], 0) == last:
 # typical pose regardless of the image (a prior) gains nothing from matching and loses nothing
 # from knockout.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 clean = ko.clean_run(model, pairs, batch_size=BATCH)
 print(f"clean median Sampson error {clean.median:.3g} px over {int(clean.valid.sum())} valid of {len(pairs)} pairs")
 for c in configs:
@@ -180,10 +178,9 @@ print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
 # the knockout, out of all pairs (medians are over pairs valid in both runs, as the study reports
 # DUSt3R, 72% of whose whole-head and image-map knockouts gave invalid cameras).
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 tables = ko.knockout_grid(model, pairs, head_sets, clean=clean, batch_size=BATCH)
-print(ko.format_effects(tables))
+ko.format_effects(tables)
 
 # %% [markdown]
 # A positive control for the metric: the same localities applied to *every* head of every layer.
@@ -191,8 +188,7 @@ print(ko.format_effects(tables))
 # that direction, and the head-set comparison above cannot show anything there. (View 1 is the
 # reference: its camera is fixed, so whatever matters must reach view 2's camera token.)
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 every = [(layer, h) for layer in acc.layers for h in acc.heads]
 for loc, d in (("image_map", "12"), ("image_map", "21"), ("patch", "21")):
     t = ko.knockout_effect(model, pairs, every, loc, d, clean=clean, name="all heads", batch_size=BATCH)
@@ -206,8 +202,7 @@ fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase und
 # The medians pool the four camera configurations. Per configuration, for the one-layer matching
 # set (view 1 -> view 2):
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 print(f"{'locality':<12}" + "".join(f"{c:>10}" for c in configs))
 for t in tables:
     if t.head_set == "matching (one layer)" and t.direction == "12":
@@ -226,8 +221,7 @@ for t in tables:
 # 3. random early / late knockouts barely matter;
 # 4. for VGGT and DA3 even patch-level knockout of the matching heads still hurts.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 from helpers import claims
 
 
@@ -319,8 +313,7 @@ for claim, number, ok in rows:
 # (corrupted - patched) / (corrupted - clean) on the medians, measures how much of the clean
 # geometry the heads' routing alone restores. Random heads of the same size are the baseline.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 patch_sets = {f"patch {n}": hs for n, hs in head_sets.items() if n.startswith("matching")}
 patch_sets["all matching heads"] = sorted(set(sum((head_sets[n] for n in matching), [])))
 for k in range(3):

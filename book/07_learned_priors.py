@@ -111,8 +111,7 @@ for ax in axes:
     ax.set_axis_off()
 plt.tight_layout(); plt.show()
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 occ_clean = priors.compare_methods(model, clean, sift_upsample=SIFT_UPSAMPLE, matcher=matcher, device=DEVICE)
 occ_occluded = priors.compare_methods(model, occluded, sift_upsample=SIFT_UPSAMPLE, matcher=matcher, device=DEVICE)
 table(occ_clean, f"clean pairs ({len(clean)})")
@@ -128,8 +127,7 @@ for name in occ_clean:
 # patch, in how many of the model's layer × head attention maps does the argmax still land on one
 # of its (now white) matches? The clean pair gives the reference count.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 heads_clean, heads_occ = [], []
 for s, o in zip(clean, occlusions):
     hits = priors.matched_heads(model, s, o.sources, o.targets, DEVICE)  # (layers, heads, n)
@@ -162,8 +160,7 @@ plt.tight_layout(); plt.show()
 # most shadows), neon or rainbow coloured lights, or a warm colour temperature. The cameras do
 # not move, so the ground truth is unchanged. The study uses medium viewpoint changes (45–75°).
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 variants = [v for v in LIGHTINGS if v != "three_point"]
 lighting_results = {}
 for v in ["three_point"] + variants:
@@ -201,8 +198,7 @@ plt.tight_layout(); plt.show()
 # to tell the copies apart (*ambiguous*): the relative pose is then under-determined for any
 # method, and failing is the right answer.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 rep_configs = ("small", "medium") if not full else tuple(c for c in CONFIGS if c != "stereo")
 rep_results = {}
 for label, light in (("ambiguous + shadow", "three_point"), ("ambiguous", "top")):
@@ -227,8 +223,7 @@ plt.tight_layout(); plt.show()
 # Longer lenses zoom in: fewer, larger features and less perspective. The study compares 35, 50
 # and 85 mm (of its 24–100 mm range) across the four camera configurations.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 focals = FOCALS_MM if full else (35, 50, 85)
 focal_results = {}
 for cfg in CONFIGS:
@@ -306,7 +301,7 @@ for claim, number, ok in verdicts:
 
 # %%
 records = claims.collect(RESULTS)
-print(claims.format_table(records))
+display(claims.format_table(records))  # IPython's display: the table as HTML in the book
 missing = sorted({"04", "05", "06", "07"} - {r["chapter"] for r in records})
 if missing:
     print("\nnot run in this build:", ", ".join(f"chapter {m}" for m in missing))

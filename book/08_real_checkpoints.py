@@ -79,7 +79,7 @@ torch.set_num_threads(2 if DEVICE == "cpu" else torch.get_num_threads())
 # what was expected, and where to download it. Here is the one for a path that does not exist:
 
 # %%
-missing = Path("~/checkpoints/vggt/model.pt").expanduser()
+missing = Path("checkpoints/vggt/model.pt")  # relative: the message shows the path as given
 try:
     load("vggt", checkpoint=missing)
 except FileNotFoundError as err:
@@ -95,8 +95,7 @@ except FileNotFoundError as err:
 # decoders (each view's decoder cross-attends to the other view); for DA3 one block of its DINOv2
 # backbone, where from `alt_start` on the odd blocks attend across views.
 
-# %%
-# NBVAL_CHECK_OUTPUT
+# %% tags=["nbval-check-output"]
 import json
 
 from helpers.models.vggt import PRESETS, VGGT

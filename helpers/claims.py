@@ -14,6 +14,8 @@ import os
 import tempfile
 from pathlib import Path
 
+from .tables import Table
+
 VERDICTS = ("reproduced", "not reproduced", "not testable here")
 
 
@@ -45,11 +47,13 @@ def collect(results_dir: str | Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(results_dir.glob("claims-*.json"))]
 
 
-def format_table(records: list[dict]) -> str:
-    """A plain-text table: chapter, verdict, claim, the number behind it."""
-    lines = []
+def format_table(records: list[dict], max_rows: int = 12) -> Table:
+    """A table: chapter, verdict, claim, the number behind it (plain text as a ``str``, HTML in a
+    notebook with the rows after ``max_rows`` folded)."""
+    lines, rows = [], []
     for rec in records:
         lines.append(f"chapter {rec['chapter']} ({rec['model']}, SCALE={rec['scale']}):")
         for c in rec["claims"]:
             lines.append(f"  [{c['verdict']}] {c['claim']}: {c['number']}")
-    return "\n".join(lines)
+            rows.append([rec["chapter"], rec["model"], c["verdict"], c["claim"], c["number"]])
+    return Table(rows, ["chapter", "model", "verdict", "claim", "number"], max_rows=max_rows, text="\n".join(lines))

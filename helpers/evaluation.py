@@ -23,6 +23,7 @@ import torch
 
 from . import geometry
 from .datasets.pairs import views_from_samples
+from .tables import Table
 
 
 def _np(x) -> np.ndarray:
@@ -307,10 +308,10 @@ def summarize(rows: list[dict], configs=("stereo", "small", "medium", "large")) 
     return out
 
 
-def format_table(summary: list[dict], digits: int = 3) -> str:
-    """A plain-text table of :func:`summarize` output (rounded to ``digits`` significant digits); medians
-    with their 95% bootstrap interval where :func:`summarize` computed one."""
-    from tabulate import tabulate
+def format_table(summary: list[dict], digits: int = 3, max_rows: int = 12) -> Table:
+    """A table of :func:`summarize` output (rounded to ``digits`` significant digits); medians with their
+    95% bootstrap interval where :func:`summarize` computed one. Plain text as a ``str``, HTML in a
+    notebook with the rows after ``max_rows`` folded (:class:`helpers.tables.Table`)."""
 
     def f(x):
         return "-" if not np.isfinite(x) else f"{x:.{digits}g}"
@@ -326,7 +327,7 @@ def format_table(summary: list[dict], digits: int = 3) -> str:
     body = [[r["method"], r["config"], r["n"], r["solved"], med(r, "rot_err"), f(r["rot_err_mean"]),
              med(r, "trans_err"), f(r["trans_err_mean"]), med(r, "sampson"), f(r["sampson_mean"])]
             for r in summary]
-    return tabulate(body, head, tablefmt="simple")
+    return Table(body, head, max_rows=max_rows)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -470,12 +471,10 @@ def model_summaries(organism=None) -> list[dict]:
     return rows
 
 
-def format_models(rows: list[dict]) -> str:
-    from tabulate import tabulate
-
+def format_models(rows: list[dict]) -> Table:
     body = [[r["model"], f"{r['params_M']:.4g}" if "params_M" in r else "-", r.get("layers", "-"),
              r.get("width", "-"), r.get("heads", "-"), r.get("patch", "-"), r.get("input", "-")] for r in rows]
-    return tabulate(body, ["model", "params (M)", "layers", "width", "heads", "patch", "input px"])
+    return Table(body, ["model", "params (M)", "layers", "width", "heads", "patch", "input px"])
 
 
 def read_log(path) -> list[dict]:
@@ -513,7 +512,7 @@ def plot_training(rows: list[dict], axes=None):
         v = smooth([r[key] for r in train])
         axes[0].plot(steps[len(steps) - len(v):], v, label=label)
     axes[0].set(xlabel="step", ylabel="training loss", yscale="log", title="training losses")
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=9)
     val = [r for r in rows if "val_rot_med" in r]
     vs = [r["step"] for r in val]
     bars = next((r for r in rows if any(k.startswith("baseline_") for k in r)), {})
@@ -525,7 +524,7 @@ def plot_training(rows: list[dict], axes=None):
                 axes[1].axhline(bars[f"baseline_constant_{c}"], ls="--", lw=1, color=line.get_color())
     axes[1].set(xlabel="step", ylabel="median rotation error (deg)", yscale="log",
                 title="validation rotation error\n(dashed: best constant per configuration)")
-    axes[1].legend(fontsize=7)
+    axes[1].legend(fontsize=9)
     if val:
         axes[2].plot(vs, [r["val_track_acc"] for r in val], "o-", ms=3)
     axes[2].set(xlabel="step", ylabel="exact patch hit rate", title="validation track-head accuracy")
@@ -562,7 +561,7 @@ def plot_cameras(ax, ext_gt, ext_pred, title: str = "", scale_to_gt: bool = True
         for i in range(2):
             ax.annotate("", xy=(c[i, 0] + L * z[i, 0], c[i, 2] + L * z[i, 2]), xytext=(c[i, 0], c[i, 2]),
                         arrowprops=dict(arrowstyle="->", color=col))
-            ax.text(c[i, 0], c[i, 2], f" {i + 1}", color=col, fontsize=8)
+            ax.text(c[i, 0], c[i, 2], f" {i + 1}", color=col, fontsize=9)
     pts = np.concatenate([cg, cp, cg + L * zg, cp + L * zp])[:, [0, 2]]
     mid, half = (pts.max(0) + pts.min(0)) / 2, (pts.max(0) - pts.min(0)).max() / 2 * 1.15 + 1e-3
     ax.set(xlim=(mid[0] - half, mid[0] + half), ylim=(mid[1] - half, mid[1] + half), aspect="equal",

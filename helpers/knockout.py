@@ -57,6 +57,7 @@ from torch import Tensor
 
 from .models.hooks import AttentionSite, HookedModel, Knockout, Prediction
 from .datasets.pairs import views_from_samples
+from .tables import Table
 
 LOCALITIES = ("whole_head", "image_map", "block", "patch")
 DIRECTIONS = ("12", "21")
@@ -498,14 +499,18 @@ def _fmt(x: float, digits: int = 3) -> str:
     return f"{x:.{digits}g}"
 
 
-def format_effects(tables: Sequence[EffectTable], digits: int = 3) -> str:
-    """A plain-text table: locality, direction, head set, median clean / intervened / delta, failures."""
+def format_effects(tables: Sequence[EffectTable], digits: int = 3, max_rows: int = 12) -> Table:
+    """A table: locality, direction, head set, median clean / intervened / delta, failures (plain text
+    as a ``str``, HTML in a notebook with the rows after ``max_rows`` folded)."""
+    header = ["locality", "dir", "head set", "clean", "knocked", "delta", "fail"]
+    rows = [[t.locality, t.direction, t.head_set, _fmt(t.median_clean, digits), _fmt(t.median_intervened, digits),
+             _fmt(t.median_delta, digits), f"{t.failures}/{len(t.clean)}"] for t in tables]
     lines = [f"{'locality':<11} {'dir':<4} {'head set':<22} {'clean':>7} {'knocked':>8} {'delta':>9} {'fail':>6}"]
     for t in tables:
         lines.append(f"{t.locality:<11} {t.direction:<4} {t.head_set:<22} {_fmt(t.median_clean, digits):>7} "
                      f"{_fmt(t.median_intervened, digits):>8} {_fmt(t.median_delta, digits):>9} "
                      f"{t.failures:>3}/{len(t.clean):<2}")
-    return "\n".join(lines)
+    return Table(rows, header, max_rows=max_rows, text="\n".join(lines))
 
 
 def plot_effects(tables: Sequence[EffectTable], title: str = "", axes=None):
@@ -532,10 +537,10 @@ def plot_effects(tables: Sequence[EffectTable], title: str = "", axes=None):
             ax.bar(x, vals, width, label=f"{d[0]}->{d[1]}")
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xticks(np.arange(len(names)))
-        ax.set_xticklabels([n.replace(" (", "\n(") for n in names], rotation=45, ha="right", fontsize=7)
+        ax.set_xticklabels([n.replace(" (", "\n(") for n in names], rotation=45, ha="right", fontsize=9)
         ax.set_title(LOCALITY_TITLES[loc])
     axes[0].set_ylabel("median Sampson error increase (px)")
-    axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=9)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

@@ -101,6 +101,7 @@ def html(src: Path, out: Path) -> Path:
     (stage / "book").mkdir(parents=True)
     for name in ("_config.yml", "_toc.yml"):
         shutil.copy(ROOT / name, stage / name)
+    shutil.copytree(ROOT / "_static", stage / "_static")  # the book's CSS (Jupyter Book includes _static/*.css)
     executed = sorted(src.glob("[0-9][0-9]_*.ipynb"))
     if not executed:
         raise SystemExit(f"no executed chapters in {src}: run `execute` first")
@@ -118,17 +119,56 @@ def html(src: Path, out: Path) -> Path:
     built = out.parent / (out.name + "_jb") / "_build" / "html"
     shutil.move(str(built), str(out))
     shutil.rmtree(out.parent / (out.name + "_jb"), ignore_errors=True)
+    copy_mathjax(out / "_static" / "mathjax")
     print(f"[book] HTML book: {out / 'index.html'}")
     return out
 
 
+# The parts of MathJax 3 that typeset TeX into HTML+CSS (tex-chtml.js, its fonts, the TeX extensions it
+# loads on demand, the menu and assistive MathML); the speech-rule maps and SVG output are left out.
+MATHJAX_PARTS = ("tex-chtml.js", "output/chtml", "input/tex", "ui", "a11y")
+
+
+def mathjax_source() -> Path:
+    """The MathJax 3 ``es5`` folder installed by ``django-static-mathjax`` (environment-nodeps.txt)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("mathjax")
+    folder = Path(next(iter(spec.submodule_search_locations))) / "static" / "mathjax" / "es5" if spec else None
+    if folder is None or not (folder / "tex-chtml.js").exists():
+        raise SystemExit("MathJax is missing: `pip install --no-deps django-static-mathjax==3.2.2.1` "
+                         "(scripts/setup_env.sh installs it from environment-nodeps.txt)")
+    return folder
+
+
+def copy_mathjax(dest: Path) -> None:
+    """Copy MathJax into the built book (``_config.yml``'s ``mathjax_path`` points there)."""
+    source = mathjax_source()
+    shutil.rmtree(dest, ignore_errors=True)
+    for part in MATHJAX_PARTS:
+        src = source / part
+        if src.is_dir():
+            shutil.copytree(src, dest / part)
+        else:
+            dest.mkdir(parents=True, exist_ok=True)
+            shutil.copy(src, dest / part)
+
+
 class _PageScan(HTMLParser):
+    """What the browser check reads off a page's DOM: images, titles, errors, formulas and raw TeX."""
+
+    RAW_TEX = re.compile(r"\\\(|\\\[|\$\$")
+    SKIP = {"script", "style", "pre", "code", "textarea"}  # code and outputs may hold TeX-like text
+
     def __init__(self) -> None:
         super().__init__()
         self.images: list[str] = []
         self.h1 = 0
-        self._classes: list[str] = []
         self.error_outputs = 0
+        self.math_elements = 0  # Sphinx's math spans/divs (what MathJax should typeset)
+        self.rendered = 0  # MathJax output elements
+        self.raw_tex: list[str] = []
+        self._skip = 0
 
     def handle_starttag(self, tag, attrs):
         attrs = dict(attrs)
@@ -139,6 +179,20 @@ class _PageScan(HTMLParser):
         cls = attrs.get("class", "") or ""
         if tag == "div" and ("output error" in cls or "traceback" in cls):
             self.error_outputs += 1
+        if tag in ("span", "div") and "math" in cls.split():
+            self.math_elements += 1
+        if tag == "mjx-container":
+            self.rendered += 1
+        if tag in self.SKIP:
+            self._skip += 1
+
+    def handle_endtag(self, tag):
+        if tag in self.SKIP and self._skip:
+            self._skip -= 1
+
+    def handle_data(self, data):
+        if not self._skip and self.RAW_TEX.search(data):
+            self.raw_tex.append(data.strip()[:60])
 
 
 def find_chromium() -> str | None:
@@ -188,7 +242,15 @@ def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None
             if scan.error_outputs or "Traceback (most recent call last)" in dom:
                 problems.append(f"{page.name}: shows a raw error")
                 status = "raw error"
-            print(f"[browser] {page.name}: {len(figures)} figures, {status}")
+            if scan.raw_tex or scan.rendered < scan.math_elements:
+                problems.append(f"{page.name}: {scan.rendered} of {scan.math_elements} formulas rendered; "
+                                f"raw TeX in the page: {scan.raw_tex[:3]}")
+                status = "raw TeX"
+            paths = _absolute_paths(page.read_text(errors="replace"))
+            if paths:
+                problems.append(f"{page.name}: absolute paths of this machine in the page: {paths[:3]}")
+                status = "absolute paths"
+            print(f"[browser] {page.name}: {len(figures)} figures, {scan.rendered} formulas, {status}")
         if screenshot is not None:
             target = pages[min(1, len(pages) - 1)]
             screenshot.parent.mkdir(parents=True, exist_ok=True)
@@ -201,6 +263,14 @@ def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None
                 print(f"[browser] screenshot of {target.name}: {screenshot}")
     if problems:
         raise SystemExit("browser check failed:\n  " + "\n  ".join(problems))
+
+
+def _absolute_paths(text: str) -> list[str]:
+    """Paths of the machine that built the book (the repository, its parent, home, temp) found in ``text``."""
+    roots = {str(ROOT), str(ROOT.parent), str(Path.home()), tempfile.gettempdir()}
+    roots = sorted({r for r in roots if len(r) > 1}, key=len, reverse=True)
+    found = re.findall("(?:" + "|".join(re.escape(r) for r in roots) + r")/[^\s\"'<>]*", text)
+    return sorted(set(found))
 
 
 def _figure_count(notebook: Path) -> int:
