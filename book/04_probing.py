@@ -338,39 +338,80 @@ for line in verdict():
     print("-", line)
 
 # %% [markdown]
-# The same verdicts, recorded for the claim-by-claim table at the end of chapter 7:
+# ## The claims, decided by rules fixed in advance
+#
+# Each claim of the study this chapter can test is a `helpers.claims.Claim`: the statistic, what it
+# is compared with, and a rule written before the run. Differences are **paired** (the same test
+# pairs for both sides) and their 95 % intervals come from a bootstrap that resamples whole
+# *scenes* (a scene's pairs share its object, so they are not independent). A claim is
+# *reproduced* only when its interval lies on the claimed side and its p-value survives Holm's
+# correction over the chapter's claims; *not reproduced* when the interval lies on the other side;
+# *inconclusive* otherwise. "Middle layers" means relative depth 0.25-0.75 in every chapter
+# (`claims.MIDDLE`). A location claim (where the drop is, where the rank-2 minimum is) presupposes
+# that there is something to locate, so it is inconclusive unless the probe beats its controls.
 
-# %%
-from helpers import claims
+# %% tags=["nbval-check-output"]
+from helpers import claims, stats
+from helpers.claims import Claim, Exceeds, LocatedIn, Near
 
-_, _, hi_const = P.paired_bootstrap(results["mlp"]["error"][best_layer], results["constant"]["error"][0], seed=SEED)
-signal = bool(float(mlp.min()) < ctrl_best and hi_const < 0)  # without it, a "transition" is noise
-no_signal = "" if signal else " (no layer beats the controls, so there is no emergence to locate)"
-rows = [
-    ("F is readable from the model's layers, better than every control (significant vs constant F)",
-     f"best {float(mlp.min()):.2f} px vs best control {ctrl_best:.2f} px", signal),
-    ("F emerges in the middle layers (largest drop at 40-70% of the depth)",
-     f"largest drop at layer {t_layer} of {L}{no_signal}", signal and bool(0.4 <= t_layer / max(L - 1, 1) <= 0.7)),
-    ("MLP probe lower than linear probe", f"{float(mlp.min()):.2f} vs {float(results['linear']['median'].min()):.2f} px",
-     bool(float(mlp.min()) < float(results["linear"]["median"].min()))),
-    ("1-epoch probe shows the same trend at higher error",
-     f"{float(results['mlp_1epoch']['median'].min()):.2f} vs {float(mlp.min()):.2f} px",
-     bool(float(results["mlp_1epoch"]["median"].min()) > float(mlp.min()))),
-    ("σ3/σ1 is smallest where the error drops", f"min at layer {int(sv.argmin())}, drop at {t_layer}{no_signal}",
-     signal and bool(abs(int(sv.argmin()) - t_layer) <= 1)),
+test_meta = feats["test"].meta
+groups = [f"{m.get('category')}-{m.get('instance')}" for m in test_meta] if test_meta else None
+err = results["mlp"]["error"].numpy()                          # (L, N) per-pair root Sampson, px
+lin_best = int(results["linear"]["val_loss"].argmin())
+one_best = int(results["mlp_1epoch"]["val_loss"].argmin())
+drop_at = lambda c: np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1  # noqa: E731  (B, L) -> (B,)
+t_full, t_reps = stats.location_replicates(err, drop_at, seed=SEED, groups=groups)
+sv_pairs = results["mlp"]["sv_ratio"].numpy()                   # (L, N)
+s_full, s_reps = stats.location_replicates(sv_pairs, lambda c: c.argmin(1), seed=SEED, groups=groups)
+CLAIMS = {
+    "readable": Claim("ch4.readable", "F is readable from the layers: the best probe beats the best constant F",
+                      "VGGT ~1-2 px after layer 12", "median root Sampson error, MLP probe at its best layer "
+                      "on validation", "the best constant F (fitted on train)", Exceeds(lower_is_better=True, unit=" px")),
+    "learned": Claim("ch4.learned", "... and beats the same probe on the random-weights twin (same layer)",
+                     "not reported", "median root Sampson error, same layer", "random-weights twin",
+                     Exceeds(lower_is_better=True, unit=" px")),
+    "middle": Claim("ch4.middle", "F emerges in the middle layers (largest drop of the error)", "VGGT, DA3: 12-14 of 24",
+                    "layer of the largest drop of the median error", "relative depth 0.25-0.75", LocatedIn(),
+                    requires=("ch4.readable", "ch4.learned")),
+    "mlp_vs_linear": Claim("ch4.mlp_vs_linear", "the MLP probe is lower than the linear probe", "yes, same trend",
+                           "median error, each probe at its best layer on validation", "linear probe",
+                           Exceeds(lower_is_better=True, unit=" px")),
+    "one_epoch": Claim("ch4.one_epoch", "a 1-epoch probe has a higher error", "yes, same trend",
+                       "median error, each at its best layer on validation", "1-epoch MLP probe",
+                       Exceeds(lower_is_better=True, unit=" px")),
+    "rank2": Claim("ch4.rank2", "σ3/σ1 of the predicted F is smallest where the error drops", "≈2.5e-4 at the drop",
+                   "layer of the minimum median σ3/σ1 (normalised coordinates)", "layer of the largest drop, ±1",
+                   Near(1), requires=("ch4.readable", "ch4.learned")),
+    "dust3r": Claim("ch4.dust3r", "DUSt3R: F readable already in the early decoder blocks", "early blocks", "-", "-",
+                    LocatedIn((0.0, 0.34))),
+}
+ev = [
+    CLAIMS["readable"].test(err[best_layer], results["constant"]["error"][0].numpy(), groups=groups, seed=SEED,
+                            label_a=f"layer {best_layer}", label_b="constant F"),
+    CLAIMS["learned"].test(err[best_layer], results["random_weights"]["error"][best_layer].numpy(), groups=groups,
+                           seed=SEED, label_a="trained", label_b="random weights")
+    if "random_weights" in results else CLAIMS["learned"].not_testable("no random-weights features in FEATURES"),
+    CLAIMS["middle"].test(t_full, t_reps, L, len(err[0]), label="largest drop at"),
+    CLAIMS["mlp_vs_linear"].test(err[best_layer], results["linear"]["error"][lin_best].numpy(), groups=groups,
+                                 seed=SEED, label_a="MLP", label_b="linear"),
+    CLAIMS["one_epoch"].test(err[best_layer], results["mlp_1epoch"]["error"][one_best].numpy(), groups=groups,
+                             seed=SEED, label_a="30 epochs", label_b="1 epoch"),
+    CLAIMS["rank2"].test(s_full, t_full, s_reps, t_reps, len(err[0]), label="σ3/σ1 minimum vs drop:"),
+    CLAIMS["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint") if MODEL != "dust3r" else
+    CLAIMS["dust3r"].test(t_full, t_reps, L, len(err[0]), label="largest drop at"),
 ]
-if MODEL != "dust3r":
-    rows.append(("DUSt3R: F readable already in early decoder blocks", "needs MODEL='dust3r' and a checkpoint", None))
-claims.record("04", rows, RESULTS, MODEL, SCALE)
-for claim, number, ok in rows:
-    print(f"[{claims.verdict(ok)}] {claim}: {number}")
+ev = claims.decide(ev)
+CKPT_TAG = (claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT)) if features_root is None
+            else feats["train"].info.get("checkpoint_sha", "features-" + features_root.name))
+claims.record("04", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
+claims.format_table([{"chapter": "04", **e.as_dict()} for e in ev])
 
 # %% [markdown]
-# **What reproduces and what does not.** The printout above is the honest summary of this run; read
-# it with the scale in mind. At `SCALE="ci"` the probes see 40 training pairs and take a few hundred
-# Adam steps at the study's learning rate of $10^{-4}$: they barely leave their starting point (the
-# best constant $F$), so the ci curves show the *machinery* and the controls, not the study's
-# finding. The study's claim is about large models trained on millions of images and probes trained
+# **What reproduces and what does not.** The table above is the summary of this run; read it with
+# the scale in mind. At `SCALE="ci"` the probes see 40 training pairs and are scored on 40 test pairs
+# from a handful of scenes, so the intervals are wide and a location claim (which layer) is rarely
+# decided: the ci run shows the *machinery*, the controls and the size of the uncertainty, and the
+# full-scale run below is the one that can decide. The study's claim is about large models trained on millions of images and probes trained
 # on thousands of pairs; the claim we can test with the organism is weaker: whether a tiny
 # VGGT-shaped model trained on our synthetic scenes also carries its relative pose in the second
 # camera token from some layer on. The controls change how the study's curves should be read: a

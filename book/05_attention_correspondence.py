@@ -200,9 +200,12 @@ for config in ("stereo", "small", "medium", "large"):
 # %% tags=["nbval-check-output"]
 L = model.num_layers
 best_layer, best_head, best_score = acc.best()          # heads ranked by their mean over F and R
-third = ["early", "middle", "late"][min(2, 3 * best_layer // L)]
+from helpers.claims import middle_layers
+
+third = "middle" if best_layer in middle_layers(L) else "early" if best_layer < min(middle_layers(L)) else "late"
 print(f"top heads (layer, head): {acc.top(5)}")
-print(f"best head: layer {best_layer}, head {best_head} of layers 0..{L - 1} ({third} third of the network)")
+print(f"best head: layer {best_layer}, head {best_head} of layers 0..{L - 1} ({third} layers; middle = "
+      f"{min(middle_layers(L))}-{max(middle_layers(L))}, relative depth 0.25-0.75)")
 for subset, chance in (("all", acc.chance.mean()), ("displaced", acc.disp_chance.mean())):
     ratio = acc.layer_scores(subset) / chance
     print(f"best head per layer, {subset} sources, x chance:",
@@ -384,15 +387,13 @@ best = acc.layer_scores()
 best_rnd = acc_rnd.layer_scores()
 disp_best = acc.layer_scores("displaced")
 disp_rnd = acc_rnd.layer_scores("displaced")
-learned = float(best.max()) > 1.5 * float(best_rnd.max()) and float(disp_best.max()) > 1.5 * float(disp_rnd.max())
 print(f"1. Matching heads exist: best head {float(best.max()):.3f} vs chance {float(acc.chance.mean()):.3f} "
       f"({float(best.max() / acc.chance.mean()):.1f}x), random weights {float(best_rnd.max()):.3f}, "
       f"same-position guess {float(acc.same_position.mean()):.3f}; on displaced matches "
       f"{float(disp_best.max()):.3f} vs chance {float(acc.disp_chance.mean()):.3f} "
-      f"({float(disp_best.max() / acc.disp_chance.mean()):.1f}x; random weights {float(disp_rnd.max()):.3f}). "
-      + ("Learned matching: yes (>= 1.5x the random twin on both)." if learned
-         else "Not clearly above the random twin (< 1.5x on all or displaced sources)."))
-print(f"2. Where: the best head is in layer {best_layer} of 0..{L - 1} ({third} third). "
+      f"({float(disp_best.max() / acc.disp_chance.mean()):.1f}x; random weights {float(disp_rnd.max()):.3f}); "
+      "the best of many heads, on the pairs it was chosen on: the claims below score held-out pairs.")
+print(f"2. Where: the best head is in layer {best_layer} of 0..{L - 1} ({third} layers). "
       "Study: VGGT layers ~10-16 of 24 (middle), DA3 middle layers, DUSt3R from the first decoder block.")
 beats_same = float(best.max()) > float(acc.same_position.mean())
 print(f"3. Beats the same-position guess: {'yes' if beats_same else 'no'} "
@@ -418,28 +419,81 @@ if track:
                                            if ta > float(best.max()) else "a single head matches as well as the output."))
 
 # %% [markdown]
-# The same verdicts, recorded for the claim-by-claim table at the end of chapter 7:
+# ## The claims, decided by rules fixed in advance
+#
+# The best of {layers x heads} heads is the maximum of many noisy rates, so it is chosen on one half
+# of the scenes and scored on the other (held-out) half; the intervals resample held-out pairs.
+# A head "exists" when its held-out hit rate on displaced sources is more than twice chance, and it
+# must also beat the random-weights twin's best head chosen the same way, pair by pair. Its layer is
+# located on bootstrap resamples of all pairs; "middle" is relative depth 0.25-0.75
+# (`claims.MIDDLE`, the same in every chapter). Symmetry must exceed what the random twin already
+# shows, since the architecture alone correlates the two directions.
 
-# %%
+# %% tags=["nbval-check-output"]
 from helpers import claims
+from helpers.claims import AboveChance, Claim, Exceeds, LocatedIn, Replicated
 
-middle = 0.25 <= best_layer / max(L - 1, 1) <= 0.75
-rows = [
-    ("matching heads exist (best head >= 1.5x the random-weights twin, all and displaced sources)",
-     f"{float(best.max()):.3f} vs {float(best_rnd.max()):.3f}; displaced {float(disp_best.max()):.3f} vs "
-     f"{float(disp_rnd.max()):.3f}", learned),
-    ("the best matching heads beat the same-position guess", f"{float(best.max()):.3f} vs "
-     f"{float(acc.same_position.mean()):.3f}", beats_same),
-    ("matching heads sit in the middle layers (VGGT, DA3)", f"best head in layer {best_layer} of 0..{L - 1}",
-     learned and middle),
-    ("forward and reverse matching are symmetric (global attention)", f"correlation over heads {acc.symmetry():.2f}",
-     bool(acc.symmetry() > 0.5)),
-]
-if MODEL != "dust3r":
-    rows.append(("DUSt3R: matching from the first decoder block, asymmetric", "needs MODEL='dust3r' and a checkpoint", None))
-claims.record("05", rows, RESULTS, MODEL, SCALE)
-for claim, number, ok in rows:
-    print(f"[{claims.verdict(ok)}] {claim}: {number}")
+scene = [f"{p.meta.get('category')}-{p.meta.get('instance')}" for p in pairs]
+scenes_in_order = list(dict.fromkeys(scene))
+choose = set(scenes_in_order[0::2])                                   # select heads on these scenes
+sel = [i for i, s_ in enumerate(scene) if s_ in choose]
+held = [i for i, s_ in enumerate(scene) if s_ not in choose]          # ... and score them on these
+held_groups = [scene[i] for i in held]
+
+
+def held_out_best(a, subset):
+    (l, h), = a.subset_pairs(sel).top(1, "12", subset)
+    hits, trials = a.subset_pairs(held).pair_hits(l, h, "12", subset)
+    return (l, h), hits.numpy().astype(float), trials.numpy().astype(float)
+
+
+def rate(hits, trials):
+    return np.where(trials > 0, hits / np.maximum(trials, 1), np.nan)
+
+
+(dl, dh), d_hits, d_trials = held_out_best(acc, "displaced")
+_, r_hits, r_trials = held_out_best(acc_rnd, "displaced")
+(al, ah), a_hits, a_trials = held_out_best(acc, "all")
+held_acc = acc.subset_pairs(held)
+same_rate = (held_acc.per_pair["same"][:, 0] / held_acc.per_pair["counts"][:, 0].clamp(min=1)).numpy()
+disp_chance = float(held_acc.disp_chance[0])
+rng_boot = np.random.default_rng(SEED)
+boot = [rng_boot.integers(0, len(pairs), len(pairs)) for _ in range(claims.N_BOOT)]
+layer_reps = [acc.subset_pairs(i).top(1, "12", "displaced")[0][0] for i in boot]
+sym_reps = np.array([acc.subset_pairs(i).symmetry() - acc_rnd.subset_pairs(i).symmetry() for i in boot])
+CLAIMS = {
+    "exist": Claim("ch5.exist", "matching heads exist: the best head hits displaced matches far above chance",
+                   "VGGT: up to ~0.5 (fig. 4)", "held-out hit rate of the best head (chosen on other scenes), "
+                   "displaced sources, 1→2", "chance (uniform target)", AboveChance(2.0)),
+    "learned": Claim("ch5.learned", "... and above the random-weights twin's best head", "not reported",
+                     "held-out per-pair hit rate, displaced, 1→2", "random twin's best head (chosen the same way)",
+                     Exceeds(0.0)),
+    "same": Claim("ch5.same_position", "the best head beats the same-position guess", "not reported",
+                  "held-out per-pair hit rate, all sources, 1→2", "target = the source's own patch", Exceeds(0.0)),
+    "middle": Claim("ch5.middle", "matching heads sit in the middle layers (VGGT, DA3)", "VGGT ~10-16 of 24",
+                    "layer of the best displaced head", "relative depth 0.25-0.75", LocatedIn(),
+                    requires=("ch5.exist", "ch5.learned")),
+    "symmetric": Claim("ch5.symmetric", "forward and reverse matching are symmetric (global attention)",
+                       "VGGT, DA3: symmetric", "correlation of 1→2 and 2→1 accuracy over heads, minus the twin's",
+                       "the random-weights twin", Replicated(0.0), requires=("ch5.exist",)),
+    "dust3r": Claim("ch5.dust3r", "DUSt3R: matching from the first decoder block, asymmetric", "first block", "-", "-",
+                    LocatedIn((0.0, 0.34))),
+}
+ev = claims.decide([
+    CLAIMS["exist"].test(d_hits, d_trials, disp_chance, groups=held_groups, seed=SEED, label=f"L{dl}H{dh}"),
+    CLAIMS["learned"].test(rate(d_hits, d_trials), rate(r_hits, r_trials), groups=held_groups, seed=SEED,
+                           label_a=f"L{dl}H{dh}", label_b="random twin"),
+    CLAIMS["same"].test(rate(a_hits, a_trials), same_rate, groups=held_groups, seed=SEED, label_a=f"L{al}H{ah}",
+                        label_b="same position"),
+    CLAIMS["middle"].test(acc.top(1, "12", "displaced")[0][0], layer_reps, L, len(pairs), label="best head in"),
+    CLAIMS["symmetric"].test(acc.symmetry() - acc_rnd.symmetry(), sym_reps, len(pairs),
+                             label=f"r {acc.symmetry():.2f} vs twin {acc_rnd.symmetry():.2f}; difference"),
+    CLAIMS["dust3r"].test(acc.top(1, "12", "displaced")[0][0], layer_reps, L, len(pairs), label="best head in")
+    if MODEL == "dust3r" else CLAIMS["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"),
+])
+CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
+claims.record("05", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
+claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev])
 
 # %% [markdown]
 # Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's

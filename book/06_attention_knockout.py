@@ -190,8 +190,10 @@ ko.format_effects(tables)
 
 # %% tags=["nbval-check-output"]
 every = [(layer, h) for layer in acc.layers for h in acc.heads]
+all_heads = {}
 for loc, d in (("image_map", "12"), ("image_map", "21"), ("patch", "21")):
-    t = ko.knockout_effect(model, pairs, every, loc, d, clean=clean, name="all heads", batch_size=BATCH)
+    t = all_heads[loc, d] = ko.knockout_effect(model, pairs, every, loc, d, clean=clean, name="all heads",
+                                               batch_size=BATCH)
     print(f"all {len(every)} heads, {ko.LOCALITY_TITLES[loc]:<9} {d[0]}->{d[1]}: median change "
           f"{t.median_delta:+.3g} px, {t.failures}/{len(pairs)} invalid")
 
@@ -212,71 +214,100 @@ for t in tables:
 # %% [markdown]
 # ## What reproduces
 #
-# The study's claims, checked on the numbers above; each verdict prints the evidence and is recorded
-# for the claim-by-claim table at the end of chapter 7:
+# The study's claims, each a `helpers.claims.Claim` with its rule fixed before the run, tested on
+# per-pair errors (paired: the same pairs on both sides; a pair's two directions are averaged;
+# intervals resample whole scenes; Holm's correction over the chapter's claims):
 #
-# 1. knocking out the matching heads hurts far more than knocking out random early or late heads,
-#    at every locality;
-# 2. whole heads and image maps hurt most, the more local block and patch knockouts less;
-# 3. random early / late knockouts barely matter;
-# 4. for VGGT and DA3 even patch-level knockout of the matching heads still hurts.
+# 0. two controls first: the cameras depend on view 2 (an unrelated view 2 costs more than 10 % of the
+#    clean median error), and knocking out *every* head's image maps hurts (more than 5 %). Without
+#    them no knockout can show anything, so the claims below presuppose both;
+# 1. knocking out the one-layer matching set hurts more than as many random early/late heads, by more
+#    than 5 % of the clean median error, at each locality; the spread set is tested separately at the
+#    whole-head locality;
+# 2. whole heads and image maps hurt more than the finer block and patch knockouts;
+# 3. random early / late knockouts barely matter (their effect below 10 % of the clean error);
+# 4. (DUSt3R) whole-head / image-map knockouts mostly give invalid cameras.
+#
+# For VGGT and DA3 the study's "even patch-level knockout still hurts" is claim 1 at the patch locality.
 
 # %% tags=["nbval-check-output"]
 from helpers import claims
+from helpers.claims import Claim, Exceeds, Rate
 
-
-def delta(name, loc):
-    """Median Sampson change of one head set at one locality (mean over the two directions)."""
-    return float(np.nanmean([t.median_delta for t in tables if t.head_set == name and t.locality == loc]))
-
-
-matching = [n for n in head_sets if n.startswith("matching")]
+matching_one = next(n for n in head_sets if n.startswith("matching (one"))
+matching_spread = next((n for n in head_sets if n.startswith("matching (spread")), None)
 randoms = [n for n in head_sets if n.startswith("random")]
-testable = bool(np.isfinite(clean.median))
-scale = clean.median if testable else float("nan")
-floor = 0.05 * scale  # an effect must be at least 5% of the clean median error to count
+groups = [f"{p.meta.get('category')}-{p.meta.get('instance')}" for p in pairs]
+scale = clean.median
+floor = 0.05 * scale  # the smallest effect the claims mean: 5% of the clean median error
 
 
-def check(ok):
-    return bool(ok) if testable else None
+def per_pair(names, locs, dirs=ko.DIRECTIONS):
+    """Per-pair intervened error, averaged over the given head sets x localities x directions (NaN: invalid)."""
+    rows = [np.where(t.valid_intervened, t.intervened, np.nan) for t in tables
+            if t.head_set in names and t.locality in locs and t.direction in dirs]
+    return np.nanmean(np.stack(rows), 0) if rows else np.full(len(pairs), np.nan)
 
 
-dependence = corrupt.median - clean.median
-print(f"control: an unrelated view 2 costs {dependence:+.3g} px ({dependence / scale:.0%} of the clean median): "
-      f"{'the cameras use view 2' if dependence > 0.1 * scale else 'the cameras barely use view 2'}")
-m = {loc: max(delta(n, loc) for n in matching) for loc in ko.LOCALITIES}
-r = {loc: max(delta(n, loc) for n in randoms) for loc in ko.LOCALITIES}
-rows = [(f"{ko.LOCALITY_TITLES[loc]}: knocking out matching heads hurts more than random early/late heads "
-         "(> 2x and > 5% of the clean error)", f"{m[loc]:+.3g} vs {r[loc]:+.3g} px",
-         check(m[loc] > max(2 * r[loc], floor))) for loc in ko.LOCALITIES]
-coarse, fine = max(m["whole_head"], m["image_map"]), max(m["block"], m["patch"])
-rows.append(("whole heads and image maps hurt most (more than block and patch, and > 5%)",
-             f"{coarse:+.3g} vs {fine:+.3g} px", check(coarse > max(fine, floor))))
-worst_random = max(abs(delta(n, loc)) for n in randoms for loc in ko.LOCALITIES)
-rows.append(("random early / late knockouts barely matter (every one < 10% of the clean error)",
-             f"largest {worst_random:.3g} px = {worst_random / scale:.0%}", check(worst_random < 0.1 * scale)))
-rows.append(("patch-level knockout of the matching heads still hurts (the study: VGGT, DA3)",
-             f"{m['patch']:+.3g} vs random {r['patch']:+.3g} px", check(m["patch"] > max(2 * r["patch"], floor))))
+clean_err = np.where(clean.valid, clean.errors, np.nan)
+every_ko = all_heads["image_map", "21"]
+gate = ("ch6.view2", "ch6.all_heads")
+title = ko.LOCALITY_TITLES
+CL = {
+    "view2": Claim("ch6.view2", "control: the cameras depend on what view 2 shows", "-", "median error with view 2 "
+                   "replaced by an unrelated view", "the clean run, + 10%", Exceeds(0.1 * scale, unit=" px")),
+    "all_heads": Claim("ch6.all_heads", "control: knocking out every head's image maps (2->1) hurts", "-",
+                       "median error, all heads knocked out", "the clean run, + 5%", Exceeds(floor, unit=" px")),
+    **{loc: Claim(f"ch6.{loc}", f"{title[loc]}: knocking out the matching heads (one layer) hurts more than random heads",
+                  "VGGT: large increase at every locality (fig. 5)", "median error, one-layer matching set",
+                  "as many random early/late heads, + 5% of the clean error", Exceeds(floor, unit=" px"), requires=gate)
+       for loc in ko.LOCALITIES},
+    "spread": Claim("ch6.spread", "whole heads: knocking out the spread matching set hurts more than random heads",
+                    "VGGT: yes", "median error, spread set", "random early/late heads, + 5%", Exceeds(floor, unit=" px"),
+                    requires=gate),
+    "coarse": Claim("ch6.coarse_vs_fine", "whole heads and image maps hurt more than block and patch knockouts",
+                    "VGGT: yes", "median error, one-layer set, whole head + image map", "block + patch",
+                    Exceeds(0.0, unit=" px"), requires=gate),
+    "random": Claim("ch6.random_small", "random early / late knockouts barely matter (< 10% of the clean error)",
+                    "VGGT: small", "median error, random sets, all localities", "the clean run, + 10%",
+                    Exceeds(-0.1 * scale, lower_is_better=True, unit=" px"), requires=gate),
+    "dust3r": Claim("ch6.dust3r", "DUSt3R: whole-head / image-map knockouts mostly give invalid cameras", "72%",
+                    "share of invalid cameras", "one half", Rate(0.5)),
+}
+coarse_locs, fine_locs = ("whole_head", "image_map"), ("block", "patch")
+ev = [
+    CL["view2"].test(np.where(corrupt.valid, corrupt.errors, np.nan), clean_err, groups=groups, seed=SEED,
+                     label_a="unrelated view 2", label_b="clean"),
+    CL["all_heads"].test(np.where(every_ko.valid_intervened, every_ko.intervened, np.nan), clean_err, groups=groups,
+                         seed=SEED, label_a="all heads", label_b="clean"),
+    *[CL[loc].test(per_pair([matching_one], [loc]), per_pair(randoms, [loc]), groups=groups, seed=SEED,
+                   label_a="matching", label_b="random") for loc in ko.LOCALITIES],
+    CL["spread"].test(per_pair([matching_spread], ["whole_head"]), per_pair(randoms, ["whole_head"]), groups=groups,
+                      seed=SEED, label_a="spread", label_b="random") if matching_spread else
+    CL["spread"].not_testable("no spread set"),
+    CL["coarse"].test(per_pair([matching_one], coarse_locs), per_pair([matching_one], fine_locs), groups=groups,
+                      seed=SEED, label_a="whole/image map", label_b="block/patch"),
+    CL["random"].test(per_pair(randoms, ko.LOCALITIES), clean_err, groups=groups, seed=SEED, label_a="random",
+                      label_b="clean"),
+]
 if MODEL == "dust3r":
-    fails = max(t.failures / len(t.clean) for t in tables
-                if t.head_set in matching and t.locality in ("whole_head", "image_map"))
-    rows.append(("DUSt3R: whole-head / image-map knockouts mostly give invalid cameras (the study: 72%)",
-                 f"{fails:.0%} invalid", bool(fails >= 0.5)))
+    fails = [t for t in tables if t.head_set.startswith("matching") and t.locality in coarse_locs]
+    ev.append(CL["dust3r"].test(sum(t.failures for t in fails), sum(len(t.clean) for t in fails), label="invalid"))
 else:
-    rows.append(("DUSt3R: whole-head / image-map knockouts mostly give invalid cameras (the study: 72%)",
-                 "needs MODEL='dust3r' and a checkpoint", None))
-claims.record("06", rows, RESULTS, MODEL, SCALE)
-for claim, number, ok in rows:
-    print(f"[{claims.verdict(ok)}] {claim}: {number}")
+    ev.append(CL["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"))
+ev = claims.decide(ev)
+CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
+claims.record("06", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE)
+claims.format_table([{"chapter": "06", **e.as_dict()} for e in ev])
 
 # %% [markdown]
 # How to read this. First the control: if an unrelated view 2 hardly changes the error, the
 # model's cameras are mostly a learned prior (a typical relative pose for the scene), and no
 # knockout of cross-view attention can hurt them much, whatever the heads compute.
 #
-# The first four lines are the causal statement: the same edit on heads chosen for their matching
-# accuracy does much more damage than on as many random heads. The fifth is what one expects if the
-# heads carry more than the correspondence itself: the whole-head knockout removes everything the
+# The locality lines are the causal statement: the same edit on heads chosen for their matching
+# accuracy does much more damage than on as many random heads. "Coarse vs fine" is what one expects
+# if the heads carry more than the correspondence itself: the whole-head knockout removes everything the
 # head does, the image map removes all cross-view information of the matched patches, while after a
 # block or patch knockout the head can still read the neighbours of the match, which in a smooth
 # scene are nearly as informative. The study reads its own patch-level result the same way: "even
@@ -315,7 +346,7 @@ for claim, number, ok in rows:
 
 # %% tags=["nbval-check-output"]
 patch_sets = {f"patch {n}": hs for n, hs in head_sets.items() if n.startswith("matching")}
-patch_sets["all matching heads"] = sorted(set(sum((head_sets[n] for n in matching), [])))
+patch_sets["all matching heads"] = sorted({h for n, hs in head_sets.items() if n.startswith("matching") for h in hs})
 for k in range(3):
     patch_sets[f"random ({len(patch_sets['all matching heads'])} heads, seed {SEED + k})"] = \
         ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)

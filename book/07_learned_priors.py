@@ -128,16 +128,21 @@ for name in occ_clean:
 # of its (now white) matches? The clean pair gives the reference count.
 
 # %% tags=["nbval-check-output"]
-heads_clean, heads_occ = [], []
-for s, o in zip(clean, occlusions):
+heads_clean, heads_occ, heads_chance, heads_pair = [], [], [], []
+for k, (s, o) in enumerate(zip(clean, occlusions)):
     hits = priors.matched_heads(model, s, o.sources, o.targets, DEVICE)  # (layers, heads, n)
     heads_clean.append(hits.sum((0, 1)))
     heads_occ.append(priors.matched_heads(model, o.sample, o.sources, o.targets, DEVICE).sum((0, 1)))
-heads_clean, heads_occ = np.concatenate(heads_clean), np.concatenate(heads_occ)
+    # a head whose argmax is uniform over view 2 hits a source with |targets| / P2: the chance count
+    heads_chance.append(hits.shape[0] * hits.shape[1] * o.targets.sum(1) / o.targets.shape[1])
+    heads_pair.append(np.full(len(o.sources), k))
+heads_clean, heads_occ, heads_chance, heads_pair = map(np.concatenate, (heads_clean, heads_occ, heads_chance,
+                                                                       heads_pair))
 print(f"matching heads per occluded patch (of {hits.shape[0]} layers x {hits.shape[1]} heads = "
       f"{hits.shape[0] * hits.shape[1]}):")
 print(f"  clean    mean {heads_clean.mean():.2f}")
 print(f"  occluded mean {heads_occ.mean():.2f}  ({heads_occ.mean() / max(heads_clean.mean(), 1e-9):.0%} of clean)")
+print(f"  chance   mean {heads_chance.mean():.2f}  (heads whose argmax is uniform over view 2)")
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.4))
@@ -248,50 +253,89 @@ plt.tight_layout(); plt.show()
 # %% [markdown]
 # ## What reproduces
 #
-# The study's claims for VGGT, next to what this run measured on the model above. The verdicts
-# are computed from the numbers of this run, by the rules printed with them; at `SCALE="ci"`
-# they rest on a handful of pairs, so read them as a demonstration of the experiment, not as a
-# replication.
+# The study's claims for VGGT, as `helpers.claims.Claim`s with rules fixed before the run, on the
+# pairs of this run. Failure is the study's 10 px Sampson threshold scaled to the image width
+# (10 px at 518 px; `priors.failure_threshold_px`). Comparisons between methods are paired: the same
+# pairs, per-pair failures or error changes; intervals resample pairs; Holm's correction over the
+# chapter's claims. One control gates everything: a comparison of how the model and SIFT *fail*
+# means little for a model that fails most clean pairs anyway, so every claim presupposes that the
+# model solves most clean pairs (failure rate below one half, with its interval).
 
-# %%
-def failure(res, name):
-    return res[name]["failure_rate"]
+# %% tags=["nbval-check-output"]
+from helpers.claims import Claim, Exceeds, Rate
+
+thr = occ_clean["model"]["threshold_px"]
+gate = ("ch7.model_works",)
 
 
-verdicts = []
-m_clean, m_occ = occ_clean["model"], occ_occluded["model"]
-model_delta = m_occ["median_all_valid_px"] - m_clean["median_all_valid_px"]
-sift_delta = occ_occluded["sift_ransac"]["median_all_valid_px"] - occ_clean["sift_ransac"]["median_all_valid_px"]
-verdicts.append(("occlusion: the model degrades less than SIFT + RANSAC",
-                 f"model {model_delta:+.2f} px vs SIFT {sift_delta:+.2f} px",
-                 bool(np.isfinite(model_delta) and (not np.isfinite(sift_delta) or model_delta < sift_delta))))
-verdicts.append(("occlusion: matching heads drop but stay above zero (study: ~50% kept)",
-                 f"{heads_occ.mean():.2f} of {heads_clean.mean():.2f} per patch",
-                 bool(0 < heads_occ.mean() < heads_clean.mean())))
-asym_fail = np.mean([failure(lighting_results[(v, "asym")], "model") for v in variants])
-sym_fail = np.mean([failure(lighting_results[(v, "sym")], "model") for v in variants])
-verdicts.append(("lighting: the model fails more when only one view is relit",
-                 f"failure {asym_fail:.0%} (one view) vs {sym_fail:.0%} (both)", bool(asym_fail > sym_fail)))
-sift_light = np.mean([failure(lighting_results[(v, m)], "sift_ransac") for v in variants for m in ("asym", "sym")])
-model_light = np.mean([failure(lighting_results[(v, m)], "model") for v in variants for m in ("asym", "sym")])
-verdicts.append(("lighting: the model fails less often than SIFT + RANSAC",
-                 f"{model_light:.0%} vs {sift_light:.0%}", bool(model_light < sift_light)))
-shadow, amb = rep_results["ambiguous + shadow"], rep_results["ambiguous"]
-verdicts.append(("repetition: shadows help the model more than the classical pipeline",
-                 f"model {failure(shadow, 'model'):.0%} vs SIFT {failure(shadow, 'sift_ransac'):.0%} failures",
-                 bool(failure(shadow, "model") < failure(shadow, "sift_ransac"))))
-verdicts.append(("repetition: every method fails on the fully ambiguous scenes",
-                 "failures " + ", ".join(f"{m} {failure(amb, m):.0%}" for m in amb),
-                 bool(min(failure(amb, m) for m in amb) >= 0.5)))
-model_focal = np.mean([failure(r, "model") for r in focal_results.values()])
-sift_focal = np.mean([failure(r, "sift_ransac") for r in focal_results.values()])
-verdicts.append(("focal length: the model fails less often than SIFT + RANSAC across focal lengths",
-                 f"{model_focal:.0%} vs {sift_focal:.0%}", bool(model_focal < sift_focal)))
-if MODEL != "vggt":
-    verdicts.append(("the claims above as made for VGGT itself", "needs MODEL='vggt' and a local checkpoint", None))
-claims.record("07", verdicts, RESULTS, MODEL, SCALE)
-for claim, number, ok in verdicts:
-    print(f"[{claims.verdict(ok)}] {claim}: {number}")
+def failed(res, name):
+    return res[name]["failed"].astype(float)
+
+
+def pooled(results, keys, name):
+    return np.concatenate([failed(results[k], name) for k in keys])
+
+
+def change(name):
+    """Per-pair change of the Sampson error, occluded - clean (NaN unless valid in both)."""
+    ok = occ_clean[name]["valid"] & occ_occluded[name]["valid"]
+    return np.where(ok, occ_occluded[name]["errors"] - occ_clean[name]["errors"], np.nan)
+
+
+light_keys = {mode: [(v, mode) for v in variants] for mode in ("asym", "sym")}
+focal_keys = list(focal_results)
+amb = rep_results["ambiguous"]
+best_amb = min(amb, key=lambda m: amb[m]["failed"].mean())   # the method that fails least
+shadow = rep_results["ambiguous + shadow"]
+occ_pairs = np.bincount(heads_pair, minlength=len(clean))
+per_pair_mean = lambda v: np.bincount(heads_pair, v, len(clean)) / np.maximum(occ_pairs, 1)  # noqa: E731
+CL = {
+    "works": Claim("ch7.model_works", "control: the model solves most clean pairs", "VGGT: most",
+                   f"failure rate on clean pairs (Sampson > {thr:.2g} px or invalid)", "one half",
+                   Rate(0.5, above=False)),
+    "occ": Claim("ch7.occlusion", "occlusion: the model degrades less than SIFT + RANSAC", "VGGT: yes",
+                 "per-pair change of the Sampson error, occluded - clean", "the same for SIFT + RANSAC",
+                 Exceeds(0.0, lower_is_better=True, unit=" px"), requires=gate),
+    "heads": Claim("ch7.heads_occluded", "occlusion: matching heads stay above chance on occluded patches",
+                   "~50% of the clean count kept", "matching heads per occluded patch", "the chance count",
+                   Exceeds(0.0, stat="mean"), requires=gate),
+    "light_asym": Claim("ch7.lighting_asym", "lighting: the model fails more when only one view is relit",
+                        "VGGT: yes", "per-pair failure, one view relit", "both views relit",
+                        Exceeds(0.0, stat="mean"), requires=gate),
+    "light_sift": Claim("ch7.lighting_vs_sift", "lighting: the model fails less often than SIFT + RANSAC",
+                        "VGGT: yes", "per-pair failure, all relit pairs", "SIFT + RANSAC on the same pairs",
+                        Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
+    "shadow": Claim("ch7.shadow", "repetition: with shadows the model fails less than SIFT + RANSAC",
+                    "VGGT: shadows help", "per-pair failure, repeated objects with shadows", "SIFT + RANSAC",
+                    Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
+    "ambiguous": Claim("ch7.ambiguous", "repetition: every method fails on the fully ambiguous scenes",
+                       "VGGT and SIFT fail", "failure rate of the method that fails least", "one half",
+                       Rate(0.5, above=True), requires=gate),
+    "focal": Claim("ch7.focal", "focal length: the model fails less often than SIFT + RANSAC", "VGGT: yes",
+                   "per-pair failure over focal lengths and configurations", "SIFT + RANSAC",
+                   Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
+}
+works = occ_clean["model"]["failed"]
+ev = claims.decide([
+    CL["works"].test(int(works.sum()), len(works), label="model fails"),
+    CL["occ"].test(change("model"), change("sift_ransac"), seed=SEED, label_a="model", label_b="SIFT"),
+    CL["heads"].test(per_pair_mean(heads_occ), per_pair_mean(heads_chance), seed=SEED, label_a="occluded",
+                     label_b="chance"),
+    CL["light_asym"].test(pooled(lighting_results, light_keys["asym"], "model"),
+                          pooled(lighting_results, light_keys["sym"], "model"), seed=SEED, label_a="one view",
+                          label_b="both"),
+    CL["light_sift"].test(pooled(lighting_results, light_keys["asym"] + light_keys["sym"], "model"),
+                          pooled(lighting_results, light_keys["asym"] + light_keys["sym"], "sift_ransac"),
+                          seed=SEED, label_a="model", label_b="SIFT"),
+    CL["shadow"].test(failed(shadow, "model"), failed(shadow, "sift_ransac"), seed=SEED, label_a="model",
+                      label_b="SIFT"),
+    CL["ambiguous"].test(int(amb[best_amb]["failed"].sum()), len(amb[best_amb]["failed"]), label=best_amb),
+    CL["focal"].test(pooled(focal_results, focal_keys, "model"), pooled(focal_results, focal_keys, "sift_ransac"),
+                     seed=SEED, label_a="model", label_b="SIFT"),
+])
+CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
+claims.record("07", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE, extra={"failure_threshold_px": thr})
+claims.format_table([{"chapter": "07", **e.as_dict()} for e in ev])
 
 # %% [markdown]
 # ## The study's claims, chapter by chapter
@@ -300,15 +344,27 @@ for claim, number, ok in verdicts:
 # (a chapter that has not run in this build is missing from it).
 
 # %%
-records = claims.collect(RESULTS)
-display(claims.format_table(records))  # IPython's display: the table as HTML in the book
+records = claims.collect(RESULTS, MODEL, CKPT_TAG, "synthetic")
+book = claims.book_verdicts(records)          # Holm over every claim of the book that ran
+display(claims.format_table(book))  # IPython's display: the table as HTML in the book
+counts = {v: sum(r["verdict"] == v for r in book) for v in claims.VERDICTS}
+print(f"{len(book)} claims on {MODEL} ({CKPT_TAG}), Holm-corrected over the book: "
+      + ", ".join(f"{n} {v}" for v, n in counts.items()))
 missing = sorted({"04", "05", "06", "07"} - {r["chapter"] for r in records})
 if missing:
-    print("\nnot run in this build:", ", ".join(f"chapter {m}" for m in missing))
+    print("not run in this build:", ", ".join(f"chapter {m}" for m in missing))
 
 # %% [markdown]
-# The organism is small, trained on a few thousand synthetic pairs at low resolution without
-# colour augmentation or DINOv2 pre-training: the study attributes VGGT's robustness to exactly
-# the data and pre-training the organism lacks, so a "not reproduced" here is information about
-# the organism, not evidence against the study. Run this chapter with `MODEL="vggt"` and a local
-# checkpoint (`SCALE="full"`, a GPU) to test the claims on the model they are about.
+# How to read the table. Each verdict comes from the rule printed in its chapter, decided before
+# the run; here all of them are corrected together (Holm), so a claim that passed on its own in its
+# chapter can turn inconclusive in the family: with some thirty claims, each must be that much
+# stronger. *Inconclusive* is the honest verdict for most claims at `SCALE="ci"`, which rests on a
+# few dozen pairs: the intervals are wide. A claim that presupposes a control (the cameras use view 2;
+# the model solves most clean pairs) is inconclusive when the control fails, because then the
+# comparison cannot show what the study claims.
+#
+# The organism is small, trained on synthetic pairs at low resolution without colour augmentation
+# or DINOv2 pre-training: the study attributes VGGT's robustness to exactly the data and
+# pre-training the organism lacks, so a "not reproduced" here is information about the organism,
+# not evidence against the study. Run this chapter with `MODEL="vggt"` and a local checkpoint
+# (`SCALE="full"`, a GPU) to test the claims on the model they are about.

@@ -40,6 +40,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Mapping, Sequence
 
@@ -369,6 +370,34 @@ class HeadAccuracy:
     directions: tuple[str, ...] = ("12", "21")
     label: str = ""
     num_pairs: int = 0
+    per_pair: dict | None = None  # the same tallies per pair (see :meth:`subset_pairs`); None if not kept
+
+    def subset_pairs(self, idx) -> "HeadAccuracy":
+        """The table over a subset of the pairs (indices, repeats allowed: a bootstrap resample), from
+        the per-pair tallies ``per_pair`` (``hits``/``disp_hits`` ``(N, layers, heads, 2)``,
+        ``counts``/``disp_counts``/``same``/``expected``/``disp_expected`` ``(N, 2)``)."""
+        if self.per_pair is None:
+            raise ValueError("this HeadAccuracy has no per-pair tallies: recompute it with attention_accuracy")
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        pp = {k: v[idx].sum(0) for k, v in self.per_pair.items()}
+        covered = torch.isfinite(self.acc)
+        nan = torch.tensor(math.nan)
+        c, dc = pp["counts"].clamp(min=1), pp["disp_counts"].clamp(min=1)
+        return dataclasses.replace(
+            self, acc=torch.where(covered, pp["hits"] / c, nan).float(),
+            disp_acc=torch.where(covered, pp["disp_hits"] / dc, nan).float(), hits=pp["hits"],
+            disp_hits=pp["disp_hits"], counts=pp["counts"], disp_counts=pp["disp_counts"],
+            chance=(pp["expected"] / c).float(), disp_chance=(pp["disp_expected"] / dc).float(),
+            same_position=(pp["same"] / c).float(), num_pairs=len(idx),
+            per_pair={k: v[idx] for k, v in self.per_pair.items()})
+
+    def pair_hits(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> tuple[Tensor, Tensor]:
+        """Per-pair hits and scored sources ``(N,)``, ``(N,)`` of one head (for intervals over pairs)."""
+        if self.per_pair is None:
+            raise ValueError("this HeadAccuracy has no per-pair tallies: recompute it with attention_accuracy")
+        i, h, k = self.layers.index(layer), self.heads.index(head), self.directions.index(direction)
+        hits = self.per_pair["hits" if subset == "all" else "disp_hits"][:, i, h, k]
+        return hits, self.per_pair["counts" if subset == "all" else "disp_counts"][:, k]
 
     def _table(self, subset: str) -> Tensor:
         if subset not in ("all", "displaced"):
@@ -540,6 +569,9 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     exp = torch.zeros(2, dtype=torch.float64)
     dexp = torch.zeros(2, dtype=torch.float64)
     same = torch.zeros(2, dtype=torch.long)
+    per_pair: dict[str, list] = {k: [] for k in ("counts", "disp_counts", "same", "expected", "disp_expected")}
+    pair_hits: dict[tuple[int, str], list] = {}
+    pair_disp: dict[tuple[int, str], list] = {}
     batches = list(_batches(samples, batch_size))
     if progress:
         from tqdm.auto import tqdm
@@ -550,13 +582,21 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
         sites, grid, ps = _geometry(model, hw, patch_size)
         maps = [patch_maps_for(s, ps, grid) for s in batch]
         pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
+        tally = {k: [] for k in per_pair}
         for k, d in enumerate(DIRECTIONS):
             disp = displaced_sources(pm[d], grid, displaced_min)
-            counts[k] += num_sources(pm[d]).sum()
-            dcounts[k] += num_sources(pm[d], disp).sum()
-            exp[k] += expected_random_hits(pm[d]).sum().double()
-            dexp[k] += expected_random_hits(pm[d], disp).sum().double()
-            same[k] += same_position_hits(pm[d]).sum()
+            tally["counts"].append(num_sources(pm[d]).long())
+            tally["disp_counts"].append(num_sources(pm[d], disp).long())
+            tally["expected"].append(expected_random_hits(pm[d]).double())
+            tally["disp_expected"].append(expected_random_hits(pm[d], disp).double())
+            tally["same"].append(same_position_hits(pm[d]).long())
+            counts[k] += tally["counts"][-1].sum()
+            dcounts[k] += tally["disp_counts"][-1].sum()
+            exp[k] += tally["expected"][-1].sum()
+            dexp[k] += tally["disp_expected"][-1].sum()
+            same[k] += tally["same"][-1].sum()
+        for key, v in tally.items():
+            per_pair[key].append(torch.stack([x.reshape(len(batch)) for x in v], -1))  # (B, 2)
         reduce = correspondence_reducer(sites, {d: m.to(device) for d, m in pm.items()}, displaced_min)
         _, trace = model.run_with_trace(views, [s.name for s in sites], reduce=reduce)
         owner: dict[tuple[int, str], str] = {}
@@ -568,6 +608,8 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
                                      f"{owner[key]} and {site.name}; score them separately")
                 acc_hits[key] = acc_hits.get(key, 0) + r["hits"].sum(0)
                 acc_disp[key] = acc_disp.get(key, 0) + r["disp_hits"].sum(0)
+                pair_hits.setdefault(key, []).append(r["hits"].reshape(len(batch), -1).cpu())
+                pair_disp.setdefault(key, []).append(r["disp_hits"].reshape(len(batch), -1).cpu())
     layers = tuple(sorted({layer for layer, _ in acc_hits}))
     num_heads = max(v.numel() for v in acc_hits.values())
     hits = torch.zeros(len(layers), num_heads, 2, dtype=torch.long)
@@ -581,13 +623,20 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     nan = torch.tensor(math.nan)
     acc = torch.where(covered, hits / counts.clamp(min=1), nan)
     disp_acc = torch.where(covered, disp_hits / dcounts.clamp(min=1), nan)
+    pp = {k: torch.cat(v) for k, v in per_pair.items()}
+    for name, src in (("hits", pair_hits), ("disp_hits", pair_disp)):
+        t = torch.zeros(len(samples), len(layers), num_heads, 2, dtype=torch.long)
+        for (layer, d), v in src.items():
+            v = torch.cat(v)
+            t[:, layers.index(layer), : v.shape[1], list(DIRECTIONS).index(d)] = v
+        pp[name] = t
     return HeadAccuracy(acc=acc.float(), disp_acc=disp_acc.float(), hits=hits, disp_hits=disp_hits,
                         counts=counts, disp_counts=dcounts,
                         chance=(exp / counts.clamp(min=1)).float(),
                         disp_chance=(dexp / dcounts.clamp(min=1)).float(),
                         same_position=(same / counts.clamp(min=1)).float(),
                         layers=layers, heads=tuple(range(num_heads)), label=label,
-                        num_pairs=len(samples))
+                        num_pairs=len(samples), per_pair=pp)
 
 
 def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = "chebyshev",

@@ -22,7 +22,16 @@ from typing import Sequence
 import numpy as np
 import torch
 
-FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error
+FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error, at its 518 px images
+STUDY_WIDTH_PX = 518
+
+
+def failure_threshold_px(width: int) -> float:
+    """The study's 10 px failure threshold scaled to an image ``width`` px wide (the same fraction of
+    the image: 10 px at 518 px is ~1.9 px at 96 px)."""
+    if width <= 0:
+        raise ValueError(f"image width must be positive, got {width}")
+    return FAILURE_PX * width / STUDY_WIDTH_PX
 
 
 # ----------------------------------------------------------------------------------------------
@@ -227,11 +236,19 @@ def summarize(errors: np.ndarray, valid: np.ndarray, threshold_px: float = FAILU
 
 
 def compare_methods(model, samples: Sequence, *, sift_upsample: int = 1, matcher: LoFTRMatcher | None = None,
-                    device="cpu") -> dict[str, dict]:
-    """Every method on the same pairs: ``{method: summarize(...) | {"errors", "valid"}}``."""
+                    device="cpu", threshold_px: float | None = None) -> dict[str, dict]:
+    """Every method on the same pairs: ``{method: summarize(...) | {"errors", "valid", "failed"}}``.
+
+    ``failed (N,)`` bool: invalid, or Sampson error above ``threshold_px`` (default: the study's 10 px
+    scaled to the pairs' image width, :func:`failure_threshold_px`).
+    """
+    samples = list(samples)
+    if threshold_px is None:
+        threshold_px = failure_threshold_px(np.asarray(samples[0].images).shape[2])
     results = {"model": model_errors(model, samples, device=device)}
     for method in BASELINES:
         results[method] = baseline_errors(samples, method, upsample=sift_upsample)
     if matcher is not None:
         results["loftr_magsac"] = matcher_errors(samples, matcher)
-    return {name: dict(summarize(e, v), errors=e, valid=v) for name, (e, v) in results.items()}
+    return {name: dict(summarize(e, v, threshold_px), errors=e, valid=v, failed=~(v & (e <= threshold_px)),
+                       threshold_px=threshold_px) for name, (e, v) in results.items()}

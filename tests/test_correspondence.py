@@ -162,6 +162,22 @@ def test_reducer_equals_full_pattern_forward_and_reverse():
     assert acc.value(layer, head, "12") == pytest.approx(float(acc.acc[..., 0].max()))
 
 
+def test_per_pair_tallies_add_up_and_subset_recomputes():
+    model = toy()
+    pairs = semantic_pairs()
+    acc = C.attention_accuracy(model, pairs, batch_size=2)
+    pp = acc.per_pair
+    assert pp["hits"].shape == (len(pairs), 2, 3, 2) and pp["counts"].shape == (len(pairs), 2)
+    assert torch.equal(pp["hits"].sum(0), acc.hits) and torch.equal(pp["counts"].sum(0), acc.counts)
+    whole = acc.subset_pairs(range(len(pairs)))
+    assert torch.allclose(whole.acc, acc.acc, equal_nan=True) and torch.allclose(whole.chance, acc.chance)
+    one = acc.subset_pairs([1])
+    alone = C.attention_accuracy(model, [pairs[1]])
+    assert torch.allclose(one.acc, alone.acc, equal_nan=True) and torch.equal(one.counts, alone.counts)
+    twice = acc.subset_pairs([1, 1])  # a bootstrap resample: rates unchanged, counts doubled
+    assert torch.allclose(twice.acc, alone.acc, equal_nan=True) and torch.equal(twice.counts, 2 * alone.counts)
+
+
 def test_attention_accuracy_finds_a_planted_head():
     model = toy(heads=2)
     pairs = semantic_pairs(2)

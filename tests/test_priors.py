@@ -68,6 +68,24 @@ def test_failure_rule_is_invalid_or_above_10px():
     assert s["median_px"] == pytest.approx(2.0)
 
 
+def test_failure_threshold_scales_with_the_image_width():
+    assert priors.failure_threshold_px(518) == pytest.approx(10.0)
+    assert priors.failure_threshold_px(96) == pytest.approx(10.0 * 96 / 518)
+    with pytest.raises(ValueError, match="positive"):
+        priors.failure_threshold_px(0)
+
+
+def test_compare_methods_marks_failures_per_pair_at_the_scaled_threshold(pair, monkeypatch):
+    e, v = np.array([0.1, 1.5, 2.5, np.nan]), np.array([True, True, True, False])
+    monkeypatch.setattr(priors, "model_errors", lambda model, samples, device="cpu": (e, v))
+    monkeypatch.setattr(priors, "baseline_errors", lambda samples, method, upsample=1: (e[::-1].copy(), v[::-1].copy()))
+    res = priors.compare_methods(None, [pair] * 4)  # 64 px images: threshold 10 * 64 / 518 = 1.24 px
+    assert res["model"]["threshold_px"] == pytest.approx(10 * 64 / 518)
+    assert res["model"]["failed"].tolist() == [False, True, True, True]
+    assert res["model"]["failure_rate"] == pytest.approx(3 / 4)
+    assert res["sift_ransac"]["failed"].tolist() == [True, True, True, False]
+
+
 def test_ground_truth_f_scores_zero_and_baselines_run(pair):
     assert priors.mean_root_sampson(pair.F, pair) < 1e-3
     errors, valid = priors.baseline_errors([pair], "sift_ransac", upsample=4)
