@@ -23,7 +23,9 @@
 # why a fundamental matrix has rank 2, compare the algebraic error with the Sampson distance the
 # study reports (its section 3.1), and estimate $F$ from matches with the normalised 8-point
 # algorithm and RANSAC, first on synthetic matches with known noise and outliers, then on SIFT
-# matches of two real image pairs with calibrated cameras.
+# matches of two real image pairs with calibrated cameras. Finally we go back from $\mathbf F$ to
+# cameras and points: the relative pose hidden in $\mathbf E$, triangulation, the 7-point solver,
+# the planar scenes where $\mathbf F$ is not determined, rectification and bundle adjustment.
 #
 # The code the chapter teaches lives in `helpers.geometry` (torch, batched, tested against
 # OpenCV in `tests/test_geometry.py`); the classical baseline that later chapters compare the
@@ -46,7 +48,7 @@ import torch
 from helpers import geometry as G
 from helpers import matching
 from helpers.datasets import middlebury, motorcycle
-from helpers.exercises import check
+from helpers.exercises import check, essential_solution_index, triangulation_test
 
 torch.manual_seed(SEED)
 torch.set_num_threads(1)
@@ -596,6 +598,522 @@ if HAVE_TEMPLE:
                   f"under ground-truth F {med:7.3f} px")
 
 # %% [markdown]
+# ## 1.8 From F back to cameras and points
+#
+# So far we went from cameras to $\mathbf F$, and from matches to an estimate of $\mathbf F$. A
+# reconstruction pipeline needs the way back: from $\mathbf F$ (with the intrinsics: $\mathbf E$)
+# to the relative pose of the cameras, from the pose and the matches to 3D points, and finally
+# all cameras and points refined together. The feed-forward models of later chapters skip this
+# path and predict cameras and depth directly; it is what they replace, and what their predictions
+# are scored against. We walk it on the toy scene of section 1.1, and pick up on the way what a
+# practical pipeline needs as well: the 7-point minimal solver, the planar scenes where $\mathbf
+# F$ is not determined, and rectification for dense stereo.
+#
+# ### 1.8.1 From E to (R, t): four solutions and the cheirality test
+#
+# With known intrinsics the essential matrix follows from $\mathbf F$: $\mathbf E = \mathbf
+# K_2^\top\mathbf F\mathbf K_1$ (H&Z eq. 9.12). Since $\mathbf E = [\mathbf t]_\times\mathbf R$
+# with a rotation $\mathbf R$, its singular values are $(s, s, 0)$ (H&Z result 9.18), and up to
+# scale $\mathbf E = \mathbf U\operatorname{diag}(1, 1, 0)\mathbf V^\top$. With
+#
+# $$\mathbf W = \begin{pmatrix}0 & -1 & 0\\ 1 & 0 & 0\\ 0 & 0 & 1\end{pmatrix},\qquad
+# \mathbf R \in \{\mathbf U\mathbf W\mathbf V^\top,\ \mathbf U\mathbf W^\top\mathbf V^\top\},\qquad
+# \mathbf t = \pm\mathbf u_3 \quad\text{(H\&Z result 9.19)},$$
+#
+# where $\mathbf u_3$ is the last column of $\mathbf U$ (the null vector of $\mathbf E^\top$:
+# $[\mathbf t]_\times$ kills $\mathbf t$), there are exactly four poses with $[\mathbf
+# t]_\times\mathbf R \sim \mathbf E$ (`G.decompose_essential`). Two things are lost for good:
+# the sign of $\mathbf E$ and its scale, so $|\mathbf t| = 1$ and the reconstruction is in units
+# of the baseline. The four poses differ geometrically (H&Z fig. 9.12): flipping $\mathbf t$ puts
+# camera 2 on the other side of camera 1, and swapping $\mathbf W$ for $\mathbf W^\top$ turns
+# camera 2 by 180° about the baseline. A point triangulated with the right pose lies in front of
+# both cameras; with each of the three others it lies behind at least one of them. The *cheirality
+# test* (H&Z sec. 9.6.3) triangulates the matches under each pose and keeps the one that puts most
+# of them at positive depth in both cameras (`G.pose_from_essential`, as `cv2.recoverPose`).
+#
+# We estimate $\mathbf F$ with the normalised 8-point algorithm from the scene's matches with
+# 0.5 px of noise, form $\mathbf E$, and draw the four candidates from above, in camera 1's
+# frame (x right, z forward; triangulation is the subject of the next section).
+
+# %%
+def calibrated(x):
+    """Normalised coordinates K^-1 x of pixels x (N, 2) for the chapter's K (both views)."""
+    xh = np.c_[x, np.ones(len(x))] @ np.linalg.inv(K).T
+    return xh[:, :2] / xh[:, 2:]
+
+
+rng_pose = np.random.default_rng(SEED + 81)
+y1 = x1 + rng_pose.normal(0, 0.5, x1.shape)             # the scene's matches with 0.5 px noise
+y2 = x2 + rng_pose.normal(0, 0.5, x2.shape)
+E_hat = K.T @ G.eight_point(y1, y2) @ K                  # E = K2^T F K1
+Rs, ts = G.decompose_essential(E_hat)                    # the four poses: (4, 3, 3), (4, 3)
+
+fig, axes = plt.subplots(1, 4, figsize=(14, 4.2), sharey=True)
+for i, ax in enumerate(axes):
+    Xc = G.triangulate_points(np.eye(3, 4), np.c_[Rs[i], ts[i]], calibrated(y1), calibrated(y2))
+    front = (Xc[:, 2] > 0) & ((Xc @ Rs[i].T + ts[i])[:, 2] > 0)
+    ax.scatter(Xc[~front, 0], Xc[~front, 2], s=3, c="tab:red", label="behind a camera")
+    ax.scatter(Xc[front, 0], Xc[front, 2], s=3, c="tab:green", label="in front of both")
+    C2 = -Rs[i].T @ ts[i]
+    side = 1 if C2[0] > 0 else -1                         # labels on the outer sides of the two cameras
+    for name, centre, axis, out in (("cam 1", np.zeros(3), np.array([0, 0, 1.0]), -side), ("cam 2", C2, Rs[i][2], side)):
+        ax.plot(centre[0], centre[2], "k^", ms=8)         # the centre and the optical axis
+        ax.annotate("", centre[[0, 2]] + 0.7 * axis[[0, 2]], centre[[0, 2]], arrowprops=dict(arrowstyle="->"))
+        ax.annotate(name, centre[[0, 2]], textcoords="offset points", xytext=(6 * out, -12),
+                    ha="left" if out > 0 else "right", fontsize=9)
+    rot = ["U W V^\\top", "U W^\\top V^\\top"][i % 2]
+    ax.set(xlim=(-3.5, 3.5), ylim=(-3.5, 3.5), aspect="equal", xlabel="x of camera 1")
+    ax.set_title(f"solution {i}: $R = {rot}$, $t = {'+-'[i // 2]}u_3$\n"
+                 f"{front.sum()} of {len(front)} points in front of both", fontsize=10)
+axes[0].set_ylabel("z of camera 1 (forward)")
+axes[0].legend(loc="lower left")
+plt.tight_layout()
+plt.show()
+
+# %% tags=["nbval-check-output"]
+R_est, t_est, n_front = G.pose_from_essential(E_hat, y1, y2, K, K)
+t_dir = t / np.linalg.norm(t)
+print(f"cheirality keeps the pose with {n_front} of {len(y1)} points in front of both cameras")
+print(f"rotation error {float(G.rotation_angle_deg(R_est, R)):.3g} deg, translation direction error "
+      f"{np.degrees(np.arccos(np.clip(t_est @ t_dir, -1, 1))):.3g} deg; "
+      f"|t| = {np.linalg.norm(t_est):.3g} (true baseline {np.linalg.norm(t):.3g} scene units)")
+
+# %% [markdown]
+# Only one of the four configurations has the scene in front of both cameras; with the others the
+# points come out behind camera 1, behind camera 2 or both (the twisted pairs also smear them
+# into long streaks). Note what the test *cannot* do: the recovered baseline has length 1 and the
+# true length is lost, so a two-view reconstruction is only defined up to scale. The translation
+# direction comes out less accurate than the rotation: a small sideways error of $\mathbf t$
+# together with a small rotation about the perpendicular axis moves the image points in nearly the
+# same way as the true pose does (more so the narrower the field of view), so the matches constrain
+# that combination only weakly.
+#
+# ### 1.8.2 Triangulation
+#
+# Given two camera matrices $\mathbf P_1, \mathbf P_2$ (`G.projection_matrix`: $\mathbf P =
+# \mathbf K[\mathbf R\mid\mathbf t]$) and a match, find the 3D point. The projection $\mathbf x
+# \sim \mathbf P\mathbf X$ says that $\mathbf x$ and $\mathbf P\mathbf X$ are parallel, $\mathbf x
+# \times \mathbf P\mathbf X = 0$; of the three rows of that cross product two are independent.
+# With $\mathbf p^{i\top}$ the rows of $\mathbf P$ and $\mathbf x = (x, y, 1)$:
+#
+# $$\begin{pmatrix} x_1\mathbf p_1^{3\top} - \mathbf p_1^{1\top}\\ y_1\mathbf p_1^{3\top} -
+# \mathbf p_1^{2\top}\\ x_2\mathbf p_2^{3\top} - \mathbf p_2^{1\top}\\ y_2\mathbf p_2^{3\top} -
+# \mathbf p_2^{2\top}\end{pmatrix}\mathbf X = \mathbf A\mathbf X = 0\quad\text{(H\&Z sec. 12.2)}.$$
+#
+# The homogeneous $\mathbf X$ (4 entries) is the right singular vector of the $4\times4$ matrix
+# $\mathbf A$ with the smallest singular value (`G.triangulate_points`, batched over matches, like
+# `cv2.triangulatePoints`). Noise-free matches give $\mathbf A\mathbf X = 0$ exactly; noisy rays
+# do not meet, and the DLT minimises an algebraic residual rather than a distance in pixels (H&Z
+# sec. 12.3 gives the optimal two-view method; bundle adjustment, section 1.8.6, refines anyway).
+# We measure the result by its *reprojection error*, the distance between a point's projection and
+# the pixel it was triangulated from. Four measured coordinates determine three unknowns, one
+# degree of freedom is left over per match: only the noise across the epipolar lines shows up in
+# the reprojection error, so we expect about $\sigma/\sqrt2$ per observation, less than the noise
+# itself.
+
+# %% tags=["nbval-check-output"]
+P1, P2 = G.projection_matrix(K, T1), G.projection_matrix(K, T2)
+X_exact = G.triangulate_points(P1, P2, x1, x2)
+X_tri = G.triangulate_points(P1, P2, y1, y2)            # the noisy matches of 1.8.1
+reproj = np.concatenate([np.linalg.norm(G.project(K, T1, X_tri) - y1, axis=1),
+                         np.linalg.norm(G.project(K, T2, X_tri) - y2, axis=1)])
+print(f"noise-free matches: every point recovered to 1e-9: {bool(np.abs(X_exact - X).max() < 1e-9)}")
+print(f"0.5 px noise: RMS reprojection error {np.sqrt((reproj ** 2).mean()):.3g} px "
+      f"(sigma / sqrt 2 = {0.5 / np.sqrt(2):.3g} px), median 3D error {np.median(np.linalg.norm(X_tri - X, axis=1)):.3g}")
+
+# %% [markdown]
+# How does a pixel of noise turn into depth? For two parallel cameras a baseline $b$ apart the
+# depth is $Z = fb/d$ with the disparity $d$ (section 1.8.5), so a disparity error $\delta d$
+# gives $\delta Z \approx Z^2\,\delta d/(fb)$: the error grows with the square of the distance and
+# with the inverse of the baseline. With noise $\sigma$ on each coordinate of both images $\delta
+# d$ has standard deviation $\sqrt2\sigma$, and the median of $|\delta Z|$ is $0.674\sqrt2\,
+# Z^2\sigma/(fb)$. We move camera 2 around the scene's target, from 1° to 64° away from camera
+# 1 (same distance, same height), and triangulate the whole scene under 0.5 px noise.
+
+# %%
+ANGLES = [1, 2, 4, 8, 16, 32, 64]
+rng_tri = np.random.default_rng(SEED + 82)
+depth_err, baselines = [], []
+for a in ANGLES:
+    eye_b = 5.0 * np.array([np.cos(np.radians(-100 + a)), np.sin(np.radians(-100 + a)), 0.45])
+    Tb = G.look_at(eye_b, target)                         # camera 1 is at azimuth -100 deg
+    errs = []
+    for _ in range(4):                                    # 4 noise draws
+        u1 = x1 + rng_tri.normal(0, 0.5, x1.shape)
+        u2 = G.project(K, Tb, X) + rng_tri.normal(0, 0.5, x1.shape)
+        Xb = G.triangulate_points(P1, G.projection_matrix(K, Tb), u1, u2)
+        errs.append(np.abs((Xb @ T1[:, :3].T + T1[:, 3])[:, 2] - z1))   # depth in camera 1
+    depth_err.append(np.median(errs))
+    baselines.append(np.linalg.norm(eye_b - eye1))
+depth_err, baselines = np.array(depth_err), np.array(baselines)
+rule = 0.674 * np.sqrt(2) * np.median(z1) ** 2 * 0.5 / (K[0, 0] * baselines)
+
+fig, ax = plt.subplots(figsize=(5.8, 3.6))
+ax.plot(ANGLES, depth_err, "o-", label="measured (median over the scene)")
+ax.plot(ANGLES, rule, "k--", lw=1, label=r"parallel stereo: $0.674\sqrt{2}\,Z^2\sigma/(fb)$")
+ax.set(xscale="log", yscale="log", xticks=ANGLES, xticklabels=[str(a) for a in ANGLES],
+       xlabel="angle between the cameras around the scene (deg)", ylabel="depth error (scene units)",
+       title="triangulated depth under 0.5 px noise")
+ax.xaxis.set_minor_locator(plt.NullLocator())
+ax.legend()
+plt.tight_layout()
+plt.show()
+
+# %% tags=["nbval-check-output"]
+print("angle (deg)            " + "  ".join(f"{a:6d}" for a in ANGLES))
+print("depth error / depth (%)" + "  ".join(f"{100 * e / np.median(z1):6.2f}" for e in depth_err))
+
+# %% [markdown]
+# The error falls as one over the baseline, and the parallel-stereo rule predicts it well for
+# small angles. At wide angles the cameras converge and the rule no longer describes them: there
+# the noise of camera 1 moves a point mostly sideways along its image rather than in depth, and
+# the measured error falls a little below the rule.
+# At 1° between the views the depth is only known to a few percent of its value. This is the
+# practical meaning of the study's binning of pairs by angle: a narrow pair has an $\mathbf F$
+# (the epipolar lines are well defined) but little depth information.
+#
+# ### 1.8.3 The 7-point algorithm
+#
+# $\mathbf F$ has nine entries but only seven degrees of freedom: one is lost to the scale, one to
+# the constraint $\det\mathbf F = 0$. So seven matches should do, and they do (H&Z sec. 11.1.2).
+# Their $7\times 9$ system $\mathbf A\mathbf f = 0$ has a two-dimensional null space, spanned by
+# the last two right singular vectors $\mathbf F_1, \mathbf F_2$; every matrix $\alpha\mathbf F_1
+# + (1-\alpha)\mathbf F_2$ satisfies the seven epipolar constraints, and the rank-2 condition
+#
+# $$\det\bigl(\alpha\mathbf F_1 + (1-\alpha)\mathbf F_2\bigr) = 0$$
+#
+# is a cubic in $\alpha$. A real cubic has one or three real roots, so seven matches give one or
+# three fundamental matrices, each exactly of rank 2 (no projection needed). `G.seven_point`
+# returns them (NaN-padded to three, with their count). To picture the cubic we go around the
+# pencil once, $\mathbf F(\varphi) = \cos\varphi\,\mathbf F_1 + \sin\varphi\,\mathbf F_2$ for
+# $\varphi\in[0°, 180°)$ (the same matrices, $\alpha = \cos\varphi / (\cos\varphi +
+# \sin\varphi)$), with the system written in coordinates $\mathbf K^{-1}\mathbf x$, where its
+# entries are of similar size. We draw 7 + 1 matches from the sphere (points in general position:
+# seven points of which six are coplanar would leave a whole family of solutions, section 1.8.4)
+# until the three solutions are well apart, and let the 8th match choose.
+
+# %%
+def null_pencil(a, b):
+    """F1, F2: the null space of the 7 x 9 system (H&Z eq. 11.3) of matches a, b in coordinates K^-1 x."""
+    A7 = np.stack([np.outer(np.r_[q, 1], np.r_[p, 1]).ravel() for p, q in zip(calibrated(a), calibrated(b))])
+    Vt = np.linalg.svd(A7)[2]
+    return Vt[7].reshape(3, 3), Vt[8].reshape(3, 3)
+
+
+def pencil_angle(Fs, F1, F2):
+    """phi in [0, pi) with K^T F K ~ cos(phi) F1 + sin(phi) F2, for each F of Fs."""
+    En = [K.T @ Fi @ K for Fi in Fs]
+    return np.mod(np.arctan2([np.sum(e * F2) for e in En], [np.sum(e * F1) for e in En]), np.pi)
+
+
+rng7 = np.random.default_rng(SEED + 83)
+on_sphere = np.flatnonzero(part == 1)
+for trial in range(500):
+    idx = rng7.choice(on_sphere, 8, replace=False)
+    F7, n_sol = G.seven_point(x1[idx[:7]], x2[idx[:7]])
+    if n_sol == 3:
+        F1, F2 = null_pencil(x1[idx[:7]], x2[idx[:7]])
+        phis = pencil_angle(F7, F1, F2)
+        if np.diff(np.sort(np.r_[phis, phis.min() + np.pi])).min() > np.radians(30):
+            break
+off_line = G.sampson_distance(x1[idx[7:]], x2[idx[7:]], F7, squared=False)[:, 0]   # the 8th match
+
+
+def px(v):
+    """A distance in px for printing: values at rounding level as '< 1e-6'."""
+    return "< 1e-6" if v < 1e-6 else f"{v:.3g}"
+
+
+phi = np.linspace(0, np.pi, 721)
+det = np.linalg.det(np.cos(phi)[:, None, None] * F1 + np.sin(phi)[:, None, None] * F2)
+fig, ax = plt.subplots(figsize=(9.5, 3.4))
+ax.plot(np.degrees(phi), det / np.abs(det).max(), "k-", lw=1)
+ax.axhline(0, color="0.6", lw=0.8)
+for i, (p, d) in enumerate(zip(phis, off_line)):
+    ax.plot(np.degrees(p), 0, "o", ms=8, label=f"solution {i}: 8th match {px(d)} px from its line")
+ax.set(xlim=(0, 180), xlabel="phi (deg)", ylabel="det F(phi), scaled",
+       title=r"the 7-point cubic along $F(\varphi) = \cos\varphi\,F_1 + \sin\varphi\,F_2$")
+ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1))
+plt.tight_layout()
+plt.show()
+
+# %% tags=["nbval-check-output"]
+print(f"sample {trial}: {n_sol} real solutions, all of rank 2 (sigma3/sigma1 < 1e-12): "
+      f"{bool((G.singular_value_ratio(F7) < 1e-12).all())}")
+for i, Fi in enumerate(F7):
+    print(f"  solution {i}: 8th match {px(off_line[i])} px from its line, median over the scene "
+          f"{px(np.median(G.sampson_distance(x1, x2, Fi, squared=False)))} px")
+samples = np.stack([rng7.choice(on_sphere, 7, replace=False) for _ in range(300)])
+print(f"three real solutions in {int((G.seven_point(x1[samples], x2[samples])[1] == 3).sum())} "
+      "of 300 random 7-samples of the sphere")
+for n_min in (8, 7):
+    print(f"{n_min}-point RANSAC, 50 % inliers, 99 % confidence: "
+          f"{np.ceil(np.log(1 - 0.99) / np.log(1 - 0.5 ** n_min)):.0f} samples")
+
+# %% [markdown]
+# Three real solutions are common, and only one of them is the epipolar geometry of the scene:
+# all three fit the seven matches exactly, the other two fit the rest of the scene roughly or not
+# at all, and one more match tells them apart. RANSAC with the 7-point solver scores every real
+# solution of a sample against all matches, so the choice costs nothing extra. What it buys is in
+# the last two lines: a sample of seven is all-inlier with probability $w^7$ instead of $w^8$,
+# which halves the number of samples at 50 % inliers, and the gap widens as $w$ falls (exercise
+# 2). `cv2.findFundamentalMat` offers the 7-point solver as `FM_7POINT`; its RANSAC (`FM_RANSAC`)
+# uses it for the samples.
+#
+# ### 1.8.4 Homographies and the planar degeneracy
+#
+# Points on a plane are special. Write the plane in camera-1 coordinates as $\mathbf n^\top\mathbf
+# X + d = 0$. For a point on it $-\mathbf n^\top\mathbf X/d = 1$, so its coordinates in camera 2
+# are $\mathbf R\mathbf X + \mathbf t = (\mathbf R - \mathbf t\mathbf n^\top/d)\mathbf X$, a
+# linear map of $\mathbf X$, and in pixels
+#
+# $$\mathbf x_2 \sim \mathbf H\mathbf x_1,\qquad \mathbf H = \mathbf K_2\bigl(\mathbf R -
+# \mathbf t\mathbf n^\top/d\bigr)\mathbf K_1^{-1}\quad\text{(H\&Z result 13.1)}:$$
+#
+# the images of a plane are related by a *homography* (`G.homography_from_plane`), a $3\times3$
+# matrix up to scale, 8 degrees of freedom. Each match gives two linear equations in its entries,
+# so four matches determine it; `G.homography_dlt` solves the normalised DLT (H&Z alg. 4.2) for
+# any number. The floor of our scene is the world plane $z = 0$; in camera-1 coordinates its
+# normal is $\mathbf n = \mathbf R_1\mathbf e_z$ and $d = -\mathbf n^\top\mathbf t_1$.
+
+# %% tags=["nbval-check-output"]
+floor = part == 2
+n_floor = T1[:, :3] @ np.array([0.0, 0.0, 1.0])      # the floor's normal in camera-1 coordinates
+d_floor = -n_floor @ T1[:, 3]                        # n . X_cam1 + d = 0 on the floor
+H_plane = G.homography_from_plane(K, T1, K, T2, n_floor, d_floor)
+H_fit = G.homography_dlt(x1[floor], x2[floor])
+
+
+def transfer(Hm, a):
+    """Pixels a (N, 2) mapped by the homography Hm."""
+    y = np.c_[a, np.ones(len(a))] @ Hm.T
+    return y[:, :2] / y[:, 2:]
+
+
+with np.printoptions(precision=4, suppress=True):
+    print(f"H from the cameras (H[2, 2] = 1):\n{np.round(H_plane, 4) + 0.0}")
+print(f"H fitted to the {floor.sum()} floor matches is the same: {np.allclose(H_fit, H_plane, atol=1e-9)}")
+print(f"floor points mapped by H: largest error {px(np.abs(transfer(H_plane, x1[floor]) - x2[floor]).max())} px; "
+      f"points off the floor: median {np.median(np.linalg.norm(transfer(H_plane, x1[~floor]) - x2[~floor], axis=1)):.3g} px")
+
+# %% [markdown]
+# The floor is mapped exactly, the cube and the sphere are not: their distance from the plane
+# shows up as *parallax*, a shift towards or away from the epipole. Without that parallax the
+# epipolar geometry is lost. If every match satisfies $\mathbf x_2 = \mathbf H\mathbf x_1$, then
+# for any vector $\mathbf v$
+#
+# $$\mathbf x_2^\top\bigl(\mathbf H^{-\top}[\mathbf v]_\times\bigr)\mathbf x_1 = (\mathbf
+# H^{-1}\mathbf x_2)^\top[\mathbf v]_\times\mathbf x_1 = \mathbf x_1^\top[\mathbf v]_\times\mathbf
+# x_1 = 0,$$
+#
+# so every $\mathbf F = \mathbf H^{-\top}[\mathbf v]_\times$ fits: a three-dimensional linear family
+# (the true one has $\mathbf v = \mathbf e_1$, the epipole). The 8-point system of coplanar matches
+# has a three-dimensional null space instead of a one-dimensional one (H&Z sec. 11.9), and whatever
+# $\mathbf F$ the algorithm returns is an arbitrary member. `G.fundamental_nullity` counts the
+# singular values of the (normalised) system that vanish:
+
+# %%
+nul_all, sv_all = G.fundamental_nullity(x1, x2)
+nul_floor, sv_floor = G.fundamental_nullity(x1[floor], x2[floor])
+fig, ax = plt.subplots(figsize=(6, 3.5))
+ax.semilogy(np.arange(1, 10), np.maximum(sv_all, 1e-18), "o-", label=f"whole scene: nullity {nul_all}")
+ax.semilogy(np.arange(1, 10), np.maximum(sv_floor, 1e-18), "s-", label=f"floor only: nullity {nul_floor}")
+ax.set(xlabel="i", ylabel=r"$\sigma_i / \sigma_1$", ylim=(1e-18, 3),
+       title="singular values of the 8-point system (noise-free matches)")
+ax.legend(loc="lower left")
+plt.tight_layout()
+plt.show()
+
+rng_h = np.random.default_rng(SEED + 84)
+candidates = [("true F", F), ("H^-T [e1]x", np.linalg.inv(H_plane).T @ G.skew(G.epipoles(F)[0]))]
+candidates += [(f"H^-T [v]x, random v ({k})", np.linalg.inv(H_plane).T @ G.skew(rng_h.normal(size=3))) for k in (1, 2)]
+candidates += [("8-point on the floor", G.eight_point(x1[floor], x2[floor]))]
+print(f"{'median Sampson (px)':28s} {'floor':>8s} {'cube, sphere':>13s}")
+for name, Fm in candidates:
+    print(f"{name:28s} {px(np.median(G.sampson_distance(x1[floor], x2[floor], Fm, squared=False))):>8s} "
+          f"{px(np.median(G.sampson_distance(x1[~floor], x2[~floor], Fm, squared=False))):>13s}")
+
+# %% [markdown]
+# Every member of the family fits the floor perfectly, and only the true one fits the rest; the
+# 8-point estimate from the floor alone is one member picked by rounding errors. The same happens
+# when the cameras share a centre (a pure rotation: every point is related by the homography
+# $\mathbf K_2\mathbf R\mathbf K_1^{-1}$, and there is no baseline to triangulate with). Real
+# pipelines therefore fit a homography next to $\mathbf F$ and compare. COLMAP estimates $\mathbf
+# E$, $\mathbf F$ and $\mathbf H$ with RANSAC for every pair, and labels the pair planar or
+# panoramic when $\mathbf H$ explains nearly as many matches as the epipolar geometry (more than
+# 80 % of its inliers by default); such pairs are not used to start a reconstruction. ORB-SLAM's
+# initialisation (Mur-Artal et al. 2015) computes both models in parallel, scores each by its
+# transfer errors, and when the homography's share of the score is large recovers the motion from
+# $\mathbf H$ instead of $\mathbf F$. On the scene's noisy matches (0.5 px, section 1.8.1), with
+# our RANSAC for $\mathbf F$ (Sampson distance below 1 px) and OpenCV's for $\mathbf H$ (transfer
+# error below 2 px):
+
+# %% tags=["nbval-check-output"]
+for name, m in (("whole scene", np.ones(len(X), bool)), ("floor only", floor)):
+    _, inl_F = G.ransac_fundamental(y1[m], y2[m], threshold=1.0, seed=SEED)
+    _, inl_H = cv2.findHomography(y1[m], y2[m], cv2.RANSAC, 2.0)
+    ratio = inl_H.sum() / inl_F.sum()
+    print(f"{name:12s} F inliers {inl_F.sum():4d}, H inliers {int(inl_H.sum()):4d}: ratio {ratio:.2f} -> "
+          f"{'planar or panoramic' if ratio > 0.8 else 'general epipolar geometry'}")
+
+# %% [markdown]
+# ### 1.8.5 Rectification
+#
+# A dense stereo matcher looks for the match of *every* pixel. The epipolar constraint already
+# reduces the search from the whole image to a line; *rectification* makes that line an image row,
+# the same row in both images, so the search is a 1D scan along contiguous memory and the match is
+# described by one number, the disparity $d = x_1 - x_2$. The motorcycle pair of section 1.7 came
+# rectified. For calibrated cameras (`G.rectify_calibrated`, Bouguet's method as
+# `cv2.stereoRectify`) both cameras are turned about their centres, without moving them, until
+# they look the same way and their x axes point along the baseline: each image is then warped by
+# the homography $\mathbf K_{new}\mathbf R_{rect}\mathbf K^{-1}$ of a pure rotation. Two cameras
+# with the same orientation and a baseline along x have $\mathbf t = (t_x, 0, 0)$, so $\mathbf F
+# \sim [\mathbf t]_\times$ has the form $\begin{pmatrix}0&0&0\\0&0&-1\\0&1&0\end{pmatrix}$ and
+# $\mathbf x_2^\top\mathbf F\mathbf x_1 = y_1 - y_2 = 0$ (H&Z sec. 11.12 treats the uncalibrated
+# case). We let each rectified image keep its own principal point (`zero_disparity=False`), so
+# both stay centred on the scene; the disparity then has an offset, the difference of the
+# principal points, as the motorcycle pair's `doffs`.
+
+# %%
+R1_rect, R2_rect, P1_rect, P2_rect = G.rectify_calibrated(K, K, R, t, (W, H), zero_disparity=False)
+
+
+def to_rectified(x, R_rect, P_rect):
+    """Pixels x (N, 2) of an original view to its rectified view: K_new R_rect K^-1."""
+    y = np.c_[x, np.ones(len(x))] @ (P_rect[:, :3] @ R_rect @ np.linalg.inv(K)).T
+    return y[:, :2] / y[:, 2:]
+
+
+r1, r2 = to_rectified(x1, R1_rect, P1_rect), to_rectified(x2, R2_rect, P2_rect)
+rows = np.argsort(x1[:, 1])[np.linspace(10, len(X) - 10, 6).astype(int)]   # six matches spread over view 1
+F_rect = G.fundamental_from_cameras(P1_rect[:, :3], np.eye(3, 4), P2_rect[:, :3], np.c_[np.eye(3), R2_rect @ t])
+fig, axes = plt.subplots(2, 2, figsize=(12, 7.6))
+for row, (a, b, Fm, tag) in enumerate(((x1, x2, F, "original"), (r1, r2, F_rect, "rectified"))):
+    for ax, here, other, which, name in ((axes[row, 0], a, b, 2, "view 1"), (axes[row, 1], b, a, 1, "view 2")):
+        ax.scatter(here[:, 0], here[:, 1], s=2, c="0.75")
+        for c, line, p in zip(palette, G.epipolar_lines(other[rows], Fm, which=which), here[rows]):
+            draw_lines(ax, line, c, lw=1)
+            ax.plot(*p, "o", color=c, ms=6, mec="k")
+        image_axes(ax, f"{tag} {name}: epipolar lines of six matches")
+plt.tight_layout()
+plt.show()
+
+# %% tags=["nbval-check-output"]
+disparity = r1[:, 0] - r2[:, 0] - (P1_rect[0, 2] - P2_rect[0, 2])     # minus the principal-point offset
+Z_rect = ((X @ T1[:, :3].T + T1[:, 3]) @ R1_rect.T)[:, 2]             # depth in the rectified camera 1
+print(f"cameras turned by {float(G.rotation_angle_deg(np.eye(3), R1_rect)):.3g} and "
+      f"{float(G.rotation_angle_deg(np.eye(3), R2_rect)):.3g} deg; rectified F (unit norm):\n{np.round(F_rect, 4) + 0.0}")
+print(f"largest |y1 - y2|: {np.abs(x1[:, 1] - x2[:, 1]).max():.3g} px before, "
+      f"{px(np.abs(r1[:, 1] - r2[:, 1]).max())} px after")
+print(f"disparities from {disparity.min():.3g} to {disparity.max():.3g} px (a search over "
+      f"{disparity.max() - disparity.min():.3g} px of one row); depth = f b / d holds: "
+      f"{np.allclose(-P2_rect[0, 3] / disparity, Z_rect)}")
+
+# %% [markdown]
+# After rectification the six lines are rows and each match lies on the row of its partner. A
+# matcher needs to try only the disparities in a known range (set by the nearest and farthest
+# depth of the scene) on one row, instead of a 2D neighbourhood, and the depth
+# follows from the disparity as $Z = fb/d$, with $fb$ read from $\mathbf P_2$ (its entry
+# $(0, 3)$ is $-fb$). The price: the warped images are resampled, and for strongly converging
+# cameras (or an epipole inside the image) the rectified images become very distorted; the
+# polar rectification of Pollefeys et al. (1999) is the general answer.
+#
+# ### 1.8.6 Bundle adjustment
+#
+# The pipeline so far gives an initial reconstruction: poses from $\mathbf E$ (or from registering
+# more views), points by triangulation. Each piece minimised its own algebraic error, one pair at
+# a time. *Bundle adjustment* (H&Z sec. 18.1) refines all cameras and points together by
+# minimising the reprojection error over every observation $(c, p)$ of point $p$ in camera $c$,
+#
+# $$\min_{\{\mathbf R_c, \mathbf t_c\},\{\mathbf X_p\}}\ \sum_{(c, p)}\bigl\|\mathbf x_{cp} -
+# \pi\bigl(\mathbf K_c(\mathbf R_c\mathbf X_p + \mathbf t_c)\bigr)\bigr\|^2,$$
+#
+# which is the maximum-likelihood estimate under Gaussian pixel noise. It is a non-linear least
+# squares problem with a very sparse Jacobian: a residual depends on one camera and one point
+# only (H&Z sec. A6.3). `G.bundle_adjust` hands it to `scipy.optimize.least_squares` with that
+# sparsity pattern. One more thing must be fixed: moving, rotating or scaling the whole scene
+# changes no reprojection, so the optimum is only defined up to a similarity, 7 degrees of freedom
+# (the *gauge*). `G.bundle_adjust` holds the first camera fixed (6) and the distance between the
+# first two camera centres (1).
+#
+# We add two cameras to the toy pair (four in all, at azimuths from -140° to -30°), observe every
+# point in every camera with 0.5 px noise, and start from a perturbed guess: cameras 2 to 4 turned
+# by a random rotation (1° standard deviation about each axis) and moved by 0.1 along each axis
+# (camera 2 keeping its distance to camera 1, the scale), and the points triangulated from the
+# first two perturbed cameras.
+
+# %%
+rng_ba = np.random.default_rng(SEED + 86)
+eyes = [eye1, eye2] + [5.0 * np.array([np.cos(np.radians(a)), np.sin(np.radians(a)), z])
+                       for a, z in ((-30, 0.5), (-140, 0.6))]
+T_true = np.stack([G.look_at(e, target) for e in eyes])                 # (4, 3, 4)
+proj_true = np.stack([G.project(K, Tc, X) for Tc in T_true])            # (4, N, 2)
+uv = proj_true + rng_ba.normal(0, 0.5, proj_true.shape)                 # every point seen by every camera
+cam_idx, pt_idx = np.indices(uv.shape[:2]).reshape(2, -1)               # observation m: camera, point
+
+T_init = T_true.copy()                                                  # camera 1 stays exact: the gauge
+for c in (1, 2, 3):
+    Rc = cv2.Rodrigues(np.radians(1.0) * rng_ba.normal(size=3))[0] @ T_true[c, :, :3]
+    Cc = eyes[c] + 0.1 * rng_ba.normal(size=3)
+    if c == 1:   # keep the distance between the first two centres: it fixes the scale
+        Cc = eye1 + np.linalg.norm(eye2 - eye1) * (Cc - eye1) / np.linalg.norm(Cc - eye1)
+    T_init[c] = np.c_[Rc, -Rc @ Cc]
+X_init = G.triangulate_points(G.projection_matrix(K, T_init[0]), G.projection_matrix(K, T_init[1]), uv[0], uv[1])
+T_ba, X_ba, rms_before, rms_after = G.bundle_adjust(K, T_init, X_init, (cam_idx, pt_idx, uv.reshape(-1, 2)))
+
+
+def reprojection_errors(Ts, Xs):
+    """Distance (px) of every observation from its point's projection, (4 N,)."""
+    return np.linalg.norm(np.stack([G.project(K, Tc, Xs) for Tc in Ts]) - uv, axis=-1).ravel()
+
+
+bins = np.logspace(-2, 2, 41)
+fig, ax = plt.subplots(figsize=(6.5, 3.6))
+for Ts, Xs, label, style in ((T_init, X_init, f"initial guess (RMS {rms_before:.3g} px)", "-"),
+                              (T_ba, X_ba, f"after bundle adjustment (RMS {rms_after:.3g} px)", "-"),
+                              (T_true, X, "true cameras and points", "--")):
+    ax.hist(reprojection_errors(Ts, Xs), bins, histtype="step", lw=1.5 if style == "-" else 1, ls=style,
+            color=None if style == "-" else "k", label=label)
+ax.set(xscale="log", xlabel="reprojection error of an observation (px)", ylabel="observations",
+       title=f"{len(T_true)} cameras, {len(X)} points, 0.5 px noise")
+ax.legend(loc="upper left")
+plt.tight_layout()
+plt.show()
+
+# %% tags=["nbval-check-output"]
+def pose_errors(Ts):
+    """Rotation error (deg) and centre error (scene units) of each camera."""
+    C_est = -np.einsum("cji,cj->ci", Ts[:, :, :3], Ts[:, :, 3])
+    return G.rotation_angle_deg(Ts[:, :, :3], T_true[:, :, :3]), np.linalg.norm(C_est - np.array(eyes), axis=1)
+
+
+n_res, n_par = uv.size, 3 * len(X) + 5 + 6 * (len(T_true) - 2)   # camera 2: rotation + direction
+print(f"RMS reprojection error: {rms_before:.3g} px before, {rms_after:.3g} px after; at the truth "
+      f"{np.sqrt((reprojection_errors(T_true, X) ** 2).mean()):.3g} px; expected at the optimum "
+      f"sqrt(2 (1 - {n_par}/{n_res})) sigma = {np.sqrt(2 * (1 - n_par / n_res)) * 0.5:.3g} px")
+print(f"{'':28s}" + "".join(f"{f'camera {c + 1}':>10s}" for c in range(len(T_true))))
+for name, (Ts, Xs) in (("before", (T_init, X_init)), ("after", (T_ba, X_ba))):
+    rot, cen = pose_errors(Ts)
+    rms_cam = np.sqrt((reprojection_errors(Ts, Xs).reshape(len(Ts), -1) ** 2).mean(1))
+    for label, vals in (("RMS (px)", rms_cam), ("rotation error (deg)", rot), ("centre error", cen)):
+        vals = np.where(vals < 1e-5, 0.0, vals)       # camera 1 is held fixed: its errors are rounding
+        print(f"{name:6s} {label:21s}" + "".join(f"{v:10.3g}" for v in vals))
+    print(f"{name:6s} {'median point error':21s}{np.median(np.linalg.norm(Xs - X, axis=1)):10.3g}")
+
+# %% [markdown]
+# The initial guess is off by several pixels even in the first two cameras (the points were
+# triangulated with the perturbed camera 2) and by much more in the other two: the clusters of the
+# histogram. After the adjustment the residuals sit at the noise level, and *below* the residuals
+# of the true cameras and points: with $n_{par} = 3N + 17$ free parameters ($N$ points; camera 2
+# has 3 + 2, cameras 3 and 4 have 6 each) the fit absorbs part of the noise, and what remains has
+# $2M - n_{par}$ of the $2M$ degrees of freedom of the noise ($M$ observations), as the expected RMS
+# says. The rotation and centre errors shrink by large factors; what is left is the uncertainty
+# that 0.5 px of noise leaves, not a failure to converge. Bundle adjustment is the
+# last stage of every structure-from-motion pipeline (COLMAP runs it after every few registered
+# images); the camera poses that the study takes as ground truth for MipNeRF360 are such a COLMAP
+# reconstruction.
+
+# %% [markdown]
 # ## Exercises
 #
 # Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
@@ -685,6 +1203,83 @@ assert check("Exercise 4", answer, test=lambda T: (lambda y: bool(np.allclose(y.
       x1 @ np.asarray(T)[:2, :2].T + np.asarray(T)[:2, 2]))
 
 # %% [markdown]
+# **Exercise 5 (which of the four?).** `G.decompose_essential(E)` splits the exact $\mathbf E$ of
+# section 1.2 into four poses `Rs_ex, ts_ex`. Which one (an index 0-3) is the pose of the camera
+# pair? Decide with the cheirality test of section 1.8.1 on the matches `x1, x2`, not by comparing
+# with `R` and `t`. (Then: why need the index not be that of the figure in section 1.8.1, which
+# decomposed an estimate of the same $\mathbf E$?)
+
+# %%
+Rs_ex, ts_ex = G.decompose_essential(E)
+answer = None   # an index 0, 1, 2 or 3
+
+# %%
+check("Exercise 5", answer, essential_solution_index(E, x1, x2, K, K), rtol=0, atol=0,
+      hint="triangulate with [I | 0] and [R_i | t_i] in coordinates K^-1 x, and count the points with "
+      "positive depth in both cameras")
+
+# %% tags=["hide-cell"]
+counts = []
+for Ri, ti in zip(Rs_ex, ts_ex):
+    Xc = G.triangulate_points(np.eye(3, 4), np.c_[Ri, ti], calibrated(x1), calibrated(x2))
+    counts.append(int(((Xc[:, 2] > 0) & ((Xc @ Ri.T + ti)[:, 2] > 0)).sum()))
+answer = int(np.argmax(counts))
+assert check("Exercise 5", answer, essential_solution_index(E, x1, x2, K, K), rtol=0, atol=0)
+# The order of the four depends on the signs the SVD gives U and V, which can change with any change
+# of E (E and -E are the same essential matrix): the index means nothing before the test.
+
+# %% [markdown]
+# **Exercise 6 (triangulation by hand).** Triangulate the noisy match `y1[7], y2[7]` of section
+# 1.8.1 with the camera matrices `P1, P2` of section 1.8.2: build the $4\times4$ matrix
+# $\mathbf A$ of section 1.8.2 (its rows in that order), solve $\mathbf A\mathbf X = 0$ with
+# `np.linalg.svd`, and give the point in world coordinates.
+
+# %%
+answer = None   # np.array([X, Y, Z])
+
+# %%
+check("Exercise 6", answer, test=triangulation_test(P1, P2, y1[7], y2[7]),
+      hint="X is the last row of Vt, divided by its 4th entry")
+
+# %% tags=["hide-cell"]
+(u, v), (u2, v2) = y1[7], y2[7]
+A_dlt = np.stack([u * P1[2] - P1[0], v * P1[2] - P1[1], u2 * P2[2] - P2[0], v2 * P2[2] - P2[1]])
+X_h = np.linalg.svd(A_dlt)[2][-1]
+answer = X_h[:3] / X_h[3]
+assert check("Exercise 6", answer, test=triangulation_test(P1, P2, y1[7], y2[7]))
+
+# %% [markdown]
+# **Exercise 7 (the homography of another plane).** The top face of the cube lies in the world
+# plane $z = 1$. Give the homography that maps its image in view 1 to its image in view 2 (any
+# scale), computed from the cameras (`K`, `T1`, `T2`), not fitted to the matches. The check maps
+# the face's points with it.
+
+# %%
+answer = None   # (3, 3) array
+
+
+# %%
+top = (part == 0) & np.isclose(X[:, 2], 1.0)      # the points of the cube's top face
+
+
+def top_face_test(Hm):
+    Hm = np.asarray(Hm, float)
+    if Hm.shape != (3, 3):
+        return f"expected a (3, 3) array, got shape {Hm.shape}"
+    err = np.linalg.norm(transfer(Hm, x1[top]) - x2[top], axis=1).max()
+    return True if err < 1e-6 else f"the face's points land up to {err:.3g} px from their matches"
+
+
+check("Exercise 7", answer, test=top_face_test,
+      hint="write the plane n_w^T X_world - 1 = 0 in camera-1 coordinates, X_world = R1^T (X_cam1 - t1), "
+      "then use G.homography_from_plane")
+
+# %% tags=["hide-cell"]
+n_top = T1[:, :3] @ np.array([0.0, 0.0, 1.0])
+answer = G.homography_from_plane(K, T1, K, T2, n_top, -n_top @ T1[:, 3] - 1.0)
+assert check("Exercise 7", answer, test=top_face_test)
+
+# %% [markdown]
 # ## Summary
 #
 # * $\mathbf x_2^\top\mathbf F\mathbf x_1 = 0$ with $\mathbf F = \mathbf K_2^{-\top}[\mathbf
@@ -696,3 +1291,12 @@ assert check("Exercise 4", answer, test=lambda T: (lambda y: bool(np.allclose(y.
 # * The normalised 8-point algorithm inside RANSAC, on SIFT matches, recovers the epipolar geometry
 #   of real calibrated pairs to a fraction of a pixel. That is the classical pipeline the models are
 #   measured against in chapters 3 and 7.
+# * From $\mathbf F$ back to cameras and points (section 1.8): $\mathbf E = \mathbf
+#   K_2^\top\mathbf F\mathbf K_1$ splits into four poses, and the cheirality test keeps the one
+#   with the points in front of both cameras; the baseline's length is lost. The linear (DLT)
+#   triangulation is exact without noise, and its depth error grows as one over the baseline. Seven
+#   matches give one or three $\mathbf F$ and halve RANSAC's samples at 50 % inliers. Coplanar
+#   points are related by a homography and leave a three-dimensional family of $\mathbf F$, which
+#   is why pipelines test $\mathbf H$ against $\mathbf F$. Rectification turns epipolar lines
+#   into rows for 1D stereo search, and bundle adjustment refines all cameras and points to the
+#   noise level, up to a 7-DoF gauge.
