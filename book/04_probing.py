@@ -340,8 +340,8 @@ for line in verdict():
 # %% [markdown]
 # ## The claims, decided by rules fixed in advance
 #
-# Each claim of the study this chapter can test is a `helpers.claims.Claim`: the statistic, what it
-# is compared with, and a rule written before the run. Differences are **paired** (the same test
+# Each claim of the study this chapter can test is a `helpers.claims.Claim` (written once, in
+# `helpers.verdicts`): the statistic, what it is compared with, and a rule fixed before the run. Differences are **paired** (the same test
 # pairs for both sides) and their 95 % intervals come from a bootstrap that resamples whole
 # *scenes* (a scene's pairs share its object, so they are not independent). A claim is
 # *reproduced* only when its interval lies on the claimed side and its p-value survives Holm's
@@ -351,56 +351,16 @@ for line in verdict():
 # that there is something to locate, so it is inconclusive unless the probe beats its controls.
 
 # %% tags=["nbval-check-output"]
-from helpers import claims, stats
-from helpers.claims import Claim, Exceeds, LocatedIn, Near
+from helpers import claims, verdicts
 
-test_meta = feats["test"].meta
-groups = [f"{m.get('category')}-{m.get('instance')}" for m in test_meta] if test_meta else None
-err = results["mlp"]["error"].numpy()                          # (L, N) per-pair root Sampson, px
-lin_best = int(results["linear"]["val_loss"].argmin())
-one_best = int(results["mlp_1epoch"]["val_loss"].argmin())
-drop_at = lambda c: np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1  # noqa: E731  (B, L) -> (B,)
-t_full, t_reps = stats.location_replicates(err, drop_at, seed=SEED, groups=groups)
-sv_pairs = results["mlp"]["sv_ratio"].numpy()                   # (L, N)
-s_full, s_reps = stats.location_replicates(sv_pairs, lambda c: c.argmin(1), seed=SEED, groups=groups)
-CLAIMS = {
-    "readable": Claim("ch4.readable", "F is readable from the layers: the best probe beats the best constant F",
-                      "VGGT ~1-2 px after layer 12", "median root Sampson error, MLP probe at its best layer "
-                      "on validation", "the best constant F (fitted on train)", Exceeds(lower_is_better=True, unit=" px")),
-    "learned": Claim("ch4.learned", "... and beats the same probe on the random-weights twin (same layer)",
-                     "not reported", "median root Sampson error, same layer", "random-weights twin",
-                     Exceeds(lower_is_better=True, unit=" px")),
-    "middle": Claim("ch4.middle", "F emerges in the middle layers (largest drop of the error)", "VGGT, DA3: 12-14 of 24",
-                    "layer of the largest drop of the median error", "relative depth 0.25-0.75", LocatedIn(),
-                    requires=("ch4.readable", "ch4.learned")),
-    "mlp_vs_linear": Claim("ch4.mlp_vs_linear", "the MLP probe is lower than the linear probe", "yes, same trend",
-                           "median error, each probe at its best layer on validation", "linear probe",
-                           Exceeds(lower_is_better=True, unit=" px")),
-    "one_epoch": Claim("ch4.one_epoch", "a 1-epoch probe has a higher error", "yes, same trend",
-                       "median error, each at its best layer on validation", "1-epoch MLP probe",
-                       Exceeds(lower_is_better=True, unit=" px")),
-    "rank2": Claim("ch4.rank2", "σ3/σ1 of the predicted F is smallest where the error drops", "≈2.5e-4 at the drop",
-                   "layer of the minimum median σ3/σ1 (normalised coordinates)", "layer of the largest drop, ±1",
-                   Near(1), requires=("ch4.readable", "ch4.learned")),
-    "dust3r": Claim("ch4.dust3r", "DUSt3R: F readable already in the early decoder blocks", "early blocks", "-", "-",
-                    LocatedIn((0.0, 0.34))),
-}
-ev = [
-    CLAIMS["readable"].test(err[best_layer], results["constant"]["error"][0].numpy(), groups=groups, seed=SEED,
-                            label_a=f"layer {best_layer}", label_b="constant F"),
-    CLAIMS["learned"].test(err[best_layer], results["random_weights"]["error"][best_layer].numpy(), groups=groups,
-                           seed=SEED, label_a="trained", label_b="random weights")
-    if "random_weights" in results else CLAIMS["learned"].not_testable("no random-weights features in FEATURES"),
-    CLAIMS["middle"].test(t_full, t_reps, L, len(err[0]), label="largest drop at"),
-    CLAIMS["mlp_vs_linear"].test(err[best_layer], results["linear"]["error"][lin_best].numpy(), groups=groups,
-                                 seed=SEED, label_a="MLP", label_b="linear"),
-    CLAIMS["one_epoch"].test(err[best_layer], results["mlp_1epoch"]["error"][one_best].numpy(), groups=groups,
-                             seed=SEED, label_a="30 epochs", label_b="1 epoch"),
-    CLAIMS["rank2"].test(s_full, t_full, s_reps, t_reps, len(err[0]), label="σ3/σ1 minimum vs drop:"),
-    CLAIMS["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint") if MODEL != "dust3r" else
-    CLAIMS["dust3r"].test(t_full, t_reps, L, len(err[0]), label="largest drop at"),
-]
-ev = claims.decide(ev)
+ev = verdicts.probing_claims(
+    mlp=results["mlp"]["error"].numpy(), constant=results["constant"]["error"][0].numpy(),
+    linear=results["linear"]["error"].numpy(), one_epoch=results["mlp_1epoch"]["error"].numpy(),
+    sv_ratio=results["mlp"]["sv_ratio"].numpy(),
+    best={"mlp": best_layer, "linear": int(results["linear"]["val_loss"].argmin()),
+          "one_epoch": int(results["mlp_1epoch"]["val_loss"].argmin())},
+    random_weights=results["random_weights"]["error"].numpy() if "random_weights" in results else None,
+    groups=verdicts.scene_groups(feats["test"].meta), model=MODEL, seed=SEED)
 CKPT_TAG = (claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT)) if features_root is None
             else feats["train"].info.get("checkpoint_sha", "features-" + features_root.name))
 claims.record("04", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)

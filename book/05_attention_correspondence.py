@@ -421,7 +421,7 @@ if track:
 # %% [markdown]
 # ## The claims, decided by rules fixed in advance
 #
-# The best of {layers x heads} heads is the maximum of many noisy rates, so it is chosen on one half
+# The rules are written once, in `helpers.verdicts.attention_claims`. The best of {layers x heads} heads is the maximum of many noisy rates, so it is chosen on one half
 # of the scenes and scored on the other (held-out) half; the intervals resample held-out pairs.
 # A head "exists" when its held-out hit rate on displaced sources is more than twice chance, and it
 # must also beat the random-weights twin's best head chosen the same way, pair by pair. Its layer is
@@ -430,67 +430,9 @@ if track:
 # shows, since the architecture alone correlates the two directions.
 
 # %% tags=["nbval-check-output"]
-from helpers import claims
-from helpers.claims import AboveChance, Claim, Exceeds, LocatedIn, Replicated
+from helpers import claims, verdicts
 
-scene = [f"{p.meta.get('category')}-{p.meta.get('instance')}" for p in pairs]
-scenes_in_order = list(dict.fromkeys(scene))
-choose = set(scenes_in_order[0::2])                                   # select heads on these scenes
-sel = [i for i, s_ in enumerate(scene) if s_ in choose]
-held = [i for i, s_ in enumerate(scene) if s_ not in choose]          # ... and score them on these
-held_groups = [scene[i] for i in held]
-
-
-def held_out_best(a, subset):
-    (l, h), = a.subset_pairs(sel).top(1, "12", subset)
-    hits, trials = a.subset_pairs(held).pair_hits(l, h, "12", subset)
-    return (l, h), hits.numpy().astype(float), trials.numpy().astype(float)
-
-
-def rate(hits, trials):
-    return np.where(trials > 0, hits / np.maximum(trials, 1), np.nan)
-
-
-(dl, dh), d_hits, d_trials = held_out_best(acc, "displaced")
-_, r_hits, r_trials = held_out_best(acc_rnd, "displaced")
-(al, ah), a_hits, a_trials = held_out_best(acc, "all")
-held_acc = acc.subset_pairs(held)
-same_rate = (held_acc.per_pair["same"][:, 0] / held_acc.per_pair["counts"][:, 0].clamp(min=1)).numpy()
-disp_chance = float(held_acc.disp_chance[0])
-rng_boot = np.random.default_rng(SEED)
-boot = [rng_boot.integers(0, len(pairs), len(pairs)) for _ in range(claims.N_BOOT)]
-layer_reps = [acc.subset_pairs(i).top(1, "12", "displaced")[0][0] for i in boot]
-sym_reps = np.array([acc.subset_pairs(i).symmetry() - acc_rnd.subset_pairs(i).symmetry() for i in boot])
-CLAIMS = {
-    "exist": Claim("ch5.exist", "matching heads exist: the best head hits displaced matches far above chance",
-                   "VGGT: up to ~0.5 (fig. 4)", "held-out hit rate of the best head (chosen on other scenes), "
-                   "displaced sources, 1→2", "chance (uniform target)", AboveChance(2.0)),
-    "learned": Claim("ch5.learned", "... and above the random-weights twin's best head", "not reported",
-                     "held-out per-pair hit rate, displaced, 1→2", "random twin's best head (chosen the same way)",
-                     Exceeds(0.0)),
-    "same": Claim("ch5.same_position", "the best head beats the same-position guess", "not reported",
-                  "held-out per-pair hit rate, all sources, 1→2", "target = the source's own patch", Exceeds(0.0)),
-    "middle": Claim("ch5.middle", "matching heads sit in the middle layers (VGGT, DA3)", "VGGT ~10-16 of 24",
-                    "layer of the best displaced head", "relative depth 0.25-0.75", LocatedIn(),
-                    requires=("ch5.exist", "ch5.learned")),
-    "symmetric": Claim("ch5.symmetric", "forward and reverse matching are symmetric (global attention)",
-                       "VGGT, DA3: symmetric", "correlation of 1→2 and 2→1 accuracy over heads, minus the twin's",
-                       "the random-weights twin", Replicated(0.0), requires=("ch5.exist",)),
-    "dust3r": Claim("ch5.dust3r", "DUSt3R: matching from the first decoder block, asymmetric", "first block", "-", "-",
-                    LocatedIn((0.0, 0.34))),
-}
-ev = claims.decide([
-    CLAIMS["exist"].test(d_hits, d_trials, disp_chance, groups=held_groups, seed=SEED, label=f"L{dl}H{dh}"),
-    CLAIMS["learned"].test(rate(d_hits, d_trials), rate(r_hits, r_trials), groups=held_groups, seed=SEED,
-                           label_a=f"L{dl}H{dh}", label_b="random twin"),
-    CLAIMS["same"].test(rate(a_hits, a_trials), same_rate, groups=held_groups, seed=SEED, label_a=f"L{al}H{ah}",
-                        label_b="same position"),
-    CLAIMS["middle"].test(acc.top(1, "12", "displaced")[0][0], layer_reps, L, len(pairs), label="best head in"),
-    CLAIMS["symmetric"].test(acc.symmetry() - acc_rnd.symmetry(), sym_reps, len(pairs),
-                             label=f"r {acc.symmetry():.2f} vs twin {acc_rnd.symmetry():.2f}; difference"),
-    CLAIMS["dust3r"].test(acc.top(1, "12", "displaced")[0][0], layer_reps, L, len(pairs), label="best head in")
-    if MODEL == "dust3r" else CLAIMS["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"),
-])
+ev = verdicts.attention_claims(acc, acc_rnd, verdicts.scene_groups([p.meta for p in pairs]), L, MODEL, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
 claims.record("05", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
 claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev])

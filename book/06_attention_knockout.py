@@ -214,7 +214,8 @@ for t in tables:
 # %% [markdown]
 # ## What reproduces
 #
-# The study's claims, each a `helpers.claims.Claim` with its rule fixed before the run, tested on
+# The study's claims, each a `helpers.claims.Claim` with its rule fixed before the run (written once,
+# in `helpers.verdicts.knockout_claims`), tested on
 # per-pair errors (paired: the same pairs on both sides; a pair's two directions are averaged;
 # intervals resample whole scenes; Holm's correction over the chapter's claims):
 #
@@ -231,71 +232,28 @@ for t in tables:
 # For VGGT and DA3 the study's "even patch-level knockout still hurts" is claim 1 at the patch locality.
 
 # %% tags=["nbval-check-output"]
-from helpers import claims
-from helpers.claims import Claim, Exceeds, Rate
-
-matching_one = next(n for n in head_sets if n.startswith("matching (one"))
-matching_spread = next((n for n in head_sets if n.startswith("matching (spread")), None)
-randoms = [n for n in head_sets if n.startswith("random")]
-groups = [f"{p.meta.get('category')}-{p.meta.get('instance')}" for p in pairs]
-scale = clean.median
-floor = 0.05 * scale  # the smallest effect the claims mean: 5% of the clean median error
+from helpers import claims, verdicts
 
 
-def per_pair(names, locs, dirs=ko.DIRECTIONS):
-    """Per-pair intervened error, averaged over the given head sets x localities x directions (NaN: invalid)."""
-    rows = [np.where(t.valid_intervened, t.intervened, np.nan) for t in tables
-            if t.head_set in names and t.locality in locs and t.direction in dirs]
-    return np.nanmean(np.stack(rows), 0) if rows else np.full(len(pairs), np.nan)
+def per_pair(names, loc):
+    """Per-pair error after knocking out ``names`` at ``loc``, averaged over head sets and the two
+    directions (NaN where the cameras are invalid)."""
+    rows = [np.where(t.valid_intervened, t.intervened, np.nan) for t in tables if t.head_set in names and t.locality == loc]
+    return np.nanmean(np.stack(rows), 0)
 
 
-clean_err = np.where(clean.valid, clean.errors, np.nan)
+kinds = {"matching (one layer)": [n for n in head_sets if n.startswith("matching (one")],
+         "matching (spread)": [n for n in head_sets if n.startswith("matching (spread")],
+         "random": [n for n in head_sets if n.startswith("random")]}
+errors = {(k, loc): per_pair(names, loc) for k, names in kinds.items() if names for loc in ko.LOCALITIES}
 every_ko = all_heads["image_map", "21"]
-gate = ("ch6.view2", "ch6.all_heads")
-title = ko.LOCALITY_TITLES
-CL = {
-    "view2": Claim("ch6.view2", "control: the cameras depend on what view 2 shows", "-", "median error with view 2 "
-                   "replaced by an unrelated view", "the clean run, + 10%", Exceeds(0.1 * scale, unit=" px")),
-    "all_heads": Claim("ch6.all_heads", "control: knocking out every head's image maps (2->1) hurts", "-",
-                       "median error, all heads knocked out", "the clean run, + 5%", Exceeds(floor, unit=" px")),
-    **{loc: Claim(f"ch6.{loc}", f"{title[loc]}: knocking out the matching heads (one layer) hurts more than random heads",
-                  "VGGT: large increase at every locality (fig. 5)", "median error, one-layer matching set",
-                  "as many random early/late heads, + 5% of the clean error", Exceeds(floor, unit=" px"), requires=gate)
-       for loc in ko.LOCALITIES},
-    "spread": Claim("ch6.spread", "whole heads: knocking out the spread matching set hurts more than random heads",
-                    "VGGT: yes", "median error, spread set", "random early/late heads, + 5%", Exceeds(floor, unit=" px"),
-                    requires=gate),
-    "coarse": Claim("ch6.coarse_vs_fine", "whole heads and image maps hurt more than block and patch knockouts",
-                    "VGGT: yes", "median error, one-layer set, whole head + image map", "block + patch",
-                    Exceeds(0.0, unit=" px"), requires=gate),
-    "random": Claim("ch6.random_small", "random early / late knockouts barely matter (< 10% of the clean error)",
-                    "VGGT: small", "median error, random sets, all localities", "the clean run, + 10%",
-                    Exceeds(-0.1 * scale, lower_is_better=True, unit=" px"), requires=gate),
-    "dust3r": Claim("ch6.dust3r", "DUSt3R: whole-head / image-map knockouts mostly give invalid cameras", "72%",
-                    "share of invalid cameras", "one half", Rate(0.5)),
-}
-coarse_locs, fine_locs = ("whole_head", "image_map"), ("block", "patch")
-ev = [
-    CL["view2"].test(np.where(corrupt.valid, corrupt.errors, np.nan), clean_err, groups=groups, seed=SEED,
-                     label_a="unrelated view 2", label_b="clean"),
-    CL["all_heads"].test(np.where(every_ko.valid_intervened, every_ko.intervened, np.nan), clean_err, groups=groups,
-                         seed=SEED, label_a="all heads", label_b="clean"),
-    *[CL[loc].test(per_pair([matching_one], [loc]), per_pair(randoms, [loc]), groups=groups, seed=SEED,
-                   label_a="matching", label_b="random") for loc in ko.LOCALITIES],
-    CL["spread"].test(per_pair([matching_spread], ["whole_head"]), per_pair(randoms, ["whole_head"]), groups=groups,
-                      seed=SEED, label_a="spread", label_b="random") if matching_spread else
-    CL["spread"].not_testable("no spread set"),
-    CL["coarse"].test(per_pair([matching_one], coarse_locs), per_pair([matching_one], fine_locs), groups=groups,
-                      seed=SEED, label_a="whole/image map", label_b="block/patch"),
-    CL["random"].test(per_pair(randoms, ko.LOCALITIES), clean_err, groups=groups, seed=SEED, label_a="random",
-                      label_b="clean"),
-]
-if MODEL == "dust3r":
-    fails = [t for t in tables if t.head_set.startswith("matching") and t.locality in coarse_locs]
-    ev.append(CL["dust3r"].test(sum(t.failures for t in fails), sum(len(t.clean) for t in fails), label="invalid"))
-else:
-    ev.append(CL["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"))
-ev = claims.decide(ev)
+coarse_fail = [t for t in tables if t.head_set.startswith("matching") and t.locality in ("whole_head", "image_map")]
+ev = verdicts.knockout_claims(
+    errors, clean=np.where(clean.valid, clean.errors, np.nan),
+    corrupted=np.where(corrupt.valid, corrupt.errors, np.nan),
+    all_heads=np.where(every_ko.valid_intervened, every_ko.intervened, np.nan),
+    groups=verdicts.scene_groups([p.meta for p in pairs]),
+    failures=(sum(t.failures for t in coarse_fail), sum(len(t.clean) for t in coarse_fail)), model=MODEL, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
 claims.record("06", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE)
 claims.format_table([{"chapter": "06", **e.as_dict()} for e in ev])

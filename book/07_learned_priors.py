@@ -253,8 +253,8 @@ plt.tight_layout(); plt.show()
 # %% [markdown]
 # ## What reproduces
 #
-# The study's claims for VGGT, as `helpers.claims.Claim`s with rules fixed before the run, on the
-# pairs of this run. Failure is the study's 10 px Sampson threshold scaled to the image width
+# The study's claims for VGGT, as `helpers.claims.Claim`s with rules fixed before the run (written
+# once, in `helpers.verdicts.priors_claims`), on the pairs of this run. Failure is the study's 10 px Sampson threshold scaled to the image width
 # (10 px at 518 px; `priors.failure_threshold_px`). Comparisons between methods are paired: the same
 # pairs, per-pair failures or error changes; intervals resample pairs; Holm's correction over the
 # chapter's claims. One control gates everything: a comparison of how the model and SIFT *fail*
@@ -262,18 +262,13 @@ plt.tight_layout(); plt.show()
 # model solves most clean pairs (failure rate below one half, with its interval).
 
 # %% tags=["nbval-check-output"]
-from helpers.claims import Claim, Exceeds, Rate
+from helpers import verdicts
 
 thr = occ_clean["model"]["threshold_px"]
-gate = ("ch7.model_works",)
 
 
-def failed(res, name):
-    return res[name]["failed"].astype(float)
-
-
-def pooled(results, keys, name):
-    return np.concatenate([failed(results[k], name) for k in keys])
+def failed(results, keys, name):
+    return np.concatenate([results[k][name]["failed"] for k in keys])
 
 
 def change(name):
@@ -282,57 +277,16 @@ def change(name):
     return np.where(ok, occ_occluded[name]["errors"] - occ_clean[name]["errors"], np.nan)
 
 
-light_keys = {mode: [(v, mode) for v in variants] for mode in ("asym", "sym")}
-focal_keys = list(focal_results)
-amb = rep_results["ambiguous"]
-best_amb = min(amb, key=lambda m: amb[m]["failed"].mean())   # the method that fails least
-shadow = rep_results["ambiguous + shadow"]
-occ_pairs = np.bincount(heads_pair, minlength=len(clean))
-per_pair_mean = lambda v: np.bincount(heads_pair, v, len(clean)) / np.maximum(occ_pairs, 1)  # noqa: E731
-CL = {
-    "works": Claim("ch7.model_works", "control: the model solves most clean pairs", "VGGT: most",
-                   f"failure rate on clean pairs (Sampson > {thr:.2g} px or invalid)", "one half",
-                   Rate(0.5, above=False)),
-    "occ": Claim("ch7.occlusion", "occlusion: the model degrades less than SIFT + RANSAC", "VGGT: yes",
-                 "per-pair change of the Sampson error, occluded - clean", "the same for SIFT + RANSAC",
-                 Exceeds(0.0, lower_is_better=True, unit=" px"), requires=gate),
-    "heads": Claim("ch7.heads_occluded", "occlusion: matching heads stay above chance on occluded patches",
-                   "~50% of the clean count kept", "matching heads per occluded patch", "the chance count",
-                   Exceeds(0.0, stat="mean"), requires=gate),
-    "light_asym": Claim("ch7.lighting_asym", "lighting: the model fails more when only one view is relit",
-                        "VGGT: yes", "per-pair failure, one view relit", "both views relit",
-                        Exceeds(0.0, stat="mean"), requires=gate),
-    "light_sift": Claim("ch7.lighting_vs_sift", "lighting: the model fails less often than SIFT + RANSAC",
-                        "VGGT: yes", "per-pair failure, all relit pairs", "SIFT + RANSAC on the same pairs",
-                        Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
-    "shadow": Claim("ch7.shadow", "repetition: with shadows the model fails less than SIFT + RANSAC",
-                    "VGGT: shadows help", "per-pair failure, repeated objects with shadows", "SIFT + RANSAC",
-                    Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
-    "ambiguous": Claim("ch7.ambiguous", "repetition: every method fails on the fully ambiguous scenes",
-                       "VGGT and SIFT fail", "failure rate of the method that fails least", "one half",
-                       Rate(0.5, above=True), requires=gate),
-    "focal": Claim("ch7.focal", "focal length: the model fails less often than SIFT + RANSAC", "VGGT: yes",
-                   "per-pair failure over focal lengths and configurations", "SIFT + RANSAC",
-                   Exceeds(0.0, stat="mean", lower_is_better=True), requires=gate),
-}
-works = occ_clean["model"]["failed"]
-ev = claims.decide([
-    CL["works"].test(int(works.sum()), len(works), label="model fails"),
-    CL["occ"].test(change("model"), change("sift_ransac"), seed=SEED, label_a="model", label_b="SIFT"),
-    CL["heads"].test(per_pair_mean(heads_occ), per_pair_mean(heads_chance), seed=SEED, label_a="occluded",
-                     label_b="chance"),
-    CL["light_asym"].test(pooled(lighting_results, light_keys["asym"], "model"),
-                          pooled(lighting_results, light_keys["sym"], "model"), seed=SEED, label_a="one view",
-                          label_b="both"),
-    CL["light_sift"].test(pooled(lighting_results, light_keys["asym"] + light_keys["sym"], "model"),
-                          pooled(lighting_results, light_keys["asym"] + light_keys["sym"], "sift_ransac"),
-                          seed=SEED, label_a="model", label_b="SIFT"),
-    CL["shadow"].test(failed(shadow, "model"), failed(shadow, "sift_ransac"), seed=SEED, label_a="model",
-                      label_b="SIFT"),
-    CL["ambiguous"].test(int(amb[best_amb]["failed"].sum()), len(amb[best_amb]["failed"]), label=best_amb),
-    CL["focal"].test(pooled(focal_results, focal_keys, "model"), pooled(focal_results, focal_keys, "sift_ransac"),
-                     seed=SEED, label_a="model", label_b="SIFT"),
-])
+per_pair_mean = lambda v: np.bincount(heads_pair, v, len(clean)) / np.maximum(np.bincount(heads_pair, minlength=len(clean)), 1)  # noqa: E731
+pairwise = ("model", "sift_ransac")
+ev = verdicts.priors_claims(
+    thr, clean_failed=occ_clean["model"]["failed"], occlusion_change={m: change(m) for m in pairwise},
+    heads_occluded=per_pair_mean(heads_occ), heads_chance=per_pair_mean(heads_chance),
+    lighting_failed={mode: {m: failed(lighting_results, [(v, mode) for v in variants], m) for m in pairwise}
+                     for mode in ("asym", "sym")},
+    shadow_failed={m: rep_results["ambiguous + shadow"][m]["failed"] for m in pairwise},
+    ambiguous_failed={m: r["failed"] for m, r in rep_results["ambiguous"].items()},
+    focal_failed={m: failed(focal_results, list(focal_results), m) for m in pairwise}, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
 claims.record("07", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE, extra={"failure_threshold_px": thr})
 claims.format_table([{"chapter": "07", **e.as_dict()} for e in ev])
