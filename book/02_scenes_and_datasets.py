@@ -345,8 +345,12 @@ plt.tight_layout(); plt.show()
 #
 # The study's splits (appendix A): 15 training, 2 validation and 2 test instances of each of the
 # 10 unique categories for the probing experiments; a *small* test split (5 instances, one each of
-# bed, cap, car, chair and jar) and a *large* one (all 40 validation and test instances) for the
-# later chapters; the symmetric objects alone; and the repetition scenes. Each scene is rendered
+# bed, cap, car, chair and jar) and a *large* one (40 instances) for the later chapters; the
+# symmetric objects alone; and the repetition scenes. Our objects are generated, so every split
+# gets instances of its own (`scenes.SPLIT_INSTANCES`): no evaluation split shares a scene with the
+# training split (which the organism trains on, symmetric categories included), with the
+# validation split (which chooses checkpoints and stops probes early) or with another evaluation
+# split; a test checks it. Each scene is rendered
 # in the four configurations, five pairs each, with a focal length drawn from the seven above.
 # At `SCALE="ci"` every split keeps one instance per category and one pair per configuration, at
 # 112 px (a size both the 8 px and the 14 px patches divide), so that the whole book runs on a
@@ -450,8 +454,10 @@ if HAVE_REAL:
 #   chair, earphone and jar, and uses 10 unique ones for probing without naming all of them; ours
 #   are airplane, bag, bathtub, bed, bench, cap, car, chair, earphone and mug, and the symmetric
 #   basket, bottle, bowl, jar and vase. Like the study, the small test split includes the jar.
-# * **The small test split**: "5 instances from 5 categories" is read as one validation instance
-#   of each of bed, cap, car, chair and jar.
+# * **The small and large test splits**: "5 instances from 5 categories" is read as one held-out
+#   instance of each of bed, cap, car, chair and jar; the study's large split pools its validation
+#   and test instances, ours takes 4 further held-out instances per category, since our validation
+#   split is used for model selection.
 # * **Triplet spans** are the angle between the outermost cameras of the arc; the study does not
 #   say which angle its 10–25°, 45–75° and 90–140° refer to.
 # * **Floor**: our objects stand on a textured floor disc, which receives their shadows (the

@@ -55,7 +55,7 @@ import torch
 from helpers import claims, priors
 from helpers.assets import SYMMETRIC, UNIQUE
 from helpers.models import load
-from helpers.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, render_pair
+from helpers.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, REPETITION_INSTANCES, TEST, TEST_LARGE, render_pair
 
 torch.manual_seed(SEED)
 torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())  # one thread: faster on shared cores
@@ -66,8 +66,9 @@ size = size // patch * patch
 print(f"{MODEL}: {size} px images, patch {patch} px, {model.num_layers} layers")
 
 full = SCALE == "full"
-scenes_occlusion = [(c, i) for c in UNIQUE for i in ((15, 16, 17, 18) if full else (17,))]  # 40 at full scale
-scenes_light = [(c, 17) for c in (UNIQUE if full else UNIQUE[::3])]
+# held-out instances only (helpers.scenes.SPLIT_INSTANCES): never trained on, never used to choose a checkpoint
+scenes_occlusion = [(c, i) for c in UNIQUE for i in (TEST_LARGE if full else TEST[:1])]  # 40 at full scale
+scenes_light = [(c, TEST[0]) for c in (UNIQUE if full else UNIQUE[::3])]
 matcher = None
 if LOFTR_WEIGHTS:
     matcher = priors.LoFTRMatcher(LOFTR_WEIGHTS, DEVICE)
@@ -207,15 +208,15 @@ plt.tight_layout(); plt.show()
 rep_configs = ("small", "medium") if not full else tuple(c for c in CONFIGS if c != "stereo")
 rep_results = {}
 for label, light in (("ambiguous + shadow", "three_point"), ("ambiguous", "top")):
-    pairs = [render_pair(c, 0, cfg, 50, size, lighting=light, seed=SEED, copies=5)
+    pairs = [render_pair(c, REPETITION_INSTANCES[0], cfg, 50, size, lighting=light, seed=SEED, copies=5)
              for c in SYMMETRIC for cfg in rep_configs]
     rep_results[label] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE, matcher=matcher,
                                                 device=DEVICE)
     table(rep_results[label], f"{label} ({len(pairs)} pairs)")
 
 # %%
-example_rep = render_pair(SYMMETRIC[0], 0, "medium", 50, size, lighting="three_point", seed=SEED, copies=5)
-example_amb = render_pair(SYMMETRIC[0], 0, "medium", 50, size, lighting="top", seed=SEED, copies=5)
+example_rep = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="three_point", seed=SEED, copies=5)
+example_amb = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="top", seed=SEED, copies=5)
 fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
 for ax, img, title in zip(axes, [*example_rep.images, *example_amb.images],
                           ["shadow: view 1", "shadow: view 2", "top light: view 1", "top light: view 2"]):

@@ -398,8 +398,15 @@ def render_triplet(category: str, instance: int = 0, config: str = "small", posi
 # --------------------------------------------------------------------------------------------
 
 TRAIN, VAL, TEST = range(0, 15), range(15, 17), range(17, 19)
+# Instances of the other evaluation splits: disjoint from train (which the organism trains on, over
+# every category, symmetric ones included), from val (which chooses checkpoints and stops probes
+# early) and from each other, so no split scores a scene another split has seen.
+TEST_SMALL, TEST_LARGE, SYMMETRIC_INSTANCES, REPETITION_INSTANCES = (range(19, 20), range(20, 24), range(24, 28),
+                                                                     range(28, 30))
 SMALL_TEST_CATEGORIES = ("bed", "cap", "car", "chair", "jar")
 SPLITS = ("train", "val", "test", "test_small", "test_large", "symmetric", "repetition")
+SPLIT_INSTANCES = {"train": TRAIN, "val": VAL, "test": TEST, "test_small": TEST_SMALL, "test_large": TEST_LARGE,
+                   "symmetric": SYMMETRIC_INSTANCES, "repetition": REPETITION_INSTANCES}
 
 #: per scale: instances per category for train/val/test, pairs per (scene, config), resolution
 SCALES = {
@@ -418,16 +425,17 @@ def _scenes(split: str, scale: str):
     if split in ("train", "val", "test"):
         rng = {"train": TRAIN, "val": VAL, "test": TEST}[split]
         return [(cat, i, 1, "three_point") for cat in _assets.UNIQUE for i in list(rng)[:c[split]]]
-    if split == "test_small":  # 5 instances, one from each of 5 categories (val + test pool)
-        return [(cat, VAL[0], 1, "three_point") for cat in SMALL_TEST_CATEGORIES]
-    if split == "test_large":  # all validation and test instances: 40 at full scale
-        n = 1 if scale == "ci" else len(VAL) + len(TEST)
-        return [(cat, i, 1, "three_point") for cat in _assets.UNIQUE for i in (list(VAL) + list(TEST))[:n]]
+    if split == "test_small":  # 5 instances, one from each of 5 categories
+        return [(cat, TEST_SMALL[0], 1, "three_point") for cat in SMALL_TEST_CATEGORIES]
+    if split == "test_large":  # 4 held-out instances of every unique category: 40 at full scale
+        n = 1 if scale == "ci" else len(TEST_LARGE)
+        return [(cat, i, 1, "three_point") for cat in _assets.UNIQUE for i in list(TEST_LARGE)[:n]]
     if split == "symmetric":
-        return [(cat, i, 1, "three_point") for cat in _assets.SYMMETRIC for i in range(c["symmetric"])]
+        return [(cat, i, 1, "three_point") for cat in _assets.SYMMETRIC
+                for i in list(SYMMETRIC_INSTANCES)[:c["symmetric"]]]
     # repetition: 5 copies of one symmetric instance; top light = fully ambiguous,
     # three-point = shadows break the symmetry
-    return [(cat, i, 5, light) for cat in _assets.SYMMETRIC for i in range(c["repetition"])
+    return [(cat, i, 5, light) for cat in _assets.SYMMETRIC for i in list(REPETITION_INSTANCES)[:c["repetition"]]
             for light in ("top", "three_point")]
 
 

@@ -188,6 +188,38 @@ def test_split_counts_follow_the_study():
     assert not test_inst & train_inst
 
 
+@pytest.mark.parametrize("scale", ["ci", "full"])
+def test_every_split_is_disjoint_from_the_others_by_instance(scale):
+    """No evaluation split scores a scene another split has seen (the organism trains on the train
+    instances of every category, symmetric ones included; val chooses checkpoints)."""
+    scenes_of = {sp: {(s["category"], s["instance"]) for s in scenes.split_specs(sp, scale)} for sp in scenes.SPLITS}
+    for a in scenes.SPLITS:
+        assert {i for _, i in scenes_of[a]} <= set(scenes.SPLIT_INSTANCES[a]), a
+        for b in scenes.SPLITS:
+            if a < b:
+                assert not scenes_of[a] & scenes_of[b], (a, b, sorted(scenes_of[a] & scenes_of[b])[:3])
+    ranges = [set(r) for r in scenes.SPLIT_INSTANCES.values()]
+    assert sum(len(r) for r in ranges) == len(set().union(*ranges))  # the instance ranges do not overlap
+
+
+def test_organism_trains_on_train_instances_only(monkeypatch):
+    from helpers.models import organism_data as od
+
+    class Drawn(Exception):
+        pass
+
+    def capture(category, instance, *args, **kwargs):
+        raise Drawn(instance)
+
+    monkeypatch.setattr(scenes, "render_pair", capture)  # stop at the draw: no rendering
+    seen = set()
+    for seed in range(200):
+        with pytest.raises(Drawn) as drawn:
+            od.scenes_pair(seed, 32)
+        seen.add(drawn.value.args[0])
+    assert seen <= set(scenes.TRAIN) and len(seen) > 10
+
+
 def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
     import trimesh
     model = tmp_path / "03001627" / "abc123" / "models"
