@@ -69,8 +69,9 @@ torch.set_num_threads(2 if DEVICE == "cpu" else torch.get_num_threads())
 # or, from Python, `helpers.models.load("vggt", checkpoint=path)`. The chapters need only the
 # cameras and the hooks, so VGGT's depth and point heads are left out unless you ask for them,
 # `load("vggt", checkpoint=path, dense_heads=True)` (then `Prediction.extras` holds `depth` and
-# `world_points`); the tracking head is not implemented. For DA3 the preset must match the file:
-# `load("da3", checkpoint=path, preset="da3-large")`.
+# `world_points`); the tracking head is not implemented. For DA3 the preset (small, base, large,
+# giant) is read off the file's tensor shapes; a `preset=` that does not fit the file is an error
+# that names the one that does.
 
 # %% [markdown]
 # ## 2. The error a missing or wrong file gives

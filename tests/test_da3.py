@@ -121,6 +121,23 @@ def test_load_checkpoint_round_trip(tmp_path, da3, views, base):
         torch.testing.assert_close(again(views).extras["pose_enc"], base.extras["pose_enc"])
 
 
+def test_preset_is_inferred_from_the_checkpoint_shapes(tmp_path, da3, views, base):
+    from safetensors.torch import save_file
+
+    from helpers.models.da3 import build_da3_net, infer_da3_preset
+
+    # every preset recognised from its own keys and shapes (meta tensors: no memory)
+    for preset in ("da3-base", "da3-large"):
+        assert infer_da3_preset(build_da3_net(preset, device="meta").state_dict()) == preset
+    save_file({k: v.clone() for k, v in da3.net.state_dict().items()}, str(tmp_path / "model.safetensors"))
+    again = load("da3", checkpoint=tmp_path / "model.safetensors")  # no preset: inferred
+    assert again.preset == "da3-small"
+    with torch.no_grad():
+        torch.testing.assert_close(again(views).extras["pose_enc"], base.extras["pose_enc"])
+    with pytest.raises(CheckpointError, match="is a da3-small checkpoint, not da3-large: pass preset='da3-small'"):
+        load("da3", checkpoint=tmp_path / "model.safetensors", preset="da3-large")
+
+
 @pytest.mark.parametrize("block", [4, 5])  # 4: local block with qk-norm and RoPE; 5: global block
 def test_traced_pattern_is_softmax_of_normed_rotated_qk(da3, views, block):
     attn = da3.net.backbone.pretrained.blocks[block].attn

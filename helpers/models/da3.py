@@ -40,7 +40,7 @@ from torch import Tensor, nn
 from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
 from .vggt import CheckpointError, _relative_to_first, load_state_dict_checked, read_checkpoint
 
-__all__ = ["DA3", "load_da3", "build_da3_net", "DA3_PRESETS", "DOWNLOAD_HINT", "CheckpointError"]
+__all__ = ["DA3", "load_da3", "build_da3_net", "infer_da3_preset", "DA3_PRESETS", "DOWNLOAD_HINT", "CheckpointError"]
 
 DA3_PRESETS = ("da3-small", "da3-base", "da3-large", "da3-giant")
 _HF = {"da3-small": "DA3-SMALL", "da3-base": "DA3-BASE", "da3-large": "DA3-LARGE", "da3-giant": "DA3-GIANT"}
@@ -201,20 +201,53 @@ def _pattern_hook(attn: nn.Module):
     return hook
 
 
-def load_da3(checkpoint: Path | str | None = None, preset: str = "da3-small", with_depth: bool = False) -> DA3:
+def _shape_signature(state: dict) -> dict[str, tuple[int, ...]]:
+    """Shapes of the keys outside the ignored Gaussian-splatting branch (what tells presets apart)."""
+    return {k: tuple(v.shape) for k, v in state.items() if not k.startswith(("gs_head.", "gs_adapter."))}
+
+
+def infer_da3_preset(state: dict) -> str:
+    """The DA3 preset whose architecture has exactly ``state``'s keys and shapes.
+
+    Each preset is built on the meta device (no memory) and compared key by key. Raises
+    :class:`CheckpointError` naming the closest preset and what differs when none fits.
+    """
+    found = _shape_signature(state)
+    mismatch = {}
+    for preset in DA3_PRESETS:
+        own = _shape_signature(build_da3_net(preset, device="meta").state_dict())
+        diff = [k for k in own if found.get(k) != own[k]] + [k for k in found if k not in own]
+        if not diff:
+            return preset
+        mismatch[preset] = diff
+    best = min(mismatch, key=lambda p: len(mismatch[p]))
+    examples = [(k, found.get(k)) for k in mismatch[best][:3]]
+    raise CheckpointError(f"the file is not a DA3 checkpoint of any preset {DA3_PRESETS}: closest is {best!r}, which differs in "
+                          f"{len(mismatch[best])} tensors (key, shape in the file): {examples}. {DOWNLOAD_HINT}")
+
+
+def load_da3(checkpoint: Path | str | None = None, preset: str | None = None, with_depth: bool = False) -> DA3:
     """``helpers.models.load("da3", ...)``: the package's model for ``preset`` with our hooks.
 
     Args:
         checkpoint: local ``model.safetensors`` (or ``.pt``) of depth-anything/DA3-SMALL (or -BASE,
-            -LARGE, -GIANT, matching ``preset``), or None for the fixtures' deterministic-rule
-            weights (random but reproducible).
-        preset: ``"da3-small"``, ``"da3-base"``, ``"da3-large"`` or ``"da3-giant"``.
+            -LARGE, -GIANT), or None for the fixtures' deterministic-rule weights (random but
+            reproducible).
+        preset: ``"da3-small"``, ``"da3-base"``, ``"da3-large"`` or ``"da3-giant"``; None: inferred from
+            the checkpoint's shapes (:func:`infer_da3_preset`), ``"da3-small"`` without one. A preset
+            that does not fit the file is an error naming the preset that does.
         with_depth: also run the depth head in ``forward``.
     """
     if checkpoint is not None:
-        sd = read_checkpoint(Path(checkpoint), what=f"DA3 ({preset})", hint=DOWNLOAD_HINT)
+        sd = read_checkpoint(Path(checkpoint), what=f"DA3 ({preset or 'any preset'})", hint=DOWNLOAD_HINT)
         if sd and all(k.startswith("model.") for k in sd):
             sd = {k[len("model."):]: v for k, v in sd.items()}
+        fits = infer_da3_preset(sd)
+        if preset is not None and preset != fits:
+            raise CheckpointError(f"{checkpoint} is a {fits} checkpoint, not {preset}: pass preset={fits!r} "
+                                  f"(or leave it out: it is inferred from the file)")
+        preset = fits
+    preset = preset or "da3-small"
     net = build_da3_net(preset, device="meta")  # no memory until the weights are assigned (it has no buffers)
     if checkpoint is None:
         from ._fixture_weights import rule_state_dict
