@@ -958,7 +958,9 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
         out["linear"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
                                                        "val_loss": t.history["val"].min(0).values}
     if "mlp_1epoch" in variants:
-        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", epochs=1, init_F=init, **kw)
+        # its own seed (other initial weights and batch order): with the MLP's seed and early stopping
+        # at epoch 0 the two probes would be the same network, and "1 epoch is worse" could not fail
+        t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", epochs=1, init_F=init, **{**kw, "seed": seed + 1})
         out["mlp_1epoch"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
                                                        "val_loss": t.history["val"].min(0).values}
     if "pose" in variants:
