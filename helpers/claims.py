@@ -347,4 +347,5 @@ def format_table(rows: list[dict], max_rows: int = 12) -> Table:
     body = [[r.get("chapter", ""), r["verdict"], r["text"], r["number"] + (f" ({r['note']})" if r.get("note") else "")]
             for r in rows]
     text = "\n".join(f"[{b[1]}] ch{b[0]} {b[2]}: {b[3]}" for b in body)
-    return Table(body, ["chapter", "verdict", "claim", "number"], max_rows=max_rows, text=text)
+    classes = ["verdict-" + r["verdict"].replace(" ", "-") for r in rows]  # coloured by _static/book.css
+    return Table(body, ["chapter", "verdict", "claim", "number"], max_rows=max_rows, text=text, row_classes=classes)

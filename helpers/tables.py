@@ -30,7 +30,8 @@ class Table(str):
     """
 
     def __new__(cls, rows: Sequence[Sequence], header: Sequence[str], max_rows: int = 12,
-                caption: str | None = None, text: str | None = None) -> "Table":
+                caption: str | None = None, text: str | None = None,
+                row_classes: Sequence[str] | None = None) -> "Table":
         if text is None:
             from tabulate import tabulate
 
@@ -40,25 +41,29 @@ class Table(str):
         self.header = list(header)
         self.max_rows = int(max_rows)
         self.caption = caption
+        self.row_classes = list(row_classes) if row_classes is not None else [""] * len(self.rows)
+        if len(self.row_classes) != len(self.rows):
+            raise ValueError(f"{len(self.row_classes)} row classes for {len(self.rows)} rows")
         for r in self.rows:
             if len(r) != len(self.header):
                 raise ValueError(f"a row has {len(r)} cells but the header has {len(self.header)}: {r}")
         return self
 
-    def _html_table(self, rows: list[list]) -> str:
+    def _html_table(self, rows: list[list], classes: list[str]) -> str:
         head = "".join(f"<th>{html.escape(str(h))}</th>" for h in self.header)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+        body = "".join((f'<tr class="{html.escape(k)}">' if k else "<tr>")
+                       + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r, k in zip(rows, classes))
         return f'<table class="book-table"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
     def _repr_html_(self) -> str:
         parts = ['<div class="book-table-wrap" style="overflow-x:auto">']
         if self.caption:
             parts.append(f'<p class="book-table-caption">{html.escape(self.caption)}</p>')
-        shown, rest = self.rows[: self.max_rows], self.rows[self.max_rows:]
-        parts.append(self._html_table(shown))
-        if rest:
-            parts.append(f"<details><summary>show the other {len(rest)} rows</summary>"
-                         f"{self._html_table(rest)}</details>")
+        m = self.max_rows
+        parts.append(self._html_table(self.rows[:m], self.row_classes[:m]))
+        if self.rows[m:]:
+            parts.append(f"<details><summary>show the other {len(self.rows) - m} rows</summary>"
+                         f"{self._html_table(self.rows[m:], self.row_classes[m:])}</details>")
         parts.append("</div>")
         return "".join(parts)
 

@@ -26,3 +26,10 @@ def test_short_table_has_no_fold_and_custom_text():
 def test_row_length_mismatch_is_an_error():
     with pytest.raises(ValueError, match="2 cells but the header has 3"):
         Table([["a", 1]], ["x", "y", "z"])
+
+
+def test_row_classes_reach_the_html_and_must_match_the_rows():
+    t = Table([["a", 1], ["b", 2]], ["x", "y"], row_classes=["good", ""])
+    assert '<tr class="good"><td>a</td>' in t._repr_html_() and "<tr><td>b</td>" in t._repr_html_()
+    with pytest.raises(ValueError, match="1 row classes for 2 rows"):
+        Table([["a", 1], ["b", 2]], ["x", "y"], row_classes=["good"])
