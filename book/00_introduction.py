@@ -101,10 +101,9 @@ plt.show()
 # computed when the chapter runs, but they are the organism's: where it disagrees with what the
 # study reports for VGGT, DA3 or DUSt3R, the chapter says so. Chapter 3 measures how well it
 # learned, against answers that never look at the images: its cameras read relative pose off the
-# pair (a few degrees of rotation error on small baselines, about ten on medium ones, far below any
-# blind guess) and some of its attention heads match patches across the views, but it is a small
-# network trained for about a hundred CPU-minutes, and the experiment chapters say with their
-# numbers where its answers differ from the study's.
+# pair, far better than any blind guess, and some of its attention heads match patches across the
+# views; but it is a small network trained for a few CPU-hours, and the experiment chapters say with
+# their numbers where its answers differ from the study's.
 #
 # ## Running a chapter
 #

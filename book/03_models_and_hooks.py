@@ -419,36 +419,61 @@ if MODEL == "organism":
 # %% [markdown]
 # ## Where the organism stands
 #
-# Read the numbers above with this in mind (they are recomputed on every run; the sentences here
-# describe the shipped checkpoint on the ci test split):
+# The numbers of this run, in sentences (they are generated from the tables above, so they describe
+# whatever checkpoint and test split the chapter ran on):
+
+# %% tags=["nbval-check-output"]
+CONFIG_NAMES = ("stereo", "small", "medium", "large")
+
+
+def medians(method, key):
+    return [S[(method, c)][f"{key}_med"] if (method, c) in S else float("nan") for c in CONFIG_NAMES]
+
+
+rot, rot_blind = medians("organism", "rot_err"), medians("fixed pose per configuration", "rot_err")
+samp, samp_blind = medians("organism", "sampson"), medians("fixed pose per configuration", "sampson")
+pnp = medians("organism, PnP from points", "rot_err")
+fmt = lambda v: " / ".join(f"{x:.1f}" for x in v)  # noqa: E731
+print(f"Relative pose: median rotation error {fmt(rot)} deg (stereo / small / medium / large; n = "
+      f"{S[('organism', 'small')]['n']} pairs per configuration), against {fmt(rot_blind)} deg for the best "
+      "blind pose per configuration.")
+print(f"Epipolar geometry: median Sampson error of its F {fmt(samp)} px, against {fmt(samp_blind)} px for the "
+      "blind pose.")
+if np.isfinite(pnp).any():
+    print(f"Pose from its point map by PnP (DUSt3R's way): median rotation error {fmt(pnp)} deg.")
+print(f"Matching: the best head (layer {h['best_disp_head'][0]}, head {h['best_disp_head'][1]}) finds the exact "
+      f"patch for {h['best_disp_acc']:.0%} of the view-1 patches whose match has moved, {h['best_disp_over_chance']:.0f}x "
+      f"chance ({h['disp_chance']:.3f}); on all patches {h['best_acc']:.0%} against the same-position guess's "
+      f"{h['same_position']:.0%}; the untrained network of the same shape reaches {h0['best_disp_over_chance']:.1f}x "
+      "chance on moved patches.")
+if MODEL == "organism" and log_path.exists():
+    print(f"Training: {rows[-1]['step']} steps of {meta.get('batch')} pairs "
+          f"({rows[-1]['step'] * (meta.get('batch') or 0):,} pair presentations) in "
+          f"{rows[-1].get('time', 0) / 60:.0f} CPU-minutes.")
+
+# %% [markdown]
+# How to read them:
 #
-# * **It reads relative pose off the images.** Its median rotation error is a fraction of what the
-#   identity and the best blind pose per configuration give, in every configuration but stereo (where
-#   the blind answer, no rotation, is exact and the organism is within a degree of it). Small
-#   baselines come out at a few degrees, medium and large ones at about ten to twenty: far from
-#   SIFT-level precision, and worse on large baselines, where less of the scene is seen twice.
-# * **Its $F$ is mostly better than any blind pose**: the median Sampson error is well under the
-#   best fixed pose's in the small, medium and large configurations. With ten test pairs per
-#   configuration at ci scale the intervals are wide, so the half-the-blind-error bar above may or
-#   may not be cleared by the interval's upper end; `SCALE="full"` (100 pairs per configuration)
-#   narrows them.
+# * **It reads relative pose off the images** where its rotation error is a fraction of the blind
+#   pose's. In stereo the blind answer (no rotation) is exact, so there the question is only how close
+#   to it the organism stays. Far from SIFT-level precision on small baselines, and worse on large
+#   ones, where less of the scene is seen twice.
+# * **Its $F$** is judged against the blind pose by the bar above, decided on the interval's upper end.
+#   At ci scale (ten test pairs per configuration) the intervals are wide; `SCALE="full"` narrows them.
 # * It was trained with a 50 mm lens only, while the test split draws focal lengths from 24 to
 #   100 mm: its fields of view are those of a 50 mm lens, which costs Sampson error on the other focal
-#   lengths (chapter 7 measures it). On pairs like its training data (the organism's own primitive
-#   scenes at 50 mm, `data_scripts/eval_organism.py --data own`) its median rotation error is about
-#   1 / 4.5 / 6 / 10 degrees (stereo / small / medium / large).
-# * **Its attention matches patches.** The best global head, in a middle layer, finds the exact
-#   matching patch for about 40 % of view-1 patches whose match has moved, about 20 times chance and
-#   far above the same-position guess; the untrained network of the same shape manages 2-3 times
-#   chance. This is the phenomenon chapters 5 and 6 study.
-# * The pose recovered from its point map by PnP (DUSt3R's way) is about as good as its camera head
-#   on small baselines and worse on large ones: the point head has learned the geometry too.
+#   lengths (chapter 7 measures it). `data_scripts/eval_organism.py --data own` scores it on pairs
+#   like its training data (its own primitive scenes at 50 mm); `helpers/weights/README.md` records
+#   that evaluation of the shipped checkpoint.
+# * **Its attention matches patches**, far above chance and above the same-position guess, where the
+#   untrained network does not: the phenomenon chapters 5 and 6 study.
+# * The pose recovered from its point map by PnP is a second, independent read-out: the point head
+#   has learned the geometry too.
 #
-# What it lacks, and what would help: it saw 64,000 pairs in about 100 CPU-minutes, and its
-# validation error was still falling when training stopped; a match loss (every patch regressing
-# where it lands in the other view, VGGT's track loss at patch resolution) left the plateau earlier
-# in a shorter run, and varied focal lengths and lighting are the next phase. The same script runs
-# on a GPU with `--device cuda`.
+# What it lacks, and what would help: many more steps and pairs (its validation error was still
+# falling when training stopped), a match loss (every patch regressing where it lands in the other
+# view, VGGT's track loss at patch resolution) which left the plateau earlier in a shorter run, and
+# varied focal lengths and lighting. The same script runs on a GPU with `--device cuda`.
 #
 # For the later chapters this means: the organism has formed matching heads and a camera that reads
 # the images, so the study's questions (where does the geometry become readable, what breaks when
