@@ -49,6 +49,7 @@ from helpers import geometry as G
 from helpers import matching
 from helpers.datasets import middlebury, motorcycle
 from helpers.exercises import check, essential_solution_index, triangulation_test
+from helpers.explorers import epipolar_explorer
 
 torch.manual_seed(SEED)
 torch.set_num_threads(1)
@@ -530,6 +531,18 @@ show_pair(moto["images"], m1, m2, moto["F"], moto_F, moto_inl, seed=SEED)
 # region. The inliers are within a fraction of a pixel of the ground-truth epipolar lines: the
 # calibration and SIFT's sub-pixel localisation are both good to well under a pixel.
 #
+# Eight lines are a small sample. Click anywhere in the left image below: the point $\mathbf x$ is
+# marked and its epipolar line $\mathbf F \mathbf x$ is drawn in the right image, for the ground-truth
+# $\mathbf F$ (solid) and our RANSAC estimate (dashed); the text under the images gives how far the
+# estimated line passes from the middle of the ground-truth one. Try points far from the matched
+# region too, near the image corners.
+
+# %%
+epipolar_explorer(moto["images"][0], moto["images"][1], moto["F"], moto_F, labels=("ground truth", "RANSAC (ours)"),
+                  title="Motorcycle: click a point in the left view", widget_id="epipolar-explorer-motorcycle",
+                  embed_width=370)  # embedded at half resolution; the lines are computed at full
+
+# %% [markdown]
 # **Temple** (Middlebury multi-view, templeSparseRing; Seitz et al. 2006): 16 views on a ring
 # around a plaster temple, each with $\mathbf P = \mathbf K[\mathbf R\mid\mathbf t]$ in the
 # book's convention (`middlebury.read_middlebury_par`). This pair is *not* rectified: the

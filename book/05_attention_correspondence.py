@@ -55,8 +55,10 @@ from pathlib import Path
 import numpy as np
 import torch
 import matplotlib.pyplot as plt
+from IPython.display import display
 
 from helpers import correspondence as C
+from helpers.explorers import attention_explorer
 from helpers.datasets import views_from_samples
 from helpers.models import load, load_or_untrained, untrained_twin
 
@@ -258,8 +260,8 @@ print(f"best forward head {acc.top(1, '12')[0]}, best reverse head {acc.top(1, '
 #
 # Numbers hide what a head does. Below, a source patch in view 1 (red box) and, for the best
 # heads of the best layer, the attention over view 2: white boxes are the ground-truth target
-# patches, the red box each head's argmax. In JupyterLab a widget appears under the figure: pick
-# any patch, layer, head and direction. (The HTML book shows the static figure only.)
+# patches, the red box each head's argmax. Under the figure, an explorer that also works in the
+# HTML book lets you pick any layer, head and source patch.
 
 # %%
 layer = best_layer
@@ -269,8 +271,28 @@ attn = C.patch_attention(model, sample, layer)
 src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0])
 C.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer)
 plt.show()
+
+# %% [markdown]
+# The explorer holds the forward attention (view 1 → view 2) of every layer and head for this pair.
+# Pick a head in the table (coloured by its forward accuracy on the whole test split, the left
+# heatmaps above), then click a patch in view 1: the overlay is that head's attention over view 2,
+# white boxes the ground-truth targets, the cyan box the argmax, and the dashed line the epipolar
+# line of the patch centre, near which the true match must lie. A matching head puts its argmax on a
+# white box, on the line; compare the best heads with the weakest ones of the table. In a live
+# JupyterLab session a second widget follows, which also shows the reverse direction.
+
+# %%
+P = grid[0] * grid[1]
+if len(acc.layers) * len(acc.heads) * P * P <= 2_000_000:  # what a page can carry (~1.3 bytes each)
+    attn_all = np.stack([C.patch_attention(model, sample, l)["12"].numpy() for l in acc.layers])
+    display(attention_explorer(sample.images[0], sample.images[1], attn_all, grid, model.patch_size,
+                               acc.layers, acc.heads, C.patch_maps_for(sample, model.patch_size, grid)["12"].numpy(),
+                               F=sample.F, scores=acc.acc[..., 0].numpy(), score_label="forward QK accuracy",
+                               selected=(layer, heads_here[0]), widget_id="attention-explorer-05"))
+else:
+    print(f"{len(acc.layers)} layers x {len(acc.heads)} heads x {P} x {P} attention weights are too many to "
+          "embed in the page: in JupyterLab, use the widget below")
 if C.is_interactive():
-    from IPython.display import display
     display(C.attention_explorer(model, sample))
 
 # %% [markdown]

@@ -113,6 +113,8 @@ def html(src: Path, out: Path) -> Path:
             if "injected-parameters" in tags and "remove-cell" not in tags:
                 tags.append("remove-cell")
         (stage / "book" / nb.name).write_text(json.dumps(data))
+    for page in sorted(BOOK.glob("*.md")):  # the book's markdown pages (nothing to execute): copied as they are
+        shutil.copy(page, stage / "book" / page.name)
     shutil.rmtree(out, ignore_errors=True)
     cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(stage), "--path-output", str(out.parent / (out.name + "_jb"))]
     subprocess.run(cmd, check=True)
@@ -195,6 +197,157 @@ class _PageScan(HTMLParser):
             self.raw_tex.append(data.strip()[:60])
 
 
+# The interactive explorers of helpers.explorers: root elements of this class, with ``data-explorer`` (the
+# kind), ``data-state`` ("idle" until a click; then JSON), ``data-view1-size`` / ``data-view2-size`` ("W,H");
+# the attention explorer adds ``data-grid``, ``data-patch-size``, ``data-layers``, ``data-heads``.
+EXPLORER_CLASS = "book-explorer"
+EXPLORER_ATTRS = ("id", "data-explorer", "data-state", "data-view1-size", "data-view2-size", "data-grid",
+                  "data-patch-size", "data-layers", "data-heads", "data-selected")
+
+
+class _ExplorerScan(HTMLParser):
+    """The explorers in a page's DOM, in page order: one dict of their ``EXPLORER_ATTRS`` each."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.explorers: list[dict[str, str]] = []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if EXPLORER_CLASS in (attrs.get("class") or "").split():
+            self.explorers.append({k: attrs.get(k) or "" for k in EXPLORER_ATTRS})
+
+
+def explorers_in(dom: str) -> list[dict[str, str]]:
+    """The explorers of a DOM dump (attribute values unescaped), in page order."""
+    scan = _ExplorerScan()
+    scan.feed(dom)
+    return scan.explorers
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(v) for v in text.split(",")] if text else []
+
+
+def explorer_click(explorer: dict[str, str]) -> dict:
+    """The simulated click the browser check asks of an explorer: the centre of view 1 (image pixels,
+    OpenCV convention), and for the attention explorer the last layer and head (not the one selected at
+    load, so the head selection is exercised too). ``hash`` is the ``explore-click=`` entry."""
+    w, h = _numbers(explorer["data-view1-size"]) or (1.0, 1.0)
+    click = {"x": round((w - 1) / 2, 1), "y": round((h - 1) / 2, 1)}
+    entry = f"{explorer['id']}:{click['x']:g},{click['y']:g}"
+    if explorer["data-explorer"] == "attention" and explorer["data-layers"] and explorer["data-heads"]:
+        click["layer"] = int(_numbers(explorer["data-layers"])[-1])
+        click["head"] = int(_numbers(explorer["data-heads"])[-1])
+        entry += f":{click['layer']},{click['head']}"
+    click["hash"] = "explore-click=" + entry
+    return click
+
+
+def _finite(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
+
+
+def _segment_problem(seg, size: list[float], name: str, required: bool) -> str | None:
+    if seg is None:
+        return f"{name} missing" if required else None
+    if not (isinstance(seg, list) and len(seg) == 4 and all(map(_finite, seg))):
+        return f"{name} is not 4 finite numbers: {seg!r}"
+    if size and not all(-0.56 <= seg[k] <= size[k % 2] - 0.44 for k in range(4)):
+        return f"{name} {seg} leaves the {size[0]:g}x{size[1]:g} view"
+    return None
+
+
+def explorer_state_problems(before: dict[str, str], after: dict[str, str] | None, click: dict) -> list[str]:
+    """What is wrong with an explorer's ``data-state`` after the simulated ``click`` (empty: it responded).
+
+    before/after: the explorer's attributes in the DOM loaded without and with the ``#explore-click`` hash.
+    The state must have changed, be JSON with finite numbers, put the click where it was asked (to the
+    0.1 px rounding), and draw what the kind draws: the ground-truth line (epipolar); the patch under the
+    click, the asked layer and head, an argmax patch on the grid (attention).
+    """
+    if after is None:
+        return ["not in the page loaded with the click"]
+    state = after["data-state"]
+    if state == before["data-state"]:
+        return [f"data-state did not change from {state!r}: the script did not run the click"]
+    try:
+        s = json.loads(state)
+    except json.JSONDecodeError:
+        return [f"data-state is not JSON: {state[:80]!r}"]
+    if not isinstance(s, dict):
+        return [f"data-state is not an object: {state[:80]!r}"]
+    problems = []
+    kind = after["data-explorer"]
+    key = "point" if kind == "epipolar" else "click"
+    xy = s.get(key)
+    if not (isinstance(xy, list) and len(xy) == 2 and all(map(_finite, xy))):
+        problems.append(f"{key} is not two finite numbers: {xy!r}")
+    elif abs(xy[0] - click["x"]) > 0.051 or abs(xy[1] - click["y"]) > 0.051:
+        problems.append(f"{key} {xy} is not the requested ({click['x']}, {click['y']})")
+    size2 = _numbers(after["data-view2-size"])
+    if kind == "epipolar":
+        for name, required in (("gt", True), ("est", False)):
+            p = _segment_problem(s.get(name), size2, f"{name} line", required)
+            if p:
+                problems.append(p)
+        if "gap_px" in s and s["gap_px"] is not None and not _finite(s["gap_px"]):
+            problems.append(f"gap_px is not finite: {s['gap_px']!r}")
+    elif kind == "attention":
+        rows, cols = (int(v) for v in (_numbers(after["data-grid"]) or (0, 0)))
+        ps = float(after["data-patch-size"] or 0)
+        P = rows * cols
+        for name in ("patch", "argmax"):
+            v = s.get(name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v < P):
+                problems.append(f"{name} is not a patch index in [0, {P}): {v!r}")
+        if ps and not problems and xy and all(map(_finite, xy)):
+            r = min(max(int((xy[1] + 0.5) // ps), 0), rows - 1)
+            c = min(max(int((xy[0] + 0.5) // ps), 0), cols - 1)
+            if s["patch"] != r * cols + c:
+                problems.append(f"patch {s['patch']} is not the patch ({r}, {c}) under the click")
+        for name in ("layer", "head"):
+            if name in click and s.get(name) != click[name]:
+                problems.append(f"{name} {s.get(name)!r} is not the requested {click[name]}")
+        if not _finite(s.get("attention")) or s["attention"] < 0:
+            problems.append(f"attention is not a finite weight: {s.get('attention')!r}")
+        if not isinstance(s.get("hit"), bool):
+            problems.append(f"hit is not true/false: {s.get('hit')!r}")
+        if "line" in s:
+            p = _segment_problem(s["line"], size2, "epipolar line", False)
+            if p:
+                problems.append(p)
+    else:
+        problems.append(f"unknown explorer kind {kind!r}")
+    return problems
+
+
+def _check_explorers(chromium: str, profile: str, page: Path, dom: str) -> list[str]:
+    """Load ``page`` again with an ``#explore-click`` hash for the first explorer of each kind in ``dom``
+    and check that each one's ``data-state`` responded; prints one line per explorer checked."""
+    first: dict[str, dict[str, str]] = {}
+    for e in explorers_in(dom):
+        first.setdefault(e["data-explorer"], e)
+    if not first:
+        return []
+    clicks = {kind: explorer_click(e) for kind, e in first.items()}
+    url = page.resolve().as_uri() + "#" + "&".join(c["hash"] for c in clicks.values())
+    after_dom = subprocess.run([chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}",
+                                "--virtual-time-budget=5000", "--dump-dom", url],
+                               capture_output=True, text=True, timeout=120).stdout
+    after = {e["id"]: e for e in explorers_in(after_dom)}
+    problems = []
+    for kind, before in first.items():
+        found = after.get(before["id"])
+        issues = explorer_state_problems(before, found, clicks[kind])
+        shown = (found or {}).get("data-state", "")
+        shown = shown if len(shown) <= 140 else shown[:137] + "..."
+        print(f"[browser] {page.name}: {kind} explorer #{before['id']}, {clicks[kind]['hash']} -> "
+              f"{shown} {'ok' if not issues else 'FAILED: ' + '; '.join(issues)}")
+        problems += [f"{page.name}: {kind} explorer #{before['id']}: {p}" for p in issues]
+    return problems
+
+
 def find_chromium() -> str | None:
     for name in ("chromium", "chromium-browser", "google-chrome"):
         path = shutil.which(name)
@@ -209,7 +362,8 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 
 
 def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None:
-    """Open every chapter page in headless Chromium and check it rendered with its figures."""
+    """Open every chapter page in headless Chromium and check it rendered with its figures; load each
+    page with an explorer (helpers.explorers) again with a simulated click and check the widget responded."""
     chromium = find_chromium()
     if chromium is None:
         raise SystemExit("the browser check needs Chromium: on Debian/Ubuntu `apt-get install chromium` "
@@ -251,6 +405,7 @@ def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None
                 problems.append(f"{page.name}: absolute paths of this machine in the page: {paths[:3]}")
                 status = "absolute paths"
             print(f"[browser] {page.name}: {len(figures)} figures, {scan.rendered} formulas, {status}")
+            problems += _check_explorers(chromium, profile, page, dom)
         if screenshot is not None:
             target = pages[min(1, len(pages) - 1)]
             screenshot.parent.mkdir(parents=True, exist_ok=True)
@@ -269,6 +424,8 @@ def _absolute_paths(text: str) -> list[str]:
     """Paths of the machine that built the book (the repository, its parent, home, temp) found in ``text``."""
     roots = {str(ROOT), str(ROOT.parent), str(Path.home()), tempfile.gettempdir()}
     roots = sorted({r for r in roots if len(r) > 1}, key=len, reverse=True)
+    # embedded images and explorer data are long base64 runs, in which "/tmp/" can occur by chance
+    text = re.sub(r"[A-Za-z0-9+/]{200,}={0,2}", "", text)
     found = re.findall("(?:" + "|".join(re.escape(r) for r in roots) + r")/[^\s\"'<>]*", text)
     return sorted(set(found))
 
