@@ -1,4 +1,4 @@
-# Jupyter Book 1.x table of contents (tests/test_notebooks.py checks it lists every chapter).
+# Jupyter Book 1.x table of contents (tests/test_notebooks.py checks it lists every chapter and page).
 format: jb-book
 root: book/00_introduction
 parts:
@@ -16,3 +16,4 @@ parts:
   - caption: Appendix
     chapters:
       - file: book/08_real_checkpoints
+      - file: book/teaching

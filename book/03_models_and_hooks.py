@@ -480,3 +480,128 @@ if MODEL == "organism" and log_path.exists():
 # the matching heads are knocked out, which priors does it lean on) have something to find in it.
 # Its answers are still the organism's, at 12 x 12 patches and 8 layers; run the chapters with
 # `MODEL="vggt"` and a local checkpoint on a GPU to ask them of the model the study is about.
+
+# %% [markdown]
+# ## Exercises
+#
+# Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
+#
+# **Exercise 1 (how big is one attention map?).** A global block attends from every token of every
+# view to every token of every view, in each head. Count VGGT's tokens from the table of the four
+# models (its input size, patch size and heads) and its layout (one camera token and four register
+# tokens per view): for **three** views of 518 x 518 pixels, give (tokens per view, tokens in one
+# global block, entries of that block's attention maps summed over its heads). Try your formula on
+# the organism first: the trace in the hook-interface section printed the shape of its map. (Then:
+# at 4 bytes an entry, how much memory does storing one such block take, and why does
+# `run_with_trace` apply `reduce` inside the hook?)
+
+# %%
+from helpers.exercises import (attention_size, check, multiple_choice, relative_rotation_error_deg,
+                               same_position_rates)
+
+answer = None   # (tokens_per_view, tokens, entries), three integers
+
+# %%
+check("Exercise 1", answer, attention_size(518, 14, registers=4, views=3, heads=16), rtol=0, atol=0.5,
+      hint="count the camera token and the registers of every view; every head has its own map")
+
+# %% tags=["hide-cell"]
+def tokens(image_px, patch_px, registers, views, heads):
+    per_view = 1 + registers + (image_px // patch_px) ** 2
+    return per_view, views * per_view, heads * (views * per_view) ** 2
+
+
+pattern_shape = tuple(trace[s0.name].shape)             # (1, heads, N_q, N_k) of the loaded model
+assert tokens(RES, RES // s0.grid[0], s0.patch_start - 1, 2, pattern_shape[1])[:2] == \
+    (s0.tokens_per_view, pattern_shape[-1])
+answer = tokens(518, 14, 4, 3, 16)
+assert check("Exercise 1", answer, attention_size(518, 14, registers=4, views=3, heads=16), rtol=0, atol=0.5)
+print(f"one global block of VGGT on three views: {answer[2] * 4 / 1e9:.2f} GB of attention in float32")
+
+# %% [markdown]
+# **Exercise 2 (the rotation error).** The model's world frame is its view-1 camera, the ground
+# truth's is the scene's, so the table compares the rotation of camera 2 *relative to* camera 1:
+# $\mathbf R = \mathbf R_2\mathbf R_1^\top$ (from $\mathbf x_{cam} = \mathbf R\mathbf X + \mathbf
+# t$). For the small-baseline pair `test[picks[1]]`, compute $\mathbf R$ for the predicted
+# cameras (`cams["extrinsics"][picks[1]]`, `(2, 3, 4)`) and for the true ones
+# (`test[picks[1]].extrinsics`), and the angle of the rotation between them,
+# $\theta = \arccos\big((\operatorname{tr}(\mathbf R_{pred}^\top\mathbf R_{true}) - 1)/2\big)$, in
+# degrees. (Why would comparing $\mathbf R_2$ alone be wrong?)
+
+# %%
+answer = None   # a number of degrees
+
+# %%
+check("Exercise 2", answer, relative_rotation_error_deg(cams["extrinsics"][picks[1]], test[picks[1]].extrinsics),
+      rtol=1e-3, hint="clip the cosine to [-1, 1] before np.arccos, and use np.degrees")
+
+# %% tags=["hide-cell"]
+def relative_R(ext):
+    ext = np.asarray(ext, dtype=float)
+    return ext[1, :, :3] @ ext[0, :, :3].T
+
+
+R_pred, R_true = relative_R(cams["extrinsics"][picks[1]]), relative_R(test[picks[1]].extrinsics)
+answer = float(np.degrees(np.arccos(np.clip((np.trace(R_pred.T @ R_true) - 1) / 2, -1, 1))))
+assert check("Exercise 2", answer, relative_rotation_error_deg(cams["extrinsics"][picks[1]], test[picks[1]].extrinsics),
+             rtol=1e-3)
+# R_2 alone also holds the orientation of the world frame, which the model does not know: the scene's
+# frame and the model's (its view 1 camera) differ by an arbitrary rotation.
+
+# %% [markdown]
+# **Exercise 3 (the same-position guess).** For the four pairs of the camera figure
+# (`test[i] for i in picks`: stereo, small, medium, large), what fraction of the view-1 patches
+# with a match have one of their matches at the *same grid position* in view 2? Use
+# `patch_correspondences(test[i], ps)` (bool, view-1 patches x view-2 patches, one grid) and give
+# the four fractions in that order. Which configurations make the guess good? (This is why the
+# study's matching heads are also scored on *displaced* matches only.)
+
+# %%
+answer = None   # [stereo, small, medium, large]
+
+# %%
+check("Exercise 3", answer, same_position_rates([patch_correspondences(test[i], ps) for i in picks]), rtol=1e-6,
+      hint="the same grid position is the diagonal of the map; count only the rows that have a match")
+
+# %% tags=["hide-cell"]
+answer = []
+for i in picks:
+    m = patch_correspondences(test[i], ps)
+    has_match = m.any(1)
+    answer.append(float(np.diagonal(m)[has_match].mean()))
+assert check("Exercise 3", answer, same_position_rates([patch_correspondences(test[i], ps) for i in picks]),
+             rtol=1e-6)
+print({test[i].meta["config"]: round(a, 3) for i, a in zip(picks, answer)})
+
+# %% [markdown]
+# **Exercise 4 (a blind answer that is exact).** In the training log above, both image-blind
+# rotations (identity and best constant) score 0.0° on stereo pairs, and the reading of the results
+# says the blind answer is exact there. Why? Answer with one letter.
+#
+# * (a) The cameras of a stereo pair share one orientation (camera 2 only moves along camera 1's
+#   x axis), so the true relative rotation is the identity for every stereo pair, and "no rotation"
+#   is right without looking at the images.
+# * (b) The rotation error is not defined for a pure translation and is reported as zero.
+# * (c) The blind baselines are fitted on the test pairs, so they cannot be wrong on them.
+# * (d) A stereo pair has no translation, so every rotation explains its correspondences equally
+#   well.
+#
+# (Then: the fixed pose's *Sampson* error on stereo pairs is not zero. What else does an $F$ need
+# that one blind answer for every pair gets wrong? Look at the focal lengths of the test pairs.)
+
+# %%
+answer = None   # "a", "b", "c" or "d"
+
+# %%
+check("Exercise 4", answer, test=multiple_choice("3.4"),
+      hint="write down R_2 R_1^T for two cameras that differ only by a translation")
+
+# %% tags=["hide-cell"]
+answer = "a"
+assert check("Exercise 4", answer, test=multiple_choice("3.4"))
+stereo = [s for s in test if s.meta["config"] == "stereo"]
+turn = max(relative_rotation_error_deg(s.extrinsics, s.extrinsics[[0, 0]]) for s in stereo)
+print(f"largest true rotation of a stereo test pair: {turn:.2g} deg; their focal lengths (mm): "
+      f"{sorted({float(f) for s in stereo for f in np.ravel(s.meta['focal_mm'])})}")
+# F = K2^-T [t]x R K1^-1 also needs the intrinsics: one pair of K for every pair cannot fit lenses
+# from 24 to 100 mm, so the fixed pose's lines miss even where its rotation is exact.

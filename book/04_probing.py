@@ -403,3 +403,112 @@ claims.format_table([{"chapter": "04", **e.as_dict()} for e in ev])
 # We did not probe the study's real-data splits (ETH3D, DTU, MipNeRF360): the sample data in
 # `../shared/data` has too few views of one scene to train a probe without leaking scenes between
 # splits.
+
+# %% [markdown]
+# ## Exercises
+#
+# Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
+#
+# **Exercise 1 (a pixel error from a normalised F).** Probes and the constant $F$ live in
+# normalised coordinates; their scores are in pixels. Score the best constant $F$ (`Fc`) on the
+# first test pair by hand: write the $3\times3$ matrix $\mathbf N$ with $\mathbf x_n = \mathbf
+# N\mathbf x$ ($x_n = (x - c)\,s$, $c = ((W-1)/2, (H-1)/2)$, $s = 2/\max(H, W)$), move `Fc` to
+# pixels ($\mathbf x_{2n}^\top\mathbf F_n\mathbf x_{1n} = \mathbf x_2^\top(\mathbf N^\top\mathbf
+# F_n\mathbf N)\mathbf x_1$), and give the mean over the pair's correspondences `x1_px, x2_px` of
+# the root Sampson distance in pixels (chapter 1's formula, or `G.sampson_distance(...,
+# squared=False)`).
+
+# %%
+from helpers import geometry as G
+from helpers.exercises import (check, largest_drop_layer, mean_root_sampson_normalised, multiple_choice,
+                               pixel_singular_value_ratio)
+
+hw = tuple(int(v) for v in feats["test"].image_hw[0])           # (H, W) of the first test pair
+ok = np.asarray(feats["test"].valid[0, 0], dtype=bool)
+x1_px, x2_px = (np.asarray(feats["test"].pts[0, 0, v], dtype=float)[ok] for v in (0, 1))  # pixels
+Fc_np = Fc.detach().double().cpu().numpy()
+answer = None   # a number of pixels
+
+# %%
+check("Exercise 1", answer, mean_root_sampson_normalised(Fc_np, x1_px, x2_px, hw), rtol=1e-3,
+      hint="the third column of N is (-s cx, -s cy, 1); F_px = N^T Fc N")
+
+# %% tags=["hide-cell"]
+H, W = hw
+s = 2 / max(H, W)
+N = np.array([[s, 0, -s * (W - 1) / 2], [0, s, -s * (H - 1) / 2], [0, 0, 1]])
+answer = float(G.sampson_distance(x1_px, x2_px, N.T @ Fc_np @ N, squared=False).mean())
+assert check("Exercise 1", answer, mean_root_sampson_normalised(Fc_np, x1_px, x2_px, hw), rtol=1e-3)
+print(f"{answer:.3f} px; the chapter's float32 evaluation of the same pair: {float(const['error'][0, 0]):.3f} px")
+
+# %% [markdown]
+# **Exercise 2 (rank 2 in pixels).** The rank-2 figure shows $\sigma_3/\sigma_1$ of the pixel-space
+# $F$ far below that of the normalised one. Take $\mathbf F_n = \mathbf I$, which is as far from
+# rank 2 as a matrix gets ($\sigma_3/\sigma_1 = 1$), and compute $\sigma_3/\sigma_1$ of its
+# pixel-space matrix $\mathbf N^\top\mathbf I\,\mathbf N$ for this chapter's images (`hw`). What does
+# that say about a rank-2 check made in pixel coordinates?
+
+# %%
+answer = None   # a number
+
+# %%
+check("Exercise 2", answer, pixel_singular_value_ratio(np.eye(3), hw), rtol=1e-3,
+      hint="np.linalg.svd(..., compute_uv=False) returns the singular values, largest first")
+
+# %% tags=["hide-cell"]
+H, W = hw
+s = 2 / max(H, W)
+N = np.array([[s, 0, -s * (W - 1) / 2], [0, s, -s * (H - 1) / 2], [0, 0, 1]])   # as in exercise 1
+sv_px = np.linalg.svd(N.T @ np.eye(3) @ N, compute_uv=False)
+answer = float(sv_px[-1] / sv_px[0])
+assert check("Exercise 2", answer, pixel_singular_value_ratio(np.eye(3), hw), rtol=1e-3)
+# N scales two coordinates by s ~ 1/W and leaves the third: its own singular values spread over a factor
+# ~W, and N^T N over ~W^2. Any F_n looks "nearly rank 2" in pixels, so only the normalised ratio tests rank.
+
+# %% [markdown]
+# **Exercise 3 (a transition in a control).** The transition rule (the layer where the median error
+# drops most from the previous layer) always returns a layer, even for a curve with nothing to find.
+# Apply it by hand (numpy, not `P.transition_layer`) to the shuffled-label control,
+# `results["shuffled"]["median"]`, and give that layer. How large is its drop next to the MLP's?
+# This is why a location claim in this chapter presupposes that the probe beats its controls.
+
+# %%
+answer = None   # a layer index
+
+# %%
+check("Exercise 3", answer, largest_drop_layer(results["shuffled"]["median"]), rtol=0, atol=0,
+      hint="the drop at layer l >= 1 is e[l-1] - e[l]; layer 0 has none")
+
+# %% tags=["hide-cell"]
+e_shuffled = results["shuffled"]["median"].numpy()
+answer = int(np.argmax(e_shuffled[:-1] - e_shuffled[1:])) + 1
+assert check("Exercise 3", answer, largest_drop_layer(results["shuffled"]["median"]), rtol=0, atol=0)
+print(f"shuffled labels: largest drop at layer {answer}, "
+      f"{float(e_shuffled[answer - 1] - e_shuffled[answer]):.2f} px; MLP: layer {t_layer}, {drop:.2f} px")
+
+# %% [markdown]
+# **Exercise 4 (why a constant scores a few pixels).** The best constant $F$, one matrix for
+# every pair, scores a median of a few pixels on the test pairs. Why? Answer with one letter.
+#
+# * (a) The Sampson distance is bounded by the image size, so no $F$ can score much worse.
+# * (b) The pairs' camera configurations are alike (cameras at similar distances turning about an
+#   object), so one $F$ whose epipolar lines pass near every pair's points is roughly right for all
+#   of them; and on images this small a few pixels is already a sizeable fraction of the width.
+# * (c) The constant $F$ is fitted on the test pairs.
+# * (d) The constant $F$ has rank 2, which makes its Sampson distance small.
+#
+# (Then: which control of this chapter cannot play that trick, and in what unit does it report?)
+
+# %%
+answer = None   # "a", "b", "c" or "d"
+
+# %%
+check("Exercise 4", answer, test=multiple_choice("4.4"),
+      hint="the constant is fitted on the training split; what do the pairs have in common?")
+
+# %% tags=["hide-cell"]
+answer = "b"
+assert check("Exercise 4", answer, test=multiple_choice("4.4"))
+# The pose-constrained probe builds F from a rotation and a translation direction with the known K:
+# it cannot output a degenerate F, and its errors are also in degrees (the best constant pose is tens of
+# degrees off while scoring a few pixels).

@@ -48,17 +48,18 @@ CHECKPOINT = None
 SCALE = "ci"
 DEVICE = "cpu"
 SEED = 0
+DATA = None             # a folder in the book's pair format (data_scripts/make_synthetic); None renders here
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
+from pathlib import Path
+
 import numpy as np
 import torch
 
 from helpers import knockout as ko
-from helpers.correspondence import attention_accuracy, model_resolution
-from helpers.datasets.synthetic import render_spec
+from helpers.correspondence import attention_accuracy, model_resolution, study_pairs
 from helpers.models import load
-from helpers.scenes import split_specs
 
 if DEVICE == "cpu" and MODEL == "organism":
     torch.set_num_threads(1)  # a small model: in a Jupyter kernel one thread is the fastest (3x here)
@@ -68,11 +69,10 @@ model = load(MODEL, CHECKPOINT).to(DEVICE)
 BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size models hold big masks)
 
 # The study's setting: its test set of 5 categories ("test_small"), every camera configuration, at
-# a 50 mm focal length. `split_specs` lists the split's pairs; we render each at 50 mm (seconds at
-# SCALE="ci": one pair per scene and configuration; "full": five, as the study).
+# a 50 mm focal length, rendered here (seconds at SCALE="ci": one pair per scene and configuration;
+# "full": five, as the study), or read from DATA (that split's own focal lengths).
 RES = model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
-specs = split_specs("test_small", SCALE, seed=SEED, resolution=RES)
-pairs = [render_spec(dict(spec, focal_mm=50)) for spec in specs]
+pairs = study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
 configs = sorted({p.meta["config"] for p in pairs})
 counts = ", ".join(f"{c}: {sum(p.meta['config'] == c for p in pairs)}" for c in configs)
 n_scenes = len({p.meta["scene_id"] for p in pairs})
@@ -255,7 +255,7 @@ ev = verdicts.knockout_claims(
     groups=verdicts.scene_groups([p.meta for p in pairs]),
     failures=(sum(t.failures for t in coarse_fail), sum(len(t.clean) for t in coarse_fail)), model=MODEL, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
-claims.record("06", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE)
+claims.record("06", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
 claims.format_table([{"chapter": "06", **e.as_dict()} for e in ev])
 
 # %% [markdown]
@@ -329,8 +329,109 @@ if not gap > 0.05 * results[0].median_clean:
 #   baseline, because zeroing attention is an off-distribution edit that can hurt any network.
 # * The lines printed under "What reproduces" say which of the study's claims hold for this model.
 #
-# **Exercises.** (1) Re-run with `n_heads=1` in `select_head_sets`: is a single matching head
-# already necessary? And with every head of the best layer? (2) Knock out both directions at once
-# (pass the edits of `knockout_edits(..., "12", ...)` and `"21"` together to `model.intervene`):
-# is the damage the sum of the two? (3) Replace the unrelated view by a copy of view 1: what does
-# patching restore now?
+# ## Exercises
+#
+# Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
+#
+# **Exercise 1 (knockout masks by hand).** On a toy 4 x 4 grid of patches (numbered row-major),
+# `toy_corr[i, j]` says that source patch $i$ has a match in target patch $j$. Build, as
+# `(16, 16)` bool arrays, the mask of entries the **image-map** knockout zeroes and the mask of a
+# **block** knockout with 3 x 3 blocks (the chapter's blocks are 5 x 5). Source patch 3 has no
+# match: what do both masks do to its row, and why? (Then compare with `ko.locality_mask`.)
+
+# %%
+from helpers.exercises import check, knockout_masks_test, paired_and_unpaired_medians, removed_attention
+
+toy_grid = (4, 4)
+toy_corr = np.zeros((16, 16), bool)
+toy_corr[0, 5] = True
+toy_corr[6, [6, 7]] = True            # source 6's matches fall in two target patches
+toy_corr[15, 15] = True
+answer = None   # (image_map, block): two (16, 16) bool arrays
+
+# %%
+check("Exercise 1", answer, test=knockout_masks_test(toy_corr, toy_grid, block_size=3),
+      hint="a block is the 3 x 3 neighbourhood of each matched target patch on the grid, clipped at its edges")
+
+# %% tags=["hide-cell"]
+rows, cols = toy_grid
+image_map = np.repeat(toy_corr.any(1, keepdims=True), rows * cols, axis=1)
+block = np.zeros_like(toy_corr)
+for i, j in zip(*np.nonzero(toy_corr)):
+    r, c = divmod(int(j), cols)
+    for rr in range(max(r - 1, 0), min(r + 2, rows)):
+        for cc in range(max(c - 1, 0), min(c + 2, cols)):
+            block[i, rr * cols + cc] = True
+answer = (image_map, block)
+assert check("Exercise 1", answer, test=knockout_masks_test(toy_corr, toy_grid, block_size=3))
+assert (block == ko.locality_mask(torch.as_tensor(toy_corr), "block", toy_grid, 3).numpy()).all()
+# Row 3 stays all False: a source patch without a match has no correspondence to remove, so every
+# locality leaves its attention alone, as in the study's definition.
+
+# %% [markdown]
+# **Exercise 2 (how much attention does a knockout remove?).** Knockout zeroes post-softmax
+# attention without renormalising, so a knocked-out row sums to less than 1. `block_b` is the
+# view-1-to-view-2 block of the best matching head's attention on the first pair (rows: view-1
+# patches as queries; columns: view-2 patches as keys; a full row of the map, over all tokens of
+# both views, sums to 1), and `corr_b` the pair's correspondence map. Over the view-1 patches that
+# have a match, what is the mean attention that the image-map knockout removes from a row, and the
+# mean that the patch knockout removes? Give (image map, patch). What does the gap between them
+# suggest about the patch rows of the knockout table?
+
+# %%
+from helpers.datasets import views_from_samples
+
+layer_b, head_b = acc.top(1)[0]                              # the best matching head
+hw_b = tuple(np.asarray(pairs[0].images).shape[1:3])
+site_b = next(s for s in model.attention_sites(2, hw_b) if s.layer == layer_b)
+_, tr_b = model.run_with_trace(views_from_samples(pairs[:1]).to(DEVICE), site_b.name)
+block_b = site_b.patch_block(tr_b[site_b.name], 0, 1)[0, head_b].detach().cpu().numpy()   # (P1, P2)
+corr_b = ko.correspondence_maps(pairs[:1], patch_size, "12")[0].numpy()                     # (P1, P2) bool
+answer = None   # (image_map, patch): two fractions of a row's attention
+
+# %%
+check("Exercise 2", answer, removed_attention(block_b, corr_b), rtol=1e-4,
+      hint="sum each source row of block_b over the keys each locality zeroes, then average over the matched rows")
+
+# %% tags=["hide-cell"]
+matched = corr_b.any(1)
+answer = (float(block_b[matched].sum(1).mean()), float((block_b * corr_b)[matched].sum(1).mean()))
+assert check("Exercise 2", answer, removed_attention(block_b, corr_b), rtol=1e-4)
+print(f"layer {layer_b}, head {head_b}: image map removes {answer[0]:.3f}, patch {answer[1]:.3f} of a matched row")
+# The patch knockout removes only the attention on the exact matches; the rest of the row still reads
+# view 2, the matches' neighbours included, which in a smooth scene carry nearly the same information.
+
+# %% [markdown]
+# **Exercise 3 (a paired difference).** The tables report `delta`, the median over pairs of
+# (knocked-out error - clean error), not the difference of the two medians. For the knockout of
+# every head's image maps from view 2 to view 1 (`t_all` below: `t_all.clean` and
+# `t_all.intervened` are per-pair errors in px), over the pairs valid in both runs
+# (`t_all.both_valid`), give both: (median of the differences, difference of the medians). Why do
+# the claims use the paired statistic?
+
+# %%
+t_all = all_heads["image_map", "21"]
+answer = None   # (median of the differences, difference of the medians), px
+
+# %%
+check("Exercise 3", answer, paired_and_unpaired_medians(t_all.clean, t_all.intervened, t_all.both_valid),
+      rtol=1e-6, hint="np.median(b - a) and np.median(b) - np.median(a), on the valid pairs only")
+
+# %% tags=["hide-cell"]
+ok_b = t_all.both_valid
+answer = (float(np.median(t_all.intervened[ok_b] - t_all.clean[ok_b])),
+          float(np.median(t_all.intervened[ok_b]) - np.median(t_all.clean[ok_b])))
+assert check("Exercise 3", answer, paired_and_unpaired_medians(t_all.clean, t_all.intervened, t_all.both_valid),
+             rtol=1e-6)
+# The pairs differ much more in difficulty (a stereo pair against a large-baseline one) than a knockout
+# changes any one of them; the paired difference cancels that spread, so small effects show, and its
+# bootstrap resamples pairs with both of their errors together.
+
+# %% [markdown]
+# ### Further questions
+#
+# 1. Re-run with `n_heads=1` in `select_head_sets`: is a single matching head already necessary?
+#    And with every head of the best layer?
+# 2. Knock out both directions at once (pass the edits of `knockout_edits(..., "12", ...)` and
+#    `"21"` together to `model.intervene`): is the damage the sum of the two?
+# 3. Replace the unrelated view by a copy of view 1: what does patching restore now?

@@ -323,3 +323,82 @@ if missing:
 # pre-training the organism lacks, so a "not reproduced" here is information about the organism,
 # not evidence against the study. Run this chapter with `MODEL="vggt"` and a local checkpoint
 # (`SCALE="full"`, a GPU) to test the claims on the model they are about.
+
+# %% [markdown]
+# ## Exercises
+#
+# Each exercise has a cell for your answer, a cell that checks it, and a hidden solution cell.
+#
+# **Exercise 1 (a threshold that scales).** The study calls a pair failed when its Sampson error
+# exceeds 10 px on VGGT's images, 518 px wide. This chapter keeps the same *fraction of the image*:
+# give the threshold in pixels for this chapter's images (`size` px wide) and for images 1024 px
+# wide. (Why would an unscaled 10 px be wrong for the organism's images?)
+
+# %%
+from helpers.exercises import chance_head_hits, check, failure_rate_interval, scaled_threshold_px
+
+answer = None   # (threshold at `size` px, threshold at 1024 px), in px
+
+# %%
+check("Exercise 1", answer, [scaled_threshold_px(w) for w in (size, 1024)], rtol=1e-6,
+      hint="the threshold is proportional to the width")
+
+# %% tags=["hide-cell"]
+answer = tuple(10 * w / 518 for w in (size, 1024))
+assert check("Exercise 1", answer, [scaled_threshold_px(w) for w in (size, 1024)], rtol=1e-6)
+assert np.isclose(answer[0], thr)          # the threshold the chapter's claims used
+# On a 96 px image, 10 px is a tenth of the width: a constant F, which scores a few pixels on such
+# images (chapter 4), would pass on most pairs.
+
+# %% [markdown]
+# **Exercise 2 (matching heads by chance).** A head counts as matching an occluded source patch
+# when its argmax over view 2 lands on one of the patch's true target patches. Suppose every head's
+# argmax fell on a uniformly random view-2 patch, independently of the other heads. For VGGT's
+# 24 x 16 global heads, a 37 x 37 patch grid and a source patch with 2 target patches, how many
+# heads would match on average, and with what probability would at least one match? Give
+# (expected heads, probability). (The chapter's `heads_chance` is the same expectation for the
+# model of this run.)
+
+# %%
+answer = None   # (expected number of heads, probability of at least one)
+
+# %%
+check("Exercise 2", answer, chance_head_hits(24 * 16, 2, 37 * 37), rtol=1e-4,
+      hint="one head hits with probability p = targets / patches; none of n heads hits with (1 - p)^n")
+
+# %% tags=["hide-cell"]
+p_hit = 2 / 37 ** 2
+answer = (24 * 16 * p_hit, 1 - (1 - p_hit) ** (24 * 16))
+assert check("Exercise 2", answer, chance_head_hits(24 * 16, 2, 37 * 37), rtol=1e-4)
+# Under pure chance, almost every other source patch would have "a matching head": a count of matching
+# heads means something only next to its chance count, which is why the chapter prints both.
+
+# %% [markdown]
+# **Exercise 3 (how sure is a failure rate?).** A failure rate from a few dozen pairs is a coarse number.
+# With `helpers.stats.binomial_interval` (the exact Clopper-Pearson interval), give the 95 %
+# interval of the model's failure rate on the clean occlusion pairs
+# (`occ_clean["model"]["failed"]`, one bool per pair), and the smallest number of pairs that, all
+# solved, would put the interval's upper end below 10 %. Give (lo, hi, n). Does this run's interval
+# pass the chapter's gate, an upper end below one half?
+
+# %%
+answer = None   # (lo, hi, n)
+
+# %%
+check("Exercise 3", answer, failure_rate_interval(occ_clean["model"]["failed"]), rtol=1e-4,
+      hint="binomial_interval(k, n) takes the number of failures and of pairs; try n = 1, 2, ... with k = 0")
+
+# %% tags=["hide-cell"]
+from helpers.stats import binomial_interval
+
+f_clean = np.asarray(occ_clean["model"]["failed"], dtype=bool)
+lo, hi = binomial_interval(int(f_clean.sum()), len(f_clean))
+n_pairs = 1
+while binomial_interval(0, n_pairs)[1] >= 0.1:
+    n_pairs += 1
+answer = (lo, hi, n_pairs)
+assert check("Exercise 3", answer, failure_rate_interval(occ_clean["model"]["failed"]), rtol=1e-4)
+print(f"{int(f_clean.sum())} of {len(f_clean)} failed: 95% interval [{lo:.2f}, {hi:.2f}]; "
+      f"{n_pairs} solved pairs bring the upper end below 0.1; gate passed: {hi < 0.5}")
+# With no failure the upper end is 1 - 0.025^(1/n), about 3.7 / n: a rate is known to a few per cent
+# only after a hundred pairs.

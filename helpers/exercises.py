@@ -8,7 +8,16 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ["check", "essential_solution_index", "triangulation_test"]
+__all__ = ["check", "essential_solution_index", "triangulation_test", "multiple_choice",
+           # chapter 3
+           "attention_size", "relative_rotation_error_deg", "same_position_rates",
+           # chapter 4
+           "normalisation_matrix", "mean_root_sampson_normalised", "pixel_singular_value_ratio",
+           "largest_drop_layer",
+           # chapter 6
+           "knockout_masks_test", "removed_attention", "paired_and_unpaired_medians",
+           # chapter 7
+           "scaled_threshold_px", "chance_head_hits", "failure_rate_interval"]
 
 
 def check(name: str, answer: Any, expected: Any = None, *, rtol: float = 1e-3, atol: float = 1e-6,
@@ -94,3 +103,178 @@ def triangulation_test(P1: Any, P2: Any, x1: Any, x2: Any, rtol: float = 1e-6) -
                 "from the two pixels)")
 
     return test
+
+
+# ---------------------------------------------------------------------------------------------
+# multiple-choice questions: the keys live here, out of the reader's page
+# ---------------------------------------------------------------------------------------------
+_CHOICES = {"3.4": "a", "4.4": "b"}   # chapter.exercise -> the letter of the right option
+
+
+def multiple_choice(exercise: str) -> Callable[[Any], "bool | str"]:
+    """A ``test`` for :func:`check`: the answer is one letter (``"b"``, ``"B"`` or ``"(b)"``) of
+    the options of ``exercise`` (``"chapter.number"``, e.g. ``"4.4"``)."""
+    key = _CHOICES[exercise]
+
+    def test(answer: Any) -> "bool | str":
+        if not isinstance(answer, str) or len(answer.strip().strip("()").strip()) != 1:
+            return "answer with one letter, e.g. \"a\""
+        return answer.strip().strip("()").strip().lower() == key or "not right yet"
+
+    return test
+
+
+# ---------------------------------------------------------------------------------------------
+# chapter 3: feed-forward models and the hook interface
+# ---------------------------------------------------------------------------------------------
+def attention_size(image_px: "int | tuple[int, int]", patch_px: int, registers: int, views: int,
+                   heads: int) -> tuple[int, int, int]:
+    """``(tokens per view, tokens of all views, attention entries of one global block)`` of a
+    VGGT-shaped model: per view one camera token, ``registers`` register tokens and one token per
+    ``patch_px`` patch of an ``image_px`` (square, or ``(H, W)``) image; a global block attends
+    from every token of every view to every token, in each of ``heads`` heads."""
+    h, w = (image_px, image_px) if np.isscalar(image_px) else image_px
+    per_view = 1 + registers + (int(h) // patch_px) * (int(w) // patch_px)
+    tokens = views * per_view
+    return per_view, tokens, heads * tokens * tokens
+
+
+def relative_rotation_error_deg(ext_pred: Any, ext_gt: Any) -> float:
+    """The geodesic angle (deg) between the predicted and the true rotation of camera 2 relative to
+    camera 1 (``R = R2 R1^T``), from two views' extrinsics ``(2, 3, 4)`` each."""
+    P, T = np.asarray(ext_pred, dtype=np.float64), np.asarray(ext_gt, dtype=np.float64)
+    Rp = P[1, :, :3] @ P[0, :, :3].T
+    Rg = T[1, :, :3] @ T[0, :, :3].T
+    c = (np.trace(Rp.T @ Rg) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def same_position_rates(patch_maps: Any) -> list[float]:
+    """For each bool patch-correspondence map ``(P, P)`` (source patches x target patches, one grid),
+    the fraction of source patches with a match whose matches include their own grid position."""
+    rates = []
+    for m in patch_maps:
+        m = np.asarray(m, dtype=bool)
+        has = m.any(1)
+        rates.append(float(np.diagonal(m)[has].mean()) if has.any() else float("nan"))
+    return rates
+
+
+# ---------------------------------------------------------------------------------------------
+# chapter 4: probing
+# ---------------------------------------------------------------------------------------------
+def normalisation_matrix(image_hw: tuple[int, int]) -> np.ndarray:
+    """``N (3, 3)`` with ``x_n = N x``: ``x_n = (x - c) s``, ``c = ((W-1)/2, (H-1)/2)``,
+    ``s = 2 / max(H, W)`` (chapter 4's conditioning)."""
+    h, w = (float(v) for v in image_hw)
+    s = 2.0 / max(h, w)
+    return np.array([[s, 0.0, -s * (w - 1) / 2], [0.0, s, -s * (h - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+def mean_root_sampson_normalised(Fn: Any, pts1: Any, pts2: Any, image_hw: tuple[int, int]) -> float:
+    """The mean over the matches ``pts1, pts2 (M, 2)`` (pixels) of the root Sampson distance (px) of
+    ``F_n``, a fundamental matrix in normalised coordinates (``F_px = N^T F_n N``)."""
+    from helpers import geometry as G
+
+    N = normalisation_matrix(image_hw)
+    F_px = N.T @ np.asarray(Fn, dtype=np.float64) @ N
+    d = G.sampson_distance(np.asarray(pts1, dtype=np.float64), np.asarray(pts2, dtype=np.float64), F_px,
+                           squared=False)
+    return float(np.mean(d))
+
+
+def pixel_singular_value_ratio(Fn: Any, image_hw: tuple[int, int]) -> float:
+    """``sigma3 / sigma1`` of ``F_px = N^T F_n N``: the rank-2 check of a normalised ``F_n`` made
+    in pixel coordinates."""
+    N = normalisation_matrix(image_hw)
+    sv = np.linalg.svd(N.T @ np.asarray(Fn, dtype=np.float64) @ N, compute_uv=False)
+    return float(sv[-1] / sv[0])
+
+
+def largest_drop_layer(curve: Any) -> int:
+    """The layer ``l >= 1`` where ``curve[l - 1] - curve[l]`` is largest (the first on ties)."""
+    e = np.asarray(curve, dtype=np.float64).reshape(-1)
+    if len(e) < 2:
+        return 0
+    return int(np.argmax(e[:-1] - e[1:])) + 1
+
+
+# ---------------------------------------------------------------------------------------------
+# chapter 6: attention knockout
+# ---------------------------------------------------------------------------------------------
+def knockout_masks_test(corr: Any, grid: tuple[int, int], block_size: int = 3) -> Callable[[Any], "bool | str"]:
+    """A ``test`` for :func:`check`: the answer is ``(image_map, block)``, the bool masks ``(P, P)``
+    that the image-map and the block (``block_size`` x ``block_size``) knockouts zero for the
+    correspondence map ``corr (P, P)`` on a target ``grid``. A wrong mask is told how many of its
+    entries differ, never which."""
+    from helpers.knockout import locality_mask
+
+    c = np.asarray(corr, dtype=bool)
+    expected = {loc: locality_mask(c, loc, tuple(grid), block_size).numpy()
+                for loc in ("image_map", "block")}
+
+    def test(answer: Any) -> "bool | str":
+        if not isinstance(answer, (tuple, list)) or len(answer) != 2:
+            return "expected a pair (image_map, block) of bool arrays"
+        problems = []
+        for name, loc, mask in zip(("image-map", "block"), expected, answer):
+            m = np.asarray(mask)
+            if m.shape != c.shape:
+                problems.append(f"the {name} mask has shape {m.shape}, not {c.shape}")
+                continue
+            wrong = int((m.astype(bool) != expected[loc]).sum())
+            if wrong:
+                problems.append(f"the {name} mask has {wrong} wrong entries")
+        return "; ".join(problems) if problems else True
+
+    return test
+
+
+def removed_attention(block: Any, corr: Any) -> tuple[float, float]:
+    """``(image_map, patch)``: the attention (mean over the source patches that have a match) that the
+    image-map and the patch knockouts remove from one head's view-1-to-view-2 block ``(P1, P2)``,
+    given the correspondence map ``corr (P1, P2)``."""
+    a = np.asarray(block, dtype=np.float64)
+    c = np.asarray(corr, dtype=bool)
+    src = c.any(1)
+    if not src.any():
+        return float("nan"), float("nan")
+    return float(a[src].sum(1).mean()), float((a * c)[src].sum(1).mean())
+
+
+def paired_and_unpaired_medians(clean: Any, intervened: Any, valid: Any) -> tuple[float, float]:
+    """``(median of the per-pair differences, difference of the medians)`` of ``intervened - clean``
+    over the pairs where ``valid``."""
+    ok = np.asarray(valid, dtype=bool)
+    a, b = np.asarray(clean, dtype=np.float64)[ok], np.asarray(intervened, dtype=np.float64)[ok]
+    return float(np.median(b - a)), float(np.median(b) - np.median(a))
+
+
+# ---------------------------------------------------------------------------------------------
+# chapter 7: learned priors
+# ---------------------------------------------------------------------------------------------
+def scaled_threshold_px(width: float, threshold_px: float = 10.0, at_width: float = 518.0) -> float:
+    """A pixel threshold set at ``at_width`` px, scaled to an image ``width`` px wide."""
+    return float(threshold_px * width / at_width)
+
+
+def chance_head_hits(heads: int, targets: int, patches: int) -> tuple[float, float]:
+    """``(expected number of hitting heads, probability that at least one hits)`` when each of
+    ``heads`` heads puts its argmax on one of ``patches`` target patches uniformly and
+    independently, and ``targets`` of them are true matches."""
+    p = targets / patches
+    return float(heads * p), float(1.0 - (1.0 - p) ** heads)
+
+
+def failure_rate_interval(failed: Any, level: float = 0.95, bound: float = 0.1) -> tuple[float, float, int]:
+    """``(lo, hi, n)``: the Clopper-Pearson interval (``level``) of the failure rate of the bool
+    per-pair ``failed``, and the fewest pairs ``n`` that, with no failure at all, put the interval's
+    upper end below ``bound``."""
+    from helpers.stats import binomial_interval
+
+    f = np.asarray(failed, dtype=bool).reshape(-1)
+    lo, hi = binomial_interval(int(f.sum()), len(f), level)
+    n = 1
+    while binomial_interval(0, n, level)[1] >= bound:
+        n += 1
+    return lo, hi, n

@@ -1,9 +1,11 @@
 """Notebook conventions: every chapter is a synced py:percent/ipynb pair, committed without
-outputs, with a papermill `parameters` cell, and listed in the Jupyter Book table of contents."""
+outputs, with a papermill `parameters` cell, and listed in the Jupyter Book table of contents (with
+the book's markdown pages, book/*.md)."""
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import jupytext
@@ -58,4 +60,11 @@ def test_toc_lists_every_chapter():
     listed = [toc["root"]] + [entry["file"] for part in toc.get("parts", [{"chapters": toc.get("chapters", [])}])
                               for entry in part["chapters"]]
     expected = [f"book/{p.stem}" for p in SOURCES]
-    assert listed == expected, f"_toc.yml lists {listed}; the chapters are {expected}"
+    chapters = [f for f in listed if re.fullmatch(r"book/[0-9][0-9]_\w+", f)]
+    assert chapters == expected, f"_toc.yml lists the chapters {chapters}; the chapters are {expected}"
+    pages = [f for f in listed if f not in chapters]
+    missing = [f for f in pages if not (ROOT / f"{f}.md").is_file()]
+    assert not missing, f"_toc.yml lists {missing}: neither a chapter book/NN_name.py nor a page book/NAME.md"
+    assert len(set(listed)) == len(listed), f"_toc.yml lists an entry twice: {listed}"
+    unlisted = [f"book/{p.stem}" for p in sorted((ROOT / "book").glob("*.md")) if f"book/{p.stem}" not in pages]
+    assert not unlisted, f"{unlisted} are not in _toc.yml (only_build_toc_files: the book would leave them out)"
