@@ -466,6 +466,78 @@ claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev])
 #
 # ## Exercises
 #
+# **Exercise 1 (chance and the displaced subset).** For the first pair's patch map `m1 = maps[0]["12"]`
+# (bool, view-1 patches x view-2 patches, on the `grid` printed at the top), give three numbers: how
+# many view-1 patches have at least one valid target; the chance level of the argmax rule over them
+# (a uniformly random target hits source $i$ with probability $|\mathcal T_i| / P$); and how many are
+# *displaced* (every valid target at least 2 patches from the source's own position, Chebyshev
+# distance on the grid).
+
+# %%
+from helpers.exercises import check, held_out_gap, patch_map_statistics, symmetry_of
+
+m1 = maps[0]["12"]
+answer = None   # (sources with a target, chance level, displaced sources)
+
+# %%
+check("Exercise 1", answer, patch_map_statistics(m1, grid), rtol=1e-6,
+      hint="m1.any(1) marks the sources; the Chebyshev distance of patches (r, c) and (r', c') is "
+           "max(|r - r'|, |c - c'|)")
+
+# %% tags=["hide-cell"]
+M = np.asarray(m1, bool)
+has = M.any(1)
+rows, cols = np.divmod(np.arange(M.shape[0]), grid[1])
+cheb = np.maximum(np.abs(rows[:, None] - rows[None]), np.abs(cols[:, None] - cols[None]))
+far = np.where(M, cheb, np.inf).min(1) >= 2
+answer = (int(has.sum()), float((M.sum(1)[has] / M.shape[1]).mean()), int((has & far).sum()))
+assert check("Exercise 1", answer, patch_map_statistics(m1, grid), rtol=1e-6)
+
+# %% [markdown]
+# **Exercise 2 (symmetry by hand).** `acc.acc` is a `(layers, heads, 2)` table of forward (1→2) and
+# reverse (2→1) accuracy. Compute the Pearson correlation of the two over all (layer, head) cells
+# where both are defined, without `acc.symmetry()`, and say why the random-weights twin's correlation
+# is the number to compare it with.
+
+# %%
+answer = None   # a float
+
+# %%
+check("Exercise 2", answer, symmetry_of(acc.acc.numpy()), rtol=1e-6,
+      hint="flatten the two directions, keep the finite cells, np.corrcoef")
+
+# %% tags=["hide-cell"]
+f, r = acc.acc[..., 0].numpy().ravel(), acc.acc[..., 1].numpy().ravel()
+ok = np.isfinite(f) & np.isfinite(r)
+answer = float(np.corrcoef(f[ok], r[ok])[0, 1])
+assert check("Exercise 2", answer, symmetry_of(acc.acc.numpy()), rtol=1e-6)
+# Global attention computes both directions from one attention matrix, and a head whose queries
+# and keys follow position at all does so both ways: even untrained weights correlate them.
+
+# %% [markdown]
+# **Exercise 3 (the winner's curse).** The best of many heads looks better on the pairs it was chosen
+# on than on new pairs. Choose the best displaced head (1→2) on the even-numbered pairs and report its
+# accuracy there and on the odd-numbered pairs: `(on the choosing pairs, on the held-out pairs)`.
+# (`acc.subset_pairs(idx)` recomputes the table over a subset of pairs.)
+
+# %%
+even, odd = list(range(0, len(pairs), 2)), list(range(1, len(pairs), 2))
+answer = None   # (accuracy on the even pairs, accuracy on the odd pairs)
+
+# %%
+check("Exercise 3", answer, held_out_gap(acc, even, odd), rtol=1e-6,
+      hint="acc.subset_pairs(even).top(1, '12', 'displaced') gives the head; .value(layer, head, '12', "
+           "'displaced') its accuracy")
+
+# %% tags=["hide-cell"]
+(l3, h3), = acc.subset_pairs(even).top(1, "12", "displaced")
+answer = (acc.subset_pairs(even).value(l3, h3, "12", "displaced"), acc.subset_pairs(odd).value(l3, h3, "12", "displaced"))
+assert check("Exercise 3", answer, held_out_gap(acc, even, odd), rtol=1e-6)
+# The claims of this chapter therefore choose heads on some scenes and score them on others.
+
+# %% [markdown]
+# ### Further questions
+#
 # 1. Re-run with `SCALE = "full"` (five pairs per configuration). Which numbers move more than
 #    their sampling noise? (Hint: `acc.counts` is the number of scored sources.)
 # 2. The study counts a hit when *any* of several valid targets gets the maximum. Write the

@@ -39,6 +39,9 @@ VERDICTS = (REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, NOT_TESTABLE)
 ALPHA = 0.05  # family-wise error rate of the book's "reproduced" verdicts (Holm)
 LEVEL = 0.95  # interval level
 N_BOOT = 2000
+# Fewer independent units (scenes, when pairs are grouped by scene) than this and a bootstrap cannot
+# see how much the statistic varies between them: such a claim is inconclusive whatever its interval.
+MIN_UNITS = 5
 
 # "Middle layers", defined once for every chapter: relative depth i / (L - 1) in [0.25, 0.75].
 MIDDLE = (0.25, 0.75)
@@ -70,8 +73,9 @@ class Evidence:
     number: str
     verdict: str = INCONCLUSIVE
     p_adjusted: float = float("nan")
-    note: str = ""
+    note: str = ""  # why the verdict is what it is, when the interval alone does not say (set by decide)
     requires: tuple[str, ...] = ()
+    caveat: str = ""  # a property of the sample that forbids a decision (too few scenes)
 
     def as_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
@@ -138,9 +142,10 @@ class AboveChance:
                                    seed, groups)
             lo, hi = stats.percentile_interval(reps, LEVEL)
             p = stats.one_sided_p(reps, self.factor)
+        n = len(h) if len(h) > 1 else int(t[0])  # one unit: its trials are the independent draws
         number = (f"{label + ' ' if label else ''}{h.sum() / t.sum():.3g} vs chance {chance:.3g}: {ratio:.3g}x "
-                  f"[{lo:.3g}, {hi:.3g}], n={len(h)} pairs")
-        return ratio, lo, hi, len(h), p, lo > self.factor, hi < self.factor, number
+                  f"[{lo:.3g}, {hi:.3g}], n={n} {'pairs' if len(h) > 1 else 'trials'}")
+        return ratio, lo, hi, n, p, lo > self.factor, hi < self.factor, number
 
 
 @dataclass(frozen=True)
@@ -251,8 +256,14 @@ class Claim:
         """Apply the rule to a sample (arguments as the rule's ``test``); the verdict is provisional
         until :func:`decide` corrects for the family."""
         s, lo, hi, n, p, sup, con, number = self.rule.test(*args, **kwargs)
+        groups = kwargs.get("groups")
+        units = len(set(groups)) if groups is not None else int(n)
+        caveat = ""
+        if units < MIN_UNITS:
+            sup = con = False
+            caveat = f"{units} independent {'scenes' if groups is not None else 'units'}: too few to decide"
         ev = Evidence(self.key, self.text, self.study, float(s), float(lo), float(hi), int(n), float(p), bool(sup),
-                      bool(con), number, requires=self.requires)
+                      bool(con), number, requires=self.requires, caveat=caveat)
         return decide([ev])[0]
 
     def not_testable(self, why: str) -> Evidence:
@@ -273,8 +284,8 @@ def decide(evidence: Sequence[Evidence], alpha: float = ALPHA) -> list[Evidence]
     for i, pa in zip(testable, adj):
         e = evidence[i]
         v = REPRODUCED if e.supports and pa < alpha else NOT_REPRODUCED if e.contradicts else INCONCLUSIVE
-        note = "" if v != INCONCLUSIVE or not e.supports else f"interval supports it, but Holm-adjusted p = {pa:.3g}"
-        out[i] = replace(e, verdict=v, p_adjusted=float(pa), note=note)
+        holm_note = f"interval supports it, but Holm-adjusted p = {pa:.3g}" if v == INCONCLUSIVE and e.supports else ""
+        out[i] = replace(e, verdict=v, p_adjusted=float(pa), note=e.caveat or holm_note)
     verdicts = {e.key: e.verdict for e in out}
     for i, e in enumerate(out):
         missing = [r for r in e.requires if verdicts.get(r) != REPRODUCED]

@@ -278,3 +278,33 @@ def failure_rate_interval(failed: Any, level: float = 0.95, bound: float = 0.1) 
     while binomial_interval(0, n, level)[1] >= bound:
         n += 1
     return lo, hi, n
+
+
+def patch_map_statistics(patch_map: Any, grid: tuple[int, int], min_distance: int = 2) -> tuple[int, float, int]:
+    """Chapter 5, exercise 1: for a bool ``(P1, P2)`` patch map, the number of sources with a valid
+    target, the chance level of the argmax rule (mean of ``|targets| / P2`` over them) and the number
+    of *displaced* sources (every target at least ``min_distance`` patches away, Chebyshev)."""
+    from . import correspondence as C
+    import torch
+
+    m = torch.as_tensor(np.asarray(patch_map, bool))
+    displaced = C.displaced_sources(m[None], grid, min_distance)[0]
+    return int(C.num_sources(m)), float(C.chance_level(m)), int(C.num_sources(m, displaced))
+
+
+def symmetry_of(acc_table: Any) -> float:
+    """Chapter 5, exercise 2: Pearson correlation of forward and reverse accuracy over the
+    (layer, head) cells of a ``(layers, heads, 2)`` table where both are finite."""
+    t = np.asarray(acc_table, float)
+    a, b = t[..., 0].ravel(), t[..., 1].ravel()
+    ok = np.isfinite(a) & np.isfinite(b)
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+def held_out_gap(acc_table: Any, select: Any, held: Any) -> tuple[float, float]:
+    """Chapter 5, exercise 3: the best head's accuracy on the pairs it was chosen on, and on held-out
+    pairs. ``acc_table`` is a :class:`helpers.correspondence.HeadAccuracy` with per-pair tallies."""
+    chosen = acc_table.subset_pairs(select)
+    (layer, head), = chosen.top(1, "12", "displaced")
+    return (chosen.value(layer, head, "12", "displaced"),
+            acc_table.subset_pairs(held).value(layer, head, "12", "displaced"))

@@ -113,18 +113,22 @@ def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model
     """Chapter 5, from two :class:`helpers.correspondence.HeadAccuracy` with per-pair tallies (the model and
     its random-weights twin, on the same pairs) and one scene label per pair.
 
-    The best head is the maximum of many noisy rates, so it is chosen on every other scene and
-    scored on the rest; its layer is located on bootstrap resamples of all pairs.
+    The best head is the maximum of many noisy rates, so it is chosen on half of each scene's pairs
+    and scored on the other half (alternating which half from scene to scene, so every camera
+    configuration is in both); intervals resample scenes, and so do the replicates that locate the
+    best head's layer.
     """
     from .claims import N_BOOT
 
     n_boot = N_BOOT if n_boot is None else n_boot
     order = list(dict.fromkeys(groups))
-    chosen = set(order[0::2])
-    sel = [i for i, g in enumerate(groups) if g in chosen]
-    held = [i for i, g in enumerate(groups) if g not in chosen]
+    sel, held = [], []
+    for k, g in enumerate(order):
+        members = [i for i, x in enumerate(groups) if x == g]
+        sel += members[k % 2::2]
+        held += members[1 - k % 2::2]
     if not sel or not held:
-        raise ValueError(f"choosing heads on some scenes and scoring them on others needs >= 2 scenes, got {len(order)}")
+        raise ValueError(f"choosing heads on some pairs and scoring them on others needs >= 2 pairs, got {len(groups)}")
     held_groups = [groups[i] for i in held]
 
     def held_out_best(a, subset):
@@ -141,7 +145,8 @@ def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model
     held_acc = acc.subset_pairs(held)
     same_rate = (held_acc.per_pair["same"][:, 0] / held_acc.per_pair["counts"][:, 0].clamp(min=1)).numpy()
     rng = np.random.default_rng(seed)
-    boot = [rng.integers(0, len(groups), len(groups)) for _ in range(n_boot)]
+    members = [np.flatnonzero(np.asarray(groups) == g) for g in order]
+    boot = [np.concatenate([members[j] for j in rng.integers(0, len(order), len(order))]) for _ in range(n_boot)]
     best_layer = acc.top(1, "12", "displaced")[0][0]
     layer_reps = [acc.subset_pairs(i).top(1, "12", "displaced")[0][0] for i in boot]
     sym_reps = np.array([acc.subset_pairs(i).symmetry() - acc_rnd.subset_pairs(i).symmetry() for i in boot])
@@ -153,10 +158,10 @@ def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model
                           label_a=f"L{dl}H{dh}", label_b="random twin"),
         c["same"].test(rate(a_hits, a_trials), same_rate, groups=held_groups, seed=seed, label_a=f"L{al}H{ah}",
                        label_b="same position"),
-        c["middle"].test(best_layer, layer_reps, num_layers, len(groups), label="best head in"),
-        c["symmetric"].test(acc.symmetry() - acc_rnd.symmetry(), sym_reps, len(groups),
+        c["middle"].test(best_layer, layer_reps, num_layers, len(order), label="best head in"),
+        c["symmetric"].test(acc.symmetry() - acc_rnd.symmetry(), sym_reps, len(order),
                             label=f"r {acc.symmetry():.2f} vs twin {acc_rnd.symmetry():.2f}; difference"),
-        c["dust3r"].test(best_layer, layer_reps, num_layers, len(groups), label="best head in") if model == "dust3r"
+        c["dust3r"].test(best_layer, layer_reps, num_layers, len(order), label="best head in") if model == "dust3r"
         else c["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"),
     ]
     return decide(ev)

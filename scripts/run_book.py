@@ -458,6 +458,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     os.environ.setdefault("PYDEVD_DISABLE_FILE_VALIDATION", "1")
+    # the book's figure style (dpi, font sizes) wherever a kernel starts (nbval re-runs from the build folder)
+    os.environ.setdefault("MATPLOTLIBRC", str(BOOK / "matplotlibrc"))
     if args.cmd in ("execute", "all"):
         timings = execute(args.out, args.scale, args.only, args.parameter)
         print("[book] seconds per chapter:", json.dumps(timings))

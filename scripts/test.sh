@@ -11,6 +11,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup_env.sh
 export PATH="$PWD/.venv/bin:$PATH"
 export PYTHONHASHSEED=0
+export MATPLOTLIBRC="$PWD/book/matplotlibrc"  # the book's figure style in every kernel (papermill and nbval)
 start=$(date +%s)
 python -m pytest -q
 python scripts/run_book.py execute --out build/test

@@ -140,6 +140,10 @@ def test_requires_turns_a_located_claim_inconclusive():
     where = _claim(Rate(0.5), "where", requires=("exists",)).test(10, 10)
     out = claims.decide([exists, where])
     assert out[0].verdict == NOT_REPRODUCED and out[1].verdict == INCONCLUSIVE and "exists" in out[1].note
+    # decided alone, its presupposition was missing; once it is met, no stale note remains
+    good = _claim(AboveChance(2.0), "exists").test(np.full(10, 50), np.full(10, 100), 0.02)
+    again = claims.decide([good, where])[1]
+    assert again.verdict == REPRODUCED and again.note == ""
 
 
 def test_record_collect_per_model_checkpoint_dataset(tmp_path):
@@ -183,3 +187,14 @@ def test_near_and_location_replicates():
     far = np.r_[np.full(7, 1.0), 0.01][:, None] * rng.uniform(0.5, 1.5, (L, N))
     f, freps = stats.location_replicates(far, lambda c: c.argmin(1))
     assert c.test(f, t, freps, reps, N).verdict == NOT_REPRODUCED
+
+
+def test_too_few_scenes_decide_nothing():
+    rng = np.random.default_rng(0)
+    b = rng.gamma(2.0, 2.0, N_PAIRS)
+    c = _claim(Exceeds(lower_is_better=True))
+    strong = b - 3.0  # a large effect on every pair
+    assert c.test(strong, b, groups=np.arange(N_PAIRS) % 8).verdict == REPRODUCED
+    few = c.test(strong, b, groups=np.arange(N_PAIRS) % 3)  # 3 scenes: the interval cannot be trusted
+    assert few.verdict == INCONCLUSIVE and "3 independent scenes" in few.note
+    assert claims.decide([few])[0].note == few.note  # the caveat survives a re-decision

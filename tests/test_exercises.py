@@ -1,6 +1,7 @@
 """helpers.exercises.check: the verdicts chapters print for the reader's answers."""
 
 import numpy as np
+import pytest
 
 from helpers.exercises import check
 
@@ -231,3 +232,36 @@ def test_failure_rate_interval():
     assert n == 36                                          # (0.025)^(1/n) > 0.9 from n = 36 on
     assert binomial_interval(0, n - 1)[1] >= 0.1 > binomial_interval(0, n)[1]
     assert check("B", (lo, hi, 35), failure_rate_interval(failed), rtol=1e-6) is False
+
+
+def test_chapter5_exercise_helpers():
+    import torch
+
+    from helpers import exercises as X
+    from helpers.correspondence import HeadAccuracy
+
+    # 2x2 grid: source 0 matches patch 3 (distance 1, not displaced at 2), source 1 matches 1 and 2,
+    # source 2 has no target, source 3 matches 0 (diagonal: Chebyshev 1)
+    m = np.zeros((4, 4), bool)
+    m[0, 3] = m[1, 1] = m[1, 2] = m[3, 0] = True
+    n, chance, displaced = X.patch_map_statistics(m, (2, 2))
+    assert (n, displaced) == (3, 0) and chance == pytest.approx((1 / 4 + 2 / 4 + 1 / 4) / 3)
+    big = np.zeros((9, 9), bool)
+    big[0, 8] = True  # (0,0) -> (2,2): Chebyshev 2, displaced
+    assert X.patch_map_statistics(big, (3, 3))[2] == 1
+    t = np.stack([np.arange(6.0).reshape(2, 3), np.arange(6.0).reshape(2, 3) ** 2], -1)
+    t[0, 0, 1] = np.nan
+    a, b = t[..., 0].ravel()[1:], t[..., 1].ravel()[1:]
+    assert X.symmetry_of(t) == pytest.approx(np.corrcoef(a, b)[0, 1])
+    # held-out gap: per-pair tallies where head (0, 1) wins on the even pairs only
+    hits = torch.zeros(4, 1, 2, 2, dtype=torch.long)
+    hits[0::2, 0, 1, 0] = 5
+    hits[1::2, 0, 0, 0] = 5
+    counts = torch.full((4, 2), 10)
+    pp = {"hits": hits, "disp_hits": hits, "counts": counts, "disp_counts": counts, "same": torch.zeros(4, 2),
+          "expected": counts * 0.1, "disp_expected": counts * 0.1}
+    acc = HeadAccuracy(acc=torch.zeros(1, 2, 2), disp_acc=torch.zeros(1, 2, 2), hits=hits.sum(0),
+                       disp_hits=hits.sum(0), counts=counts.sum(0), disp_counts=counts.sum(0),
+                       chance=torch.full((2,), 0.1), disp_chance=torch.full((2,), 0.1), same_position=torch.zeros(2),
+                       layers=(0,), heads=(0, 1), per_pair=pp).subset_pairs(range(4))
+    assert X.held_out_gap(acc, [0, 2], [1, 3]) == pytest.approx((0.5, 0.0))

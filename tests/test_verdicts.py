@@ -101,9 +101,15 @@ def test_attention_planted_is_reproduced():
         assert got[key] == REPRODUCED, (key, got)
 
 
-def test_attention_needs_two_scenes():
-    with pytest.raises(ValueError, match=">= 2 scenes"):
-        verdicts.attention_claims(head_accuracy(False, 0), head_accuracy(False, 1), ["one"] * N, L, n_boot=10)
+def test_attention_on_too_few_scenes_decides_nothing():
+    """A planted head on pairs of only two scenes: the bootstrap cannot see how scenes vary, so no claim
+    may be decided (with 2 clusters it has 3 distinct resamples and a deceptively tight interval)."""
+    ev = verdicts.attention_claims(head_accuracy(True, 0), head_accuracy(False, 100), ["a", "b"] * (N // 2), L,
+                                   n_boot=300)
+    assert all(e.verdict in ("inconclusive", NOT_TESTABLE) for e in ev), by_key(ev)
+    assert "too few to decide" in ev[0].note
+    with pytest.raises(ValueError, match=">= 2 pairs"):
+        verdicts.attention_claims(head_accuracy(False, 0), head_accuracy(False, 1), ["one"], L, n_boot=10)
 
 
 # ------------------------------------------------------------------------------------------ chapter 6
