@@ -46,8 +46,11 @@ SIFT_UPSAMPLE = 2       # SIFT runs on images enlarged by this factor (the organ
 LOFTR_WEIGHTS = None    # path to kornia's loftr_outdoor.ckpt to add a learned matcher
 N_OCCLUDED = 4          # view-1 patches whose matches are hidden per pair (the study shows four)
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
+COMMITTED = "../results"       # the full-scale results committed with the book (data_scripts/run_study.py)
 
 # %%
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 import torch
@@ -308,6 +311,23 @@ print(f"{len(book)} claims on {MODEL} ({CKPT_TAG}), Holm-corrected over the book
 missing = sorted({"04", "05", "06", "07"} - {r["chapter"] for r in records})
 if missing:
     print("not run in this build:", ", ".join(f"chapter {m}" for m in missing))
+
+# %% [markdown]
+# The same claims at the study's scale (`SCALE="full"`), for the same weights, as committed with the
+# book (`data_scripts/run_study.py` writes them, with the commit, seed and wall time of the run that
+# made them; a test checks they belong to the shipped checkpoint). A model or checkpoint with no
+# committed run shows nothing here.
+
+# %%
+committed = claims.collect(COMMITTED, MODEL, CKPT_TAG, "synthetic")
+if committed:
+    full = claims.book_verdicts(committed)
+    prov = committed[0].get("provenance", {})
+    display(claims.format_table(full))
+    print(f"{len(full)} claims at SCALE={committed[0]['scale']}, commit {str(prov.get('commit', '?'))[:10]}, "
+          f"Holm over the book: " + ", ".join(f"{sum(r['verdict'] == v for r in full)} {v}" for v in claims.VERDICTS))
+else:
+    print(f"no committed full-scale results for {MODEL} ({CKPT_TAG})")
 
 # %% [markdown]
 # How to read the table. Each verdict comes from the rule printed in its chapter, decided before
