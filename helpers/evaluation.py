@@ -274,14 +274,15 @@ def pnp_rows(model, samples, batch_size: int = 8, device="cpu", threshold_px: fl
 
 def median_interval(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile-bootstrap interval of the median of ``values`` (NaN, NaN when empty)."""
+    from . import stats
+
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
     if not len(v):
         return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    meds = np.median(v[rng.integers(0, len(v), (n_boot, len(v)))], axis=1)
-    a = (1 - level) / 2
-    return float(np.quantile(meds, a)), float(np.quantile(meds, 1 - a))
+    if len(v) == 1:  # no spread to resample
+        return float(v[0]), float(v[0])
+    return stats.percentile_interval(stats.bootstrap(lambda i: np.median(v[i], axis=1), len(v), n_boot, seed), level)
 
 
 def summarize(rows: list[dict], configs=("stereo", "small", "medium", "large")) -> list[dict]:
