@@ -661,8 +661,8 @@ y2 = x2 + rng_pose.normal(0, 0.5, x2.shape)
 E_hat = K.T @ G.eight_point(y1, y2) @ K                  # E = K2^T F K1
 Rs, ts = G.decompose_essential(E_hat)                    # the four poses: (4, 3, 3), (4, 3)
 
-fig, axes = plt.subplots(1, 4, figsize=(14, 4.2), sharey=True)
-for i, ax in enumerate(axes):
+fig, axes = plt.subplots(2, 2, figsize=(9.5, 9.5), sharex=True, sharey=True)
+for i, ax in enumerate(axes.flat):
     Xc = G.triangulate_points(np.eye(3, 4), np.c_[Rs[i], ts[i]], calibrated(y1), calibrated(y2))
     front = (Xc[:, 2] > 0) & ((Xc @ Rs[i].T + ts[i])[:, 2] > 0)
     ax.scatter(Xc[~front, 0], Xc[~front, 2], s=3, c="tab:red", label="behind a camera")
@@ -675,11 +675,14 @@ for i, ax in enumerate(axes):
         ax.annotate(name, centre[[0, 2]], textcoords="offset points", xytext=(6 * out, -12),
                     ha="left" if out > 0 else "right", fontsize=9)
     rot = ["U W V^\\top", "U W^\\top V^\\top"][i % 2]
-    ax.set(xlim=(-3.5, 3.5), ylim=(-3.5, 3.5), aspect="equal", xlabel="x of camera 1")
+    ax.set(xlim=(-3.5, 3.5), ylim=(-3.5, 3.5), aspect="equal")
     ax.set_title(f"solution {i}: $R = {rot}$, $t = {'+-'[i // 2]}u_3$\n"
                  f"{front.sum()} of {len(front)} points in front of both", fontsize=10)
-axes[0].set_ylabel("z of camera 1 (forward)")
-axes[0].legend(loc="lower left")
+for ax in axes[1]:
+    ax.set_xlabel("x of camera 1")
+for ax in axes[:, 0]:
+    ax.set_ylabel("z of camera 1 (forward)")
+axes[0, 0].legend(loc="lower left")
 plt.tight_layout()
 plt.show()
 

@@ -189,34 +189,32 @@ print(f"{len(test)} test pairs and {len(train)} train pairs at {RES} px; configu
 # %%
 cams = ev.predict_cameras(model, test, device=DEVICE)
 picks = [next(i for i, s in enumerate(test) if s.meta["config"] == c) for c in ("stereo", "small", "medium", "large")]
-fig, axes = plt.subplots(1, 4, figsize=(16, 4))
-for ax, i in zip(axes, picks):
+fig, axes = plt.subplots(2, 2, figsize=(10, 8.4))
+for ax, i in zip(axes.flat, picks):
     e = ev.pose_errors(cams["extrinsics"][i:i + 1], test[i].extrinsics[None])
     ev.plot_cameras(ax, test[i].extrinsics, cams["extrinsics"][i],
                     title=f"{test[i].meta['config']} ({test[i].meta['category']}): "
                           f"R err {e['rot_err'][0]:.0f}°, t err {e['trans_err'][0]:.0f}°")
-axes[0].legend(fontsize=9)
+axes[0, 0].legend(fontsize=9)
 plt.tight_layout()
 plt.show()
 
 # %% [markdown]
-# And the epipolar lines: points in view 1 (left), their true matches in view 2 (right), the lines
-# of the true $F$ (dashed) and of the $F$ from the predicted cameras (solid). A good prediction puts
-# every solid line through its dot.
+# And the epipolar lines: points in view 1 (left), their true matches in view 2, the lines of the
+# true $F$ (dashed) and of the $F$ from the predicted cameras (solid, middle) or from the
+# fixed-pose baseline (solid, right). A good prediction puts every solid line through its dot.
 
 # %%
-fig, axes = plt.subplots(2, 4, figsize=(16, 8))
+fig, axes = plt.subplots(2, 3, figsize=(12, 8.4))
+base = ev.FixedPoseBaseline.fit(train)
 for k, i in enumerate(picks[1:3]):
     F = ev.pose_fundamental(cams["intrinsics"][i, 0], cams["extrinsics"][i, 0],
                             cams["intrinsics"][i, 1], cams["extrinsics"][i, 1])
+    ev.plot_epipolar(axes[k, [0, 2]], test[i], base.fundamental(), seed=SEED)  # view 1 is drawn twice, identically
     ev.plot_epipolar(axes[k, :2], test[i], F, seed=SEED)
     axes[k, 0].set_title(f"{test[i].meta['config']}: view 1")
-    axes[k, 1].set_title(f"view 2: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, F):.2f} px")
-base = ev.FixedPoseBaseline.fit(train)
-for k, i in enumerate(picks[1:3]):
-    ev.plot_epipolar(axes[k, 2:], test[i], base.fundamental(), seed=SEED)
-    axes[k, 2].set_title("fixed-pose baseline: view 1")
-    axes[k, 3].set_title(f"view 2: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, base.fundamental()):.2f} px")
+    axes[k, 1].set_title(f"organism: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, F):.2f} px")
+    axes[k, 2].set_title(f"fixed pose: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, base.fundamental()):.2f} px")
 plt.tight_layout()
 plt.show()
 

@@ -498,8 +498,10 @@ def plot_training(rows: list[dict], axes=None):
     """Training losses (smoothed) and validation metrics against the step."""
     import matplotlib.pyplot as plt
 
-    if axes is None:
-        _, axes = plt.subplots(1, 3, figsize=(15, 3.6))
+    if axes is None:  # losses across the top, the two validation curves below: legible in one column
+        fig = plt.figure(figsize=(10, 7.5))
+        grid = fig.add_gridspec(2, 2)
+        axes = [fig.add_subplot(grid[0, :]), fig.add_subplot(grid[1, 0]), fig.add_subplot(grid[1, 1])]
     train = [r for r in rows if "loss" in r]
     steps = np.array([r["step"] for r in train])
 

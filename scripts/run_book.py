@@ -371,6 +371,12 @@ def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None
     pages = sorted((site / "book").glob("[0-9][0-9]_*.html"))
     if not pages:
         raise SystemExit(f"no chapter pages under {site / 'book'}")
+    # the markdown pages (the teaching plan) are checked like chapters: title, formulas, no paths
+    md_pages = [site / "book" / (md.stem + ".html") for md in sorted(BOOK.glob("*.md"))]
+    missing_md = [p.name for p in md_pages if not p.exists()]
+    if missing_md:
+        raise SystemExit(f"markdown pages missing from the built book: {missing_md}")
+    pages += md_pages
     problems = []
     with tempfile.TemporaryDirectory() as profile:
         for page in pages:
@@ -380,7 +386,8 @@ def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None
                                  capture_output=True, text=True, timeout=120).stdout
             scan = _PageScan()
             scan.feed(dom)
-            expected = _figure_count(src / (page.stem + ".ipynb")) if src else 1
+            is_chapter = page not in md_pages
+            expected = (_figure_count(src / (page.stem + ".ipynb")) if src else 1) if is_chapter else 0
             figures = [s for s in scan.images if s.startswith("data:image") or "_images/" in s]
             missing = [s for s in figures if not s.startswith("data:") and not (page.parent / s).resolve().exists()]
             status = "ok"
