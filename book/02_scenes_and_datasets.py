@@ -58,12 +58,17 @@ from helpers.datasets.pairs import dense_correspondences, sampson_np
 RES = 160  # gallery resolution (px)
 
 
-def show_row(images, titles, size=2.3):
-    fig, axs = plt.subplots(1, len(images), figsize=(size * len(images), size * 1.05))
-    for ax, im, t in zip(np.atleast_1d(axs), images, titles):
+def show_row(images, titles, size=2.3, per_row=4):
+    """A gallery, at most ``per_row`` images across, so thumbnails stay legible in the column."""
+    cols = min(per_row, len(images))
+    rows = -(-len(images) // cols)
+    size = max(size, 2.3)
+    fig, axs = plt.subplots(rows, cols, figsize=(size * cols, size * 1.05 * rows), squeeze=False)
+    for ax in axs.flat:
+        ax.axis("off")
+    for ax, im, t in zip(axs.flat, images, titles):
         ax.imshow(im)
         ax.set_title(t, fontsize=9)
-        ax.axis("off")
     plt.tight_layout()
     plt.show()
 
