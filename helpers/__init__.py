@@ -1,6 +1,7 @@
 """helpers: the thin package behind the book (each chapter imports what it needs).
 
-    geometry       projection, E and F, rank 2, Sampson error, 8-point, RANSAC        (chapter 1)
+    geometry       cameras, E and F, errors, 8-/7-point, RANSAC, E -> (R, t), triangulation,
+                   homographies, rectification, bundle adjustment (a package)         (chapter 1)
     matching       SIFT matches and OpenCV's F estimators: the classical baselines   (chapters 1, 3, 7)
     exercises      the checker behind the chapters' exercises
     render, assets, scenes   the ray-cast synthetic scenes and their cameras          (chapter 2)
