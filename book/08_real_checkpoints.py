@@ -231,3 +231,88 @@ print(f"pose encoding change from knocking out heads 0-2 of all {len(sites)} glo
 # and a reducer passed to `run_with_trace` runs inside the hook, so only its result is kept.
 # `benchmarks/bench_vggt_full.py` scores all 24 global layers x 16 heads of the full VGGT on two
 # 518 px views this way on a CPU, holding one layer's attention at a time.
+
+# %% [markdown]
+# ## 5. The whole path, architecture by architecture
+#
+# The chapters do four things to a model: run it on a pair and turn its cameras into a fundamental
+# matrix (chapter 3), score its cross-view attention heads as correspondences (chapter 5), knock
+# heads out and measure the damage (chapter 6), and compare against controls. Below, each of the
+# three real architectures goes through exactly those calls at its tiny configuration, on one
+# rendered pair per camera configuration at a size that is a multiple of its patch size. Without
+# checkpoints the weights follow the fixtures' deterministic rule, so this is what a reader sees
+# *before* downloading anything, and it is worth knowing what random weights look like, because a
+# broken download or a wrong preset looks the same:
+#
+# * **VGGT** predicts fields of view through a ReLU; random weights often give a negative value,
+#   the ReLU makes it 0, and the focal length $(H/2)/\tan(0)$ is infinite. Such cameras define no
+#   fundamental matrix and the pair is *invalid* (not scored, and counted).
+# * **DUSt3R** predicts point maps, not cameras; the wrapper recovers focal length and pose from
+#   them (as the official global alignment does for two views). From random point maps that
+#   recovery fails and the cameras come back as NaN, flagged invalid.
+# * **DA3** predicts cameras directly; random weights give finite but absurd ones (focal lengths of
+#   thousands to millions of pixels), so its Sampson errors are finite and enormous.
+#
+# The attention heads tell a subtler story: a random network with rotary position embeddings
+# already prefers the key at the query's own image position, so on pairs with a small baseline a
+# random head can beat the uniform chance level without matching anything. That is why chapter 5
+# compares every head with the *same-position* guess, not only with chance.
+
+# %%
+import time
+
+from helpers import correspondence as corr
+from helpers import knockout as ko
+from helpers import scenes
+from helpers.tables import Table
+
+
+def whole_path(name: str, checkpoint=None, configs=("small", "medium", "large")) -> list:
+    """One model through the chapters' calls: cameras -> F -> Sampson, head accuracy, a knockout."""
+    start = time.perf_counter()
+    net = load(name, checkpoint=checkpoint).to(DEVICE)
+    patch = net.patch_size
+    size = patch * (8 if SCALE == "ci" and checkpoint is None else 37 if patch == 14 else 32)
+    pairs = [scenes.render_pair("chair", 0, c, 50, size, seed=SEED) for c in configs]
+    views = torch.stack([torch.from_numpy(s.images).permute(0, 3, 1, 2).float() / 255 for s in pairs]).to(DEVICE)
+    with torch.no_grad():
+        pred = net(views)
+    errors, valid = ko.pair_errors(pred, pairs)
+    fx, fy = (float(v) for v in pred.intrinsics[0, 1, [0, 1], [0, 1]].cpu())  # view 2 of the first pair
+    acc = corr.attention_accuracy(net, pairs)
+    layer, head, best = acc.best()
+    sites = net.attention_sites(2, (size, size))
+    middle = sites[len(sites) // 2]
+    with torch.no_grad(), net.intervene(Knockout(middle.name, heads=None)):  # every head of that layer
+        knocked = net(views)
+    # the largest change of any output (cameras and the extras: point maps, depth, pose encodings),
+    # over the entries that are finite in both runs
+    before = {"K": pred.intrinsics, "T": pred.extrinsics, **pred.extras}
+    after = {"K": knocked.intrinsics, "T": knocked.extrinsics, **knocked.extras}
+    shift = max(float(torch.where(torch.isfinite(a - b), (a - b).abs(), 0).max())
+                for key, a in after.items() if torch.is_tensor(a) and a.is_floating_point()
+                for b in [before[key]])
+    median = float(np.median(errors[valid])) if valid.any() else float("nan")
+    return [name, f"{sum(p.numel() for p in net.parameters()) / 1e6:.1f} M", f"{net.num_layers}", f"{size} px",
+            f"{fx:.3g}, {fy:.3g}", f"{int(valid.sum())} of {len(pairs)}",
+            "-" if not np.isfinite(median) else f"{median:.1f}",
+            f"L{layer}H{head}: {best:.3f}", f"{float(acc.chance.mean()):.3f}",
+            f"{float(acc.same_position.mean()):.3f}", f"{shift:.2e}", f"{time.perf_counter() - start:.1f} s"]
+
+
+path_models = [MODEL] if CHECKPOINT is not None else ["vggt", "dust3r", "da3"]
+rows = [whole_path(m, CHECKPOINT) for m in path_models]
+Table(rows, ["model", "parameters", "layers", "input", "f_x, f_y of view 2 (px)", "valid cameras",
+             "median Sampson (px)", "best head (all)", "chance", "same position", "knockout: max change",
+             "time"], caption="the chapters' calls on each architecture (tiny configurations, rule weights)"
+      if CHECKPOINT is None else f"the chapters' calls on {MODEL} ({CHECKPOINT})")
+
+# %% [markdown]
+# Read the table as a smoke test of the whole path, not as results: every call ran, the hooks found
+# their attention sites, a knockout of every head of the middle cross-view layer moved the cameras
+# (the last-but-one column: the largest change of any output entry that is finite in both runs), and
+# the invalid cameras were flagged rather than scored. With a real checkpoint (`MODEL`,
+# `CHECKPOINT`) the same cell runs at the model's working resolution on the same pairs, and the
+# numbers become meaningful: a finite focal length near the renderer's ($f_x = 50/36 \cdot W$),
+# valid cameras on every pair, Sampson errors of a few pixels, and, if the study is right, a best
+# head well above both chance and the same-position guess.
