@@ -13,7 +13,12 @@ parts:
       - file: book/05_attention_correspondence
       - file: book/06_attention_knockout
       - file: book/07_learned_priors
-  - caption: Appendix
+  - caption: Real models
     chapters:
       - file: book/08_real_checkpoints
+  - caption: Beyond the study
+    chapters:
+      - file: book/09_emergence
+  - caption: For teachers
+    chapters:
       - file: book/teaching

@@ -15,14 +15,14 @@
 # ---
 
 # %% [markdown]
-# # Appendix: running the book on the real models
+# # 8. Running the book on the real models
 #
 # Every chapter runs by default on the *model organism*, a small VGGT-shaped transformer trained on
 # this book's synthetic scenes, so that a reader without a GPU sees real results. The study itself
 # looks inside three published models: **VGGT** (1.26 B parameters), **DUSt3R** (ViT-L encoder, two
 # ViT-B decoders) and **Depth Anything 3** (DA3). Their weights cannot be downloaded by the book
 # (nothing is fetched from a model hub), but once you have a checkpoint file on disk, any chapter
-# runs on it by changing two papermill parameters. This appendix says what to download, shows the
+# runs on it by changing two papermill parameters. This chapter says what to download, shows the
 # error a missing file gives, lists the sizes and layer layouts of the real models, and runs a tiny
 # VGGT through the same hook interface the chapters use.
 

@@ -1,0 +1,619 @@
+"""Geometry emerging over training (chapter 9): the measurements of chapters 3-6 on every training
+snapshot of one run, as data, and the rule that says when each quantity appears.
+
+Nothing here measures in its own way: each snapshot goes through chapter 4's probes
+(:mod:`helpers.probing`), chapter 5's attention test (:func:`helpers.correspondence.attention_accuracy`),
+chapter 3's camera scoring (:func:`helpers.evaluation`; one forward pass serves the test split's
+probe features and its cameras, and a test checks both against ``extract_layer_features`` and
+``camera_rows``) and chapter 6's knockouts (:func:`helpers.knockout.knockout_effect`). What this
+module adds is the loop over snapshots, one record per snapshot (:class:`SnapshotRecord`, plain
+arrays, JSON round trip), the series derived from the records with their bootstrap replicates
+(:class:`Series`), and the **onset rule**,
+fixed here before any run:
+
+    A quantity's onset is the first snapshot from which its statistic stays beyond its threshold
+    (baseline + margin) at every later snapshot, provided that at the last snapshot the whole 95 %
+    bootstrap interval lies beyond the threshold; otherwise it has no onset (None). Its uncertainty
+    is the same rule applied to each bootstrap replicate (the same resample of pairs, or of scenes,
+    at every snapshot); a replicate that never stays beyond counts as "after the last snapshot".
+
+Public API
+----------
+``Snapshot``, ``snapshot_list(model_name, checkpoints)``, ``NoSnapshots``
+``EmergenceData.build(model, train, val, test, pairs)``; ``measure_snapshot(model, snap, data, ...)``
+-> ``(SnapshotRecord, features)``; ``probe_snapshots(records, features, data, ...)`` (all snapshots'
+probes trained in one stack); ``measure_all(...)``; ``save_records`` / ``load_records``
+``THRESHOLDS``; ``series(records, data)`` -> ``dict[name, Series]``; ``onset(series)`` -> :class:`Onset`
+``order_claims(onsets)`` -> ``list[Evidence]``; plots: ``plot_probe_heatmap``, ``plot_series``,
+``plot_clears``, ``plot_onsets``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from . import evaluation as ev
+from . import knockout as ko
+from . import probing as P
+from . import stats
+from .claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, decide
+from .correspondence import attention_accuracy
+from .datasets.pairs import views_from_samples
+from .models import load
+from .models.organism import available_checkpoints, read_checkpoint, resolve_checkpoint
+from .verdicts import ATTENTION, scene_groups
+
+N_BOOT = 1000
+
+
+# ============================================================================ snapshots
+class NoSnapshots(ValueError):
+    """The model has no training snapshots to watch (raised with the reason and how to give some)."""
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    name: str
+    step: int
+    path: str
+
+
+_STEP = re.compile(r"step[-_]?(\d+)")
+
+
+def _step_of(path: Path, meta_step: Any = None) -> int:
+    if meta_step is not None:
+        return int(meta_step)
+    if "init" in path.stem:
+        return 0
+    m = _STEP.search(path.stem)
+    if not m:
+        raise NoSnapshots(f"cannot tell the training step of {path}: name it '...step-N...' (N = the step)")
+    return int(m.group(1))
+
+
+def snapshot_list(model_name: str, checkpoints: Sequence[str | Path] | None = None) -> list[Snapshot]:
+    """The snapshots to measure, sorted by training step.
+
+    ``checkpoints=None``: every shipped organism snapshot (``helpers.models.organism.available_checkpoints``);
+    a real model has none, which raises :class:`NoSnapshots`. A list: local files (a real model's
+    step is read from a ``step-N`` in the file name; an organism file carries it in its metadata) or
+    shipped organism names (``"step-480"``).
+    """
+    if checkpoints is None:
+        if model_name != "organism":
+            raise NoSnapshots(f"{model_name} ships no training snapshots (its training run is not public): "
+                              "give CHECKPOINTS as a list of local snapshot files named '...step-N...'")
+        checkpoints = list(available_checkpoints())
+        if not checkpoints:
+            raise NoSnapshots("no organism snapshots in helpers/weights/: a fresh clone has them")
+    out = []
+    for c in checkpoints:
+        path = resolve_checkpoint(c) if model_name == "organism" else Path(c)
+        if not path.is_file():
+            raise FileNotFoundError(f"snapshot {c} does not exist: give local checkpoint files")
+        meta_step = json.loads(read_checkpoint(path)[1].get("step", "null")) if model_name == "organism" else None
+        name = str(c) if model_name == "organism" and not Path(str(c)).suffix else path.stem
+        out.append(Snapshot(name, _step_of(path, meta_step), str(path)))
+    if len(out) < 2:
+        raise NoSnapshots(f"{len(out)} snapshot(s): watching training needs at least two")
+    return sorted(out, key=lambda s: s.step)
+
+
+# ============================================================================ data shared by all snapshots
+@dataclass
+class EmergenceData:
+    """Pairs and everything about them that no snapshot changes.
+
+    ``probe``: chapter 4's FeatureSets of the train / val / test splits (their ``feats`` are those
+    of the model the data were built with; :func:`measure_snapshot` swaps in each snapshot's).
+    ``test``: the test split's PairSamples (scored for cameras, as chapter 3). ``pairs``: chapter
+    5/6's pairs (attention and knockout). ``blind_rot``: ``(N_test,)`` rotation error of chapter 3's
+    best fixed pose per configuration; ``constant_err``: ``(N_test,)`` the best constant F's error.
+    """
+
+    probe: dict[str, P.FeatureSet]
+    views: dict[str, torch.Tensor]
+    test: list
+    pairs: list
+    blind_rot: np.ndarray
+    blind_sampson: np.ndarray
+    constant_F: torch.Tensor
+    constant_err: np.ndarray
+
+    @classmethod
+    def build(cls, model, train: Sequence, val: Sequence, test: Sequence, pairs: Sequence, *,
+              num_points: int = 256, seed: int = 0, device="cpu") -> "EmergenceData":
+        splits = {"train": list(train), "val": list(val), "test": list(test)}
+        probe = {k: P.FeatureSet.from_samples(model, v, num_points=num_points, seed=seed, device=device)
+                 for k, v in splits.items()}
+        views = {k: views_from_samples(v) for k, v in splits.items()}
+        blind = _in_test_order(ev.fixed_pose_per_config_rows(splits["train"], splits["test"]), splits["test"])
+        T = [P.make_targets(probe[k]) for k in ("train", "val", "test")]
+        Fc, _ = P.fit_constant_F(T[0], T[1], seed=seed)
+        const = P.evaluate_probes(P.constant_probe(Fc), torch.zeros(1, len(T[2]), 1), T[2])["error"][0].numpy()
+        return cls(probe, views, splits["test"], list(pairs), np.array([r["rot_err"] for r in blind]),
+                   np.array([r["sampson"] for r in blind]), Fc, const)
+
+    @property
+    def test_groups(self) -> list[str]:
+        return scene_groups([s.meta for s in self.test])
+
+    @property
+    def pair_groups(self) -> list[str]:
+        return scene_groups([s.meta for s in self.pairs])
+
+
+def _in_test_order(rows: list[dict], test: Sequence) -> list[dict]:
+    """``fixed_pose_per_config_rows`` lists the test pairs configuration by configuration: undo that."""
+    configs = [ev._config(s) for s in test]
+    order = [i for c in dict.fromkeys(configs) for i, x in enumerate(configs) if x == c]
+    if len(order) != len(rows):
+        raise ValueError(f"{len(rows)} blind rows for {len(test)} test pairs: a configuration has no train pairs")
+    out: list[dict] = [{}] * len(rows)
+    for i, r in zip(order, rows):
+        out[i] = r
+    return out
+
+
+# ============================================================================ one snapshot
+@dataclass
+class SnapshotRecord:
+    """Everything measured on one snapshot, as arrays (``L`` layers, ``H`` heads, ``N`` pairs).
+
+    ``hits``/``disp_hits`` ``(N_pairs, L, H)``: chapter 5's per-pair argmax hits (direction 1->2) on
+    all / displaced sources; ``counts``/``disp_counts``/``expected``/``disp_expected``/``same``
+    ``(N_pairs,)``: scored sources, hits expected of a random target, same-position hits.
+    ``rot_err``, ``sampson``, ``valid`` ``(N_test,)``: chapter 3's camera scores. ``probe_err``
+    ``(L, N_test)``, ``probe_val`` ``(L,)``: chapter 4's MLP probes (filled by :func:`probe_snapshots`).
+    ``head_sets``: chapter 6's head sets of this snapshot ``{set name: [(layer, head)]}``.
+    ``knockout``: ``{"clean", set name...: (N_pairs,) Sampson errors (NaN where invalid)}``, chapter 6's
+    whole-head knockout of :data:`KNOCKOUT_SETS`, or None (not measured on this snapshot).
+    """
+
+    name: str
+    step: int
+    layers: list[int]
+    hits: np.ndarray
+    disp_hits: np.ndarray
+    counts: np.ndarray
+    disp_counts: np.ndarray
+    expected: np.ndarray
+    disp_expected: np.ndarray
+    same: np.ndarray
+    rot_err: np.ndarray
+    sampson: np.ndarray
+    valid: np.ndarray
+    head_sets: dict = field(default_factory=dict)
+    probe_err: np.ndarray | None = None
+    probe_val: np.ndarray | None = None
+    knockout: dict | None = None
+
+    def best_layer(self) -> int:
+        """Chapter 4's choice: the layer whose probe has the lowest validation loss."""
+        return int(np.argmin(self.probe_val))
+
+    def to_dict(self) -> dict:
+        def enc(v):
+            if isinstance(v, np.ndarray):
+                return {"__array__": np.where(np.isfinite(v), v, None).tolist() if v.dtype.kind == "f"
+                        else v.tolist(), "dtype": str(v.dtype)}
+            if isinstance(v, dict):
+                return {k: enc(x) for k, x in v.items()}
+            return v
+        return {f.name: enc(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SnapshotRecord":
+        def dec(v):
+            if isinstance(v, dict) and "__array__" in v:
+                return np.array(v["__array__"], dtype=v["dtype"])      # None -> NaN for float arrays
+            if isinstance(v, dict):
+                return {k: dec(x) for k, x in v.items()}
+            return v
+        rec = cls(**{k: dec(v) for k, v in d.items()})
+        rec.head_sets = {k: [tuple(h) for h in v] for k, v in rec.head_sets.items()}
+        return rec
+
+
+def save_records(records: Sequence[SnapshotRecord], path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps([r.to_dict() for r in records]))
+    return path
+
+
+def load_records(path: str | Path) -> list[SnapshotRecord]:
+    return [SnapshotRecord.from_dict(d) for d in json.loads(Path(path).read_text())]
+
+
+KNOCKOUT_SETS = ("matching (one layer)", "random early", "random late")
+
+
+def matching_heads(acc, num_layers: int, n_heads: int | None = None, seed: int = 0) -> dict[str, list]:
+    """Chapter 6's head sets of a snapshot from its chapter-5 accuracy (the last layer left out of the
+    matching sets, as chapter 6 does for camera-token models)."""
+    n_heads = n_heads or max(2, min(4, len(acc.heads) - 1))
+    return ko.select_head_sets(acc, n_heads=n_heads, seed=seed, exclude_layers=(num_layers - 1,))
+
+
+@torch.no_grad()
+def features_and_cameras(model, views: torch.Tensor, hook: str, batch_size: int = 8
+                         ) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
+    """:func:`helpers.probing.extract_layer_features` ``(N, L, S, C)`` and
+    :func:`helpers.evaluation.predict_cameras` of the same views from one forward pass (the test split
+    is both probed and scored; a test checks both against the functions they stand for)."""
+    name = "layers.*.hook_camera_token" if hook == "camera_token" else "layers.*.hook_features"
+    reduce = (lambda x, n: x.detach().float().cpu()) if hook == "camera_token" else \
+        (lambda x, n: x.detach().float().mean(2).cpu())
+    device = next(model.parameters()).device
+    feats, ext, K, valid = [], [], [], []
+    for b in range(0, len(views), batch_size):
+        pred, trace = model.run_with_trace(views[b:b + batch_size].to(device), name, reduce=reduce)
+        feats.append(trace.stack(name).transpose(0, 1))
+        ext.append(ev._np(pred.extrinsics))
+        K.append(ev._np(pred.intrinsics))
+        valid.append(pred.valid.cpu().numpy())
+    return torch.cat(feats).contiguous(), {"extrinsics": np.concatenate(ext), "intrinsics": np.concatenate(K),
+                                           "valid": np.concatenate(valid)}
+
+
+def camera_scores(cams: dict[str, np.ndarray], samples: Sequence) -> list[dict]:
+    """:func:`helpers.evaluation.camera_rows` from cameras already predicted (``predict_cameras`` output)."""
+    rows = []
+    for k, s in enumerate(samples):
+        e = ev.pose_errors(cams["extrinsics"][k:k + 1], np.asarray(s.extrinsics)[None])
+        F = ev.pose_fundamental(cams["intrinsics"][k, 0], cams["extrinsics"][k, 0],
+                                cams["intrinsics"][k, 1], cams["extrinsics"][k, 1])
+        ok = bool(cams["valid"][k]) and bool(np.isfinite(F).all())
+        rows.append({"method": "model", "config": ev._config(s), "rot_err": float(e["rot_err"][0]),
+                     "trans_err": float(e["trans_err"][0]), "valid": ok,
+                     "sampson": ev.sampson_rms(s.pts1, s.pts2, F) if ok else float("nan")})
+    return rows
+
+
+@torch.no_grad()
+def measure_snapshot(model, snap: Snapshot, data: EmergenceData, *, knockout: bool = False, seed: int = 0,
+                     batch_size: int = 8) -> tuple[SnapshotRecord, dict[str, torch.Tensor]]:
+    """Chapters 3, 5 (and 6 with ``knockout``) on one snapshot, and its probe features.
+
+    Returns the record (probe fields empty) and ``{split: (N, L, S, C)}`` camera-token features
+    (chapter 4's :func:`helpers.probing.extract_layer_features`, read once per snapshot).
+    """
+    device = next(model.parameters()).device
+    feats = {k: torch.cat([P.extract_layer_features(model, v[b:b + batch_size].to(device), data.probe[k].hook)
+                           for b in range(0, len(v), batch_size)]) for k, v in data.views.items() if k != "test"}
+    feats["test"], cams = features_and_cameras(model, data.views["test"], data.probe["test"].hook, batch_size)
+    rows = camera_scores(cams, data.test)
+    acc = attention_accuracy(model, data.pairs, batch_size=batch_size)
+    pp = acc.per_pair
+    rec = SnapshotRecord(snap.name, snap.step, list(acc.layers), pp["hits"][..., 0].numpy(),
+                         pp["disp_hits"][..., 0].numpy(), pp["counts"][:, 0].numpy(), pp["disp_counts"][:, 0].numpy(),
+                         pp["expected"][:, 0].numpy(), pp["disp_expected"][:, 0].numpy(), pp["same"][:, 0].numpy(),
+                         np.array([r["rot_err"] for r in rows]), np.array([r["sampson"] for r in rows]),
+                         np.array([r["valid"] for r in rows]), matching_heads(acc, model.num_layers, seed=seed))
+    if knockout:
+        clean = ko.clean_run(model, data.pairs, batch_size)
+        rec.knockout = {"clean": np.where(clean.valid, clean.errors, np.nan)}
+        for k in KNOCKOUT_SETS:
+            t = ko.knockout_effect(model, data.pairs, rec.head_sets[k], "whole_head", clean=clean, name=k,
+                                   batch_size=batch_size)
+            rec.knockout[k] = np.where(t.valid_intervened, t.intervened, np.nan)
+    return rec, feats
+
+
+def probe_snapshots(records: Sequence[SnapshotRecord], features: Sequence[dict[str, torch.Tensor]],
+                    data: EmergenceData, *, epochs: int = 30, batch_size: int = 8, seed: int = 0,
+                    device="cpu") -> None:
+    """Chapter 4's MLP probe on every layer of every snapshot, trained as one stack of
+    ``snapshots x layers`` probes (each its own, as :func:`helpers.probing.train_probes` guarantees),
+    started at the best constant F; fills ``probe_err`` and ``probe_val`` of each record."""
+    T = {k: P.make_targets(data.probe[k]) for k in ("train", "val", "test")}
+    X = {k: torch.cat([P.probe_inputs(dataclasses.replace(data.probe[k], feats=f[k])) for f in features])
+         for k in T}
+    tr = P.train_probes(X["train"], T["train"], X["val"], T["val"], kind="mlp", epochs=epochs, batch_size=batch_size,
+                        init_F=data.constant_F, seed=seed, device=device)
+    err = P.evaluate_probes(tr, X["test"], T["test"])["error"].numpy()
+    val = tr.history["val"].min(0).values.numpy()
+    L = err.shape[0] // len(records)
+    for k, r in enumerate(records):
+        r.probe_err, r.probe_val = err[k * L:(k + 1) * L], val[k * L:(k + 1) * L]
+
+
+def measure_all(snapshots: Sequence[Snapshot], data: EmergenceData, model_name: str = "organism", *,
+                knockout_at: Sequence[str] = (), epochs: int = 30, seed: int = 0, device="cpu",
+                loader: Callable[[str], Any] | None = None, progress: bool = False) -> list[SnapshotRecord]:
+    """Every snapshot in step order (knockouts on the snapshots named in ``knockout_at``), then the probes."""
+    loader = loader or (lambda path: load(model_name, path))
+    records, features = [], []
+    for snap in snapshots:
+        model = loader(snap.path).to(device)
+        rec, f = measure_snapshot(model, snap, data, knockout=snap.name in set(knockout_at), seed=seed)
+        records.append(rec)
+        features.append(f)
+        if progress:
+            print(f"measured {snap.name} (step {snap.step})")
+    probe_snapshots(records, features, data, epochs=epochs, seed=seed, device=device)
+    return records
+
+
+# ============================================================================ series and the onset rule
+@dataclass
+class Series:
+    """One quantity over snapshots: ``value (S,)`` on the full sample, ``replicates (S, B)`` on B bootstrap
+    resamples (the same resample at every snapshot), the ``threshold`` it must pass (``higher`` is
+    better, else lower), the ``units`` resampled (pairs or scenes) and what it means."""
+
+    name: str
+    steps: np.ndarray
+    value: np.ndarray
+    replicates: np.ndarray
+    threshold: float
+    higher: bool
+    units: int
+    label: str = ""
+    baseline: str = ""
+
+    def interval(self, level: float = LEVEL) -> np.ndarray:
+        """``(S, 2)`` percentile interval per snapshot."""
+        return np.array([stats.percentile_interval(r, level) for r in self.replicates])
+
+    def beyond(self, x: np.ndarray) -> np.ndarray:
+        return x > self.threshold if self.higher else x < self.threshold
+
+    def clears(self, level: float = LEVEL) -> np.ndarray:
+        """``(S,)`` bool: the whole interval is beyond the threshold."""
+        iv = self.interval(level)
+        return self.beyond(iv[:, 0]) if self.higher else self.beyond(iv[:, 1])
+
+
+def _sustained_start(beyond: np.ndarray) -> np.ndarray:
+    """``(S, ...)`` bool -> index of the first snapshot from which every later one is True; S if none."""
+    S = beyond.shape[0]
+    tail = np.flip(np.cumprod(np.flip(beyond, 0), 0), 0).astype(bool)   # True where all later are True
+    return np.where(tail.any(0), S - tail.sum(0), S)
+
+
+@dataclass
+class Onset:
+    """The onset of a :class:`Series`: ``index``/``step`` (None: no onset), the interval of replicate
+    onsets as snapshot indices and steps (``inf``: after the last snapshot), the replicate indices."""
+
+    name: str
+    index: int | None
+    step: int | None
+    lo_step: float
+    hi_step: float
+    replicate_index: np.ndarray
+    units: int
+    first_clear: int | None  # the first snapshot from which every interval clears (the stricter reading)
+    n_snapshots: int = 0
+
+    def describe(self, steps: Sequence[int]) -> str:
+        if self.index is None:
+            return f"{self.name}: no onset within training"
+        prev = f"after step {steps[self.index - 1]}, " if self.index > 0 else "already at the first snapshot, "
+        fmt = lambda s: "after the last snapshot" if not np.isfinite(s) else f"{int(s)}"  # noqa: E731
+        return (f"{self.name}: onset at step {self.step} ({prev}by step {self.step}); 95% of resamples "
+                f"between {fmt(self.lo_step)} and {fmt(self.hi_step)} (n={self.units})")
+
+
+def onset(s: Series, level: float = LEVEL) -> Onset:
+    """The module's onset rule (see the module docstring) applied to ``s``."""
+    S = len(s.steps)
+    steps = np.append(np.asarray(s.steps, float), np.inf)
+    idx = int(_sustained_start(s.beyond(s.value))) if s.clears(level)[-1] else S
+    reps = _sustained_start(s.beyond(s.replicates))
+    lo, hi = np.quantile(reps, [(1 - level) / 2, 1 - (1 - level) / 2], method="inverted_cdf")
+    fc = int(_sustained_start(s.clears(level)))
+    return Onset(s.name, None if idx == S else idx, None if idx == S else int(s.steps[idx]), float(steps[int(lo)]),
+                 float(steps[int(hi)]), reps, s.units, None if fc == S else fc, S)
+
+
+# The thresholds, fixed before any run (each the bar of the chapter the quantity comes from):
+THRESHOLDS = {
+    # ch4: the probe must remove at least 10% of the best constant F's median error
+    "F": 0.10,
+    # ch5: the best head's hit rate on displaced matches >= 2x chance (ch5.exist), and above the untrained
+    "matching": ATTENTION["exist"].rule.factor,
+    # ch3: the median rotation error at most half the best blind pose's (non-stereo pairs)
+    "cameras": 0.5,
+    # ch6: matching heads knocked out raise the median error 5% of the clean median more than random heads
+    "knockout": 0.05,
+}
+
+
+def _boot(stat: Callable[[np.ndarray], np.ndarray], n: int, groups, n_boot: int, seed: int) -> np.ndarray:
+    return stats.bootstrap(stat, n, n_boot, seed, groups)
+
+
+def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: Sequence[tuple[int, int]] | None = None,
+           n_boot: int = N_BOOT, seed: int = 0) -> dict[str, Series]:
+    """The quantities of the chapter over snapshots, each with bootstrap replicates over scenes:
+
+    ``"F"``: fraction of the best constant F's median error the snapshot's probe removes (its layer
+    chosen on validation), on the test split; ``"matching"``: the snapshot's best head on displaced
+    matches, as a multiple of chance (the head re-chosen on every resample); ``"eventual"``: the
+    mean over ``eventual`` heads (default: the last snapshot's one-layer matching set) of the same;
+    ``"cameras"``: 1 - median rotation error / the blind pose's, non-stereo test pairs; ``"knockout"``
+    (snapshots with knockouts only): (median error, matching heads out - mean of the random sets
+    out) / clean median. Test-split series share their resamples (seed ``seed``), the attention-pair
+    series theirs (``seed + 1``, independent of the former).
+    """
+    steps = np.array([r.step for r in records])
+    tg, pg = data.test_groups, data.pair_groups
+    nt, npairs = len(data.test), len(data.pairs)
+    out = {}
+
+    const = data.constant_err
+    def f_gain(err):
+        return lambda i: 1 - np.median(err[i], 1) / np.median(const[i], 1)
+    errs = [r.probe_err[r.best_layer()] for r in records]
+    out["F"] = Series("F", steps, np.array([f_gain(e)(np.arange(nt)[None])[0] for e in errs]),
+                      np.stack([_boot(f_gain(e), nt, tg, n_boot, seed) for e in errs]), THRESHOLDS["F"], True,
+                      len(set(tg)), "F probe: share of the constant F's error removed", "best constant F")
+
+    def best_ratio(r, heads=None):
+        def stat(i):
+            h = r.disp_hits[i].sum(1)                                        # (B, L, H)
+            e = r.disp_expected[i].sum(1)[:, None, None]
+            ratio = h / np.maximum(e, 1e-12)
+            if heads is None:
+                return ratio.reshape(len(i), -1).max(1)
+            return np.mean([ratio[:, r.layers.index(l), hh] for l, hh in heads], 0)
+        return stat
+
+    untrained = [k for k, r in enumerate(records) if r.step == 0]
+    eventual = list(eventual) if eventual is not None else records[-1].head_sets["matching (one layer)"]
+    for key, heads, label in (("matching", None, "best head, displaced matches (x chance)"),
+                              ("eventual", eventual, "the last snapshot's matching heads (x chance)")):
+        fns = [best_ratio(r, heads) for r in records]
+        value = np.array([f(np.arange(npairs)[None])[0] for f in fns])
+        thr = max(THRESHOLDS["matching"], *(value[k] for k in untrained))
+        out[key] = Series(key, steps, value, np.stack([_boot(f, npairs, pg, n_boot, seed + 1) for f in fns]), thr, True,
+                          len(set(pg)), label, f"{THRESHOLDS['matching']:g}x chance and the untrained snapshot")
+
+    moving = np.array([ev._config(s) != "stereo" for s in data.test])
+    blind = data.blind_rot
+    def cam_gain(rot):
+        return lambda i: 1 - _med(rot, i, moving) / _med(blind, i, moving)
+    fns = [cam_gain(r.rot_err) for r in records]
+    out["cameras"] = Series("cameras", steps, np.array([f(np.arange(nt)[None])[0] for f in fns]),
+                            np.stack([_boot(f, nt, tg, n_boot, seed) for f in fns]), THRESHOLDS["cameras"], True,
+                            len(set(tg)), "cameras: share of the blind pose's rotation error removed",
+                            "best fixed pose per configuration")
+
+    kos = [r for r in records if r.knockout is not None]
+    if len(kos) >= 2:
+        def ko_gain(k):
+            rnd = np.nanmean(np.stack([k["random early"], k["random late"]]), 0)
+            return lambda i: (np.nanmedian(k["matching (one layer)"][i], 1) - np.nanmedian(rnd[i], 1)) / \
+                np.nanmedian(k["clean"][i], 1)
+        fns = [ko_gain(r.knockout) for r in kos]
+        out["knockout"] = Series("knockout", np.array([r.step for r in kos]),
+                                 np.array([f(np.arange(npairs)[None])[0] for f in fns]),
+                                 np.stack([_boot(f, npairs, pg, n_boot, seed + 1) for f in fns]),
+                                 THRESHOLDS["knockout"], True, len(set(pg)),
+                                 "knockout: matching minus random heads (x clean error)", "random early / late heads")
+    return out
+
+
+def _med(v: np.ndarray, i: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Median of ``v`` over the resampled units ``i (B, n)`` where ``keep``: ``(B,)``."""
+    return np.nanmedian(np.where(keep[i], v[i], np.nan), 1)
+
+
+# ============================================================================ the order of events
+ORDER = {
+    "match_before_F": Claim("ch9.match_before_F", "matching heads appear before F is decodable from the camera token",
+                            "not in the study (the real models' training runs are not public)",
+                            "onset snapshot of F minus onset of matching (snapshot index)",
+                            "0 (the same snapshot)", Replicated(0.0)),
+    "F_before_cameras": Claim("ch9.F_before_cameras", "F is decodable before the cameras are good",
+                              "not in the study", "onset snapshot of cameras minus onset of F (snapshot index)",
+                              "0 (the same snapshot)", Replicated(0.0)),
+}
+
+
+def order_claims(onsets: dict[str, Onset]) -> list[Evidence]:
+    """The two claims on the order of events, from the onsets' bootstrap replicates: F and cameras are
+    measured on the same test pairs and resampled together (replicate b of both is the same resample);
+    matching is measured on other pairs and resampled independently (:func:`series` seeds it apart),
+    so its replicate b pairs with F's at random. A replicate that never turns on counts as "after the
+    last snapshot"; a claim whose point onsets are not both there is inconclusive."""
+    def test(claim, early, late):
+        a, b = onsets[early], onsets[late]
+        if len(a.replicate_index) != len(b.replicate_index):
+            raise ValueError(f"{early} and {late} onsets have different numbers of replicates")
+        ia, ib = (o.index if o.index is not None else o.n_snapshots for o in (a, b))
+        diff = b.replicate_index.astype(float) - a.replicate_index.astype(float)
+        return claim.test(float(ib - ia), diff, min(a.units, b.units), label=f"{late} minus {early} onset")
+
+    out = decide([test(ORDER["match_before_F"], "matching", "F"), test(ORDER["F_before_cameras"], "F", "cameras")])
+    pairs = (("matching", "F"), ("F", "cameras"))
+    for k, names in enumerate(pairs):
+        missing = [n for n in names if onsets[n].index is None]
+        if missing:  # an order needs both events: "after the last snapshot" is not an onset
+            out[k] = dataclasses.replace(out[k], verdict=INCONCLUSIVE,
+                                         note=f"{' and '.join(missing)}: no onset within training at this scale")
+    return out
+
+
+# ============================================================================ plots (no measuring below)
+def plot_probe_heatmap(ax, records: Sequence[SnapshotRecord], constant_median: float):
+    """Median probe error per (snapshot, layer): one row per snapshot in step order (the snapshots are
+    log-spaced, so the rows are a log-spaced steps axis), blue below the constant F, red above."""
+    from matplotlib.colors import TwoSlopeNorm
+
+    med = np.array([np.median(r.probe_err, 1) for r in records])            # (S, L)
+    span = max(float(np.abs(med - constant_median).max()), 1e-6)
+    norm = TwoSlopeNorm(vcenter=constant_median, vmin=constant_median - span, vmax=constant_median + span)
+    im = ax.imshow(med, cmap="RdBu_r", norm=norm, aspect="auto", origin="lower", interpolation="nearest")
+    ax.set_yticks(range(len(records)), [f"{r.name} ({r.step})" if r.name != f"step-{r.step}" else str(r.step)
+                                        for r in records])
+    ax.set(xlabel="layer", ylabel="snapshot (training step)",
+           title=f"F probe: median test error (px); white = constant F ({constant_median:.2f})")
+    ax.figure.colorbar(im, ax=ax, label="px")
+    return im
+
+
+def plot_series(ax, s: Series, onset_: Onset | None = None, color: str = "C0", label: str | None = None):
+    """A series over steps (log axis, init at 1) with its 95% band, threshold and onset."""
+    steps = np.maximum(s.steps, 1)
+    iv = s.interval()
+    ax.fill_between(steps, iv[:, 0], iv[:, 1], color=color, alpha=0.2, lw=0)
+    ax.plot(steps, s.value, "o-", color=color, label=label or s.label)
+    ax.axhline(s.threshold, color=color, ls=":", lw=1)
+    if onset_ is not None and onset_.index is not None:
+        ax.axvline(max(onset_.step, 1), color=color, ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("training step (init at 1)")
+
+
+def plot_clears(ax, series_: Sequence[Series], all_steps: Sequence[int]):
+    """Quantity x snapshot grid: below the threshold (white), beyond it on the full sample (light) or
+    with the whole 95% interval beyond it (dark); grey where a quantity was not measured."""
+    from matplotlib.colors import ListedColormap
+
+    grid = np.full((len(series_), len(all_steps)), np.nan)
+    for y, s in enumerate(series_):
+        level = s.beyond(s.value).astype(float) + s.clears()
+        for st, v in zip(s.steps, level):
+            grid[y, list(all_steps).index(int(st))] = v
+    cmap = ListedColormap(["white", "#9ecae1", "#08519c"])
+    cmap.set_bad("0.85")
+    ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, vmin=-0.5, vmax=2.5, aspect="auto", interpolation="nearest")
+    ax.set_xticks(range(len(all_steps)), [str(s) for s in all_steps], rotation=45, fontsize=9)
+    ax.set_yticks(range(len(series_)), [s.name for s in series_])
+    ax.set_xticks(np.arange(len(all_steps) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(len(series_) + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="0.6", lw=0.5)
+    ax.tick_params(which="minor", length=0)
+    ax.set(xlabel="training step", title="beyond the threshold: light = estimate, dark = whole interval")
+
+
+def plot_onsets(ax, onsets: Sequence[Onset], all_steps: Sequence[int]):
+    """The order of events: each quantity's onset (dot) and its 95% resampling interval (bar)."""
+    top = max(all_steps) * 1.6
+    for y, o in enumerate(onsets):
+        lo = max(o.lo_step, 1) if np.isfinite(o.lo_step) else top
+        hi = max(o.hi_step, 1) if np.isfinite(o.hi_step) else top
+        ax.plot([lo, hi], [y, y], lw=6, alpha=0.35, color=f"C{y}", solid_capstyle="butt")
+        if o.step is not None:
+            ax.plot(max(o.step, 1), y, "o", color=f"C{y}", ms=8)
+        else:
+            ax.text(top, y, " none", va="center", fontsize=9)
+    for st in all_steps:
+        ax.axvline(max(st, 1), color="0.85", lw=0.8, zorder=0)
+    ax.axvline(top, color="0.5", lw=0.8, ls=":")
+    ax.set(xscale="log", yticks=range(len(onsets)), yticklabels=[o.name for o in onsets],
+           xlabel="training step (init at 1; dotted: after the last snapshot)", title="order of events")
+    ax.set_ylim(-0.6, len(onsets) - 0.4)
