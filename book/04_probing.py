@@ -64,7 +64,7 @@ DEVICE = "cpu"
 SEED = 0
 FEATURES = None         # a folder written by data_scripts/cache_features.py (ROOT/{train,val,test}, ...)
 EPOCHS = None           # None: the study's 30
-DATA = None             # a folder written by data_scripts/make_synthetic.py; None renders here
+DATA = None             # a pair-format folder: make_synthetic.py's splits or real pairs (convert_*.py); None renders here
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
@@ -76,6 +76,7 @@ from pathlib import Path
 from helpers import probing as P
 from helpers.correspondence import model_resolution
 from helpers.datasets import synthetic_split, synthetic_triplets
+from helpers.datasets.realpairs import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
 from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
@@ -83,6 +84,7 @@ np.random.seed(SEED)
 torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
 
 EPOCHS = P.STUDY["epochs"] if EPOCHS is None else EPOCHS
+DATA_KIND = "features" if FEATURES else data_kind(DATA)   # "synthetic" (rendered or make_synthetic.py's) or "pairs" (real)
 BATCH = 32 if SCALE == "full" else 8     # the study gives none; ci has 40 training pairs
 print(f"{EPOCHS} epochs, batch {BATCH}, lr {P.STUDY['lr']}, StepLR({P.STUDY['step_size']}, "
       f"{P.STUDY['gamma']}), MLP hidden {P.STUDY['hidden']}")
@@ -111,6 +113,15 @@ if features_root is None:
 # for DUSt3R) and, as targets, 256 ground-truth correspondences subsampled from chapter 2's dense
 # visibility-checked ones, plus $K$, the cameras and the ground-truth $F$. At `SCALE="ci"` the
 # splits have one instance per category (40 pairs each); at full scale the study's 15/2/2.
+#
+# With `DATA` pointing at a folder of **real pairs** (`data_scripts/convert_middlebury.py`,
+# `convert_dtu.py`, ...), the targets are the real pairs' ground-truth $F$ (from the calibration)
+# and their ground-truth correspondences, whatever kind the dataset has (dense from depth or
+# disparity, or SIFT matches verified by the ground-truth $F$). A folder with `train/` and `val/`
+# subfolders trains the probes on its own pairs; a folder of one scene (a few views, as the
+# sample data) would leak that scene between splits, so there the probes are trained on the
+# synthetic training and validation splits and *tested on the real pairs*: a test of whether what
+# the probe reads out of the camera token transfers to real images.
 
 # %%
 if features_root is not None:
@@ -119,9 +130,21 @@ if features_root is not None:
     rand = {s: P.load_features(rand_dir / s) for s in ("train", "val", "test")} if rand_dir.is_dir() else None
     print(f"read features of {feats['train'].info.get('model')} from {features_root}")
 else:
+    real = {}
+    if DATA_KIND == "pairs":
+        subs = {s: Path(DATA) / s for s in ("train", "val", "test") if (Path(DATA) / s).is_dir()}
+        real = subs if {"train", "val"} <= set(subs) else {"test": Path(DATA)}
+        for split in ("train", "val", "test"):
+            print(f"{split}: {'real pairs from ' + str(real[split]) if split in real else 'synthetic (rendered)'}")
     feats, rand = {}, {}
     for split in ("train", "val", "test"):
-        samples = synthetic_split(split, SCALE, root=DATA, resolution=RES, seed=SEED)
+        if split in real:   # at ci scale a few pairs per scene and angle bin (the study's bins)
+            samples = load_pairs(real[split], per_bin=4 if SCALE == "ci" else None, seed=SEED, size=RES)
+            print(f"{split}: {len(samples)} real pairs; ground-truth F from the calibration; correspondences: "
+                  + "; ".join(correspondence_kinds(samples)))
+        else:
+            samples = synthetic_split(split, SCALE, root=DATA if DATA_KIND == "synthetic" else None,
+                                      resolution=RES, seed=SEED)
         feats[split] = P.FeatureSet.from_samples(model, samples, num_points=256, seed=SEED, device=DEVICE)
         rand[split] = P.FeatureSet.from_samples(twin, samples, num_points=256, seed=SEED, device=DEVICE)
 L = feats["train"].num_layers
@@ -133,15 +156,20 @@ print({s: len(f) for s, f in feats.items()}, "pairs;", L, "layers;",
 #
 # The probe predicts $F_n$ in *normalised* coordinates ($x_n = (x - c)\,s$ with the image centre
 # $c$ and $s = 2/\max(H, W)$, Hartley's conditioning), but the loss and every reported number are
-# the Sampson distance **in pixels** of $F = N^\top F_n N$. The ground-truth $F$ must score zero,
-# and the best single constant $F$ is the first baseline.
+# the Sampson distance **in pixels** of $F = N^\top F_n N$. The ground-truth $F$ must score zero
+# (on real pairs: the small residual of real matches, e.g. below 1 px for SIFT matches verified by
+# it), and the best single constant $F$ is the first baseline.
 
 # %% tags=["nbval-check-output"]
 tg = {s: P.make_targets(f) for s, f in feats.items()}
 Fn_gt = tg["test"].Nm.transpose(-1, -2).inverse() @ tg["test"].F_px @ tg["test"].Nm.inverse()
 d = P.sampson_px(Fn_gt / Fn_gt.flatten(1).norm(dim=1)[:, None, None], tg["test"].x1, tg["test"].x2, tg["test"].s)
 per_pair = (d.sqrt() * tg["test"].w).sum(1) / tg["test"].w.sum(1)
-print(f"{len(per_pair)} test pairs; ground-truth F scores below 1e-3 px on all: {bool(per_pair.max() < 1e-3)}")
+if DATA_KIND == "pairs":  # real matches are not exact: SIFT matches keep their (verified, < 1 px) residual
+    print(f"{len(per_pair)} real test pairs; ground-truth F on their correspondences: median "
+          f"{float(per_pair.median()):.3f} px, max {float(per_pair.max()):.3f} px")
+else:
+    print(f"{len(per_pair)} test pairs; ground-truth F scores below 1e-3 px on all: {bool(per_pair.max() < 1e-3)}")
 Fc, _ = P.fit_constant_F(tg["train"], tg["val"], seed=SEED)
 const = P.evaluate_probes(P.constant_probe(Fc), torch.zeros(1, len(tg["test"]), 1), tg["test"])
 print(f"best constant F (fitted on train): test median {const['median'][0]:.2f} px, "
@@ -208,6 +236,21 @@ print(f"transition layer {t_layer} of {L} (drop {drop:.2f} px); best layer on va
       f"{float(mlp[best_layer]):.2f} px; best control {ctrl_best:.2f} px")
 
 # %% [markdown]
+# On real pairs the test error is also broken down by the study's angle bins (the angle between the
+# two optical axes, upper edges 15°, 30°, ..., 120°): wider baselines move the epipoles and make a
+# constant $F$ a worse guess. (Synthetic runs are split by camera configuration in chapter 5.)
+
+# %%
+test_meta = feats["test"].meta
+if DATA_KIND == "pairs" and test_meta:
+    bins = np.array([angle_bin_label(m.get("angle_deg", 0.0)) for m in test_meta])
+    err_b, err_c = results["mlp"]["error"][best_layer].numpy(), results["constant"]["error"][0].numpy()
+    print(f"{'angle bin':>12} {'pairs':>5} {'MLP, layer ' + str(best_layer):>13} {'constant F':>10}   (median root Sampson, px)")
+    for b in sorted(set(bins), key=angle_bin_order):
+        sel = bins == b
+        print(f"{b:>12} {int(sel.sum()):>5} {float(np.median(err_b[sel])):13.2f} {float(np.median(err_c[sel])):10.2f}")
+
+# %% [markdown]
 # ## Is the predicted F rank 2?
 #
 # A fundamental matrix has rank 2: its smallest singular value is zero. The probe is not told so;
@@ -263,7 +306,11 @@ for layer in range(L):
 
 # %%
 tri_root = features_root / "triplets" if features_root is not None else None
-if tri_root is not None and tri_root.is_dir():
+if DATA_KIND == "pairs":
+    tri = None
+    print("triplets skipped: DATA holds pairs of real views, and the triplet experiment needs three views of a "
+          "scene with ground truth for all three pairs (the synthetic triplets)")
+elif tri_root is not None and tri_root.is_dir():
     tri = {s: P.load_features(tri_root / s) for s in ("train", "val", "test")}
 elif features_root is None:
     tri_tr = P.FeatureSet.from_samples(model, synthetic_triplets("train", SCALE, resolution=RES, seed=SEED),
@@ -364,6 +411,9 @@ ev = verdicts.probing_claims(
 CKPT_TAG = (claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT)) if features_root is None
             else feats["train"].info.get("checkpoint_sha", "features-" + features_root.name))
 claims.record("04", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
+if DATA_KIND == "pairs":
+    print(f"claims decided on {len(feats['test'])} real test pairs of {len(set(verdicts.scene_groups(feats['test'].meta)))} "
+          f"scene(s) from {Path(DATA).name}, probes trained on {'real' if 'train' in real else 'synthetic'} pairs")
 claims.format_table([{"chapter": "04", **e.as_dict()} for e in ev])
 
 # %% [markdown]
@@ -400,9 +450,12 @@ claims.format_table([{"chapter": "04", **e.as_dict()} for e in ev])
 # then this chapter with `-p FEATURES features/organism -p SCALE full`. For VGGT add
 # `--model vggt --checkpoint PATH --resolution 518 --device cuda --fp16`.
 #
-# We did not probe the study's real-data splits (ETH3D, DTU, MipNeRF360): the sample data in
-# `../shared/data` has too few views of one scene to train a probe without leaking scenes between
-# splits.
+# On real data, point `DATA` at converted pairs. The sample data in `../shared/data` (the
+# Middlebury temple ring, 16 views of one object) and scikit-image's motorcycle pair have too few
+# scenes to train a probe without leaking a scene between splits, so on them the probes are trained
+# on synthetic pairs and tested on the real ones (the section "Features and targets"), and the
+# triplet experiment is skipped. A converted DTU split (`convert_dtu.py --split train`, `val`,
+# `test` into one folder) trains and tests on real pairs, as the study.
 
 # %% [markdown]
 # ## Exercises

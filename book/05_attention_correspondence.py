@@ -45,7 +45,7 @@ CHECKPOINT = None       # None: the shipped organism; a local path for the real 
 SCALE = "ci"            # "ci" (minutes on a laptop) | "full" (the study's scale)
 DEVICE = "cpu"
 SEED = 0
-DATA = None             # a folder written by data_scripts/make_synthetic; None renders the pairs here
+DATA = None             # a pair-format folder: make_synthetic.py's splits or real pairs (convert_*.py); None renders here
 SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.datasets.spair)
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
@@ -60,6 +60,7 @@ from IPython.display import display
 from helpers import correspondence as C
 from helpers.explorers import attention_explorer
 from helpers.datasets import views_from_samples
+from helpers.datasets.realpairs import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
 from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
@@ -98,9 +99,26 @@ print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention si
 # give the **patch-level map**: `map[i, j]` is True when patch `i` of the source view contains a
 # point whose match falls in patch `j` of the target view. Discretisation often splits one
 # patch's points over two to four target patches; occluded and off-object patches have none.
+#
+# The same cells run on **real pairs** when `DATA` points at a folder of them (e.g. written by
+# `data_scripts/convert_middlebury.py`). Their ground-truth correspondences come from what the
+# dataset has: a disparity or depth map gives dense ones (the motorcycle pair), and a set with
+# neither (the Middlebury temple ring) gives *SIFT matches verified by the ground-truth F* (kept
+# where their Sampson distance is below 1 px): sparse, but every one is consistent with the
+# calibrated cameras. Real pairs are grouped by the study's angle bins (the angle between the optical
+# axes, upper edges 15°, 30°, ..., 120°) instead of the synthetic camera configurations; the cell
+# below prints which kind of correspondence the run scores against.
 
 # %%
-pairs = C.study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+DATA_KIND = data_kind(DATA)   # "synthetic" (rendered, or make_synthetic.py's folder) or "pairs" (real)
+if DATA_KIND == "synthetic":
+    pairs = C.study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+else:  # real pairs: at ci scale a few per scene and angle bin (the study's bins)
+    pairs = load_pairs(DATA, per_bin=3 if SCALE == "ci" else None, seed=SEED, size=RES)
+    print(f"real pairs from {DATA}; ground-truth correspondences: {'; '.join(correspondence_kinds(pairs))}")
+    print("skipped on real data: the split by synthetic camera configuration (replaced by the study's angle "
+          "bins) and the 50 mm lens (each set has its own calibration); the semantic matching below uses the "
+          "synthetic instance pairs (or SPAIR) whatever DATA is")
 grid = sites[0].grid
 maps = [C.patch_maps_for(p, model.patch_size, grid) for p in pairs]
 n_src = sum(int(m["12"].any(-1).sum()) for m in maps)
@@ -180,9 +198,13 @@ plt.show()
 # image sideways instead.
 
 # %% tags=["nbval-check-output"]
-print(f"{'config':>8} {'pairs':>5} {'sources':>7} {'chance':>7} {'same pos':>8} {'best head':>9} {'(l, h)':>8} {'random':>7}")
-for config in ("stereo", "small", "medium", "large"):
-    sub = [p for p in pairs if p.meta.get("config") == config]
+if DATA_KIND == "synthetic":
+    stratum, strata = "config", {c: [p for p in pairs if p.meta.get("config") == c] for c in ("stereo", "small", "medium", "large")}
+else:  # real pairs: the study's angle bins (deg between the optical axes)
+    labels = sorted({angle_bin_label(p.meta["angle_deg"]) for p in pairs}, key=angle_bin_order)
+    stratum, strata = "angle", {b: [p for p in pairs if angle_bin_label(p.meta["angle_deg"]) == b] for b in labels}
+print(f"{stratum:>8} {'pairs':>5} {'sources':>7} {'chance':>7} {'same pos':>8} {'best head':>9} {'(l, h)':>8} {'random':>7}")
+for config, sub in strata.items():
     if not sub:
         continue
     a, ar = C.attention_accuracy(model, sub), C.attention_accuracy(control, sub)
@@ -454,10 +476,17 @@ if track:
 # %% tags=["nbval-check-output"]
 from helpers import claims, verdicts
 
-ev = verdicts.attention_claims(acc, acc_rnd, verdicts.scene_groups([p.meta for p in pairs]), L, MODEL, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
-claims.record("05", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
-claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev])
+if min(int(acc.disp_counts.min()), len(pairs)) < 2:
+    # the claims test heads on displaced sources of held-out pairs: without them there is nothing to score
+    ev = []
+    print(f"claims skipped on {Path(DATA).name if DATA else 'these pairs'}: {len(pairs)} pairs with "
+          f"{int(acc.disp_counts.min())} displaced source patches (rectified stereo with small disparities "
+          "keeps every match within 2 patches of its own position); the head tables above still hold")
+else:
+    ev = verdicts.attention_claims(acc, acc_rnd, verdicts.scene_groups([p.meta for p in pairs]), L, MODEL, seed=SEED)
+    claims.record("05", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
+claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev]) if ev else None
 
 # %% [markdown]
 # Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's

@@ -34,6 +34,13 @@
 # Every experiment is scored the same way for every method: the root Sampson error (pixels) of
 # the method's fundamental matrix on the ground-truth correspondences, a **failure** being an
 # invalid output or an error above 10 px (the study's rule), the median taken over successes.
+#
+# With `DATA` pointing at a folder of real pairs (`data_scripts/convert_middlebury.py`, ...), the
+# occlusion experiment runs on those pairs, scored against their own ground truth (the calibration's
+# $F$; the hidden patches come from their ground-truth correspondences). The other three need
+# *controls* that only a renderer gives (the same scene relit, repeated or refocused while its
+# geometry stays fixed), so on real data the chapter skips them and says so, and the claims, whose
+# rules judge the four experiments together, are not decided.
 
 # %% tags=["parameters"]
 MODEL = "organism"      # organism | vggt | dust3r | da3
@@ -45,6 +52,7 @@ RESOLUTION = None       # None: the model's own training resolution
 SIFT_UPSAMPLE = 2       # SIFT runs on images enlarged by this factor (the organism's images are small)
 LOFTR_WEIGHTS = None    # path to kornia's loftr_outdoor.ckpt to add a learned matcher
 N_OCCLUDED = 4          # view-1 patches whose matches are hidden per pair (the study shows four)
+DATA = None             # a folder of real pairs (data_scripts/convert_*.py): the occlusion experiment runs on them
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 COMMITTED = "../results"       # the full-scale results committed with the book (data_scripts/run_study.py)
 
@@ -56,6 +64,7 @@ import numpy as np
 import torch
 
 from helpers import claims, priors
+from helpers.datasets.realpairs import correspondence_kinds, data_kind, load_pairs
 from helpers.assets import SYMMETRIC, UNIQUE
 from helpers.models import load
 from helpers.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, REPETITION_INSTANCES, TEST, TEST_LARGE, render_pair
@@ -69,6 +78,12 @@ size = size // patch * patch
 print(f"{MODEL}: {size} px images, patch {patch} px, {model.num_layers} layers")
 
 full = SCALE == "full"
+REAL = data_kind(DATA) == "pairs"   # real pairs: only the occlusion experiment, which needs no renderer
+DATASET = Path(DATA).name if REAL else "synthetic"
+SKIP = ("skipped on real pairs ({}): this experiment needs rendered controls (the same scene relit, repeated "
+        "or refocused with its ground truth unchanged), which a real dataset cannot provide")
+if DATA is not None and not REAL:
+    print(f"DATA={DATA} holds synthetic splits: this chapter renders its own perturbed pairs (fixed configurations)")
 # held-out instances only (helpers.scenes.SPLIT_INSTANCES): never trained on, never used to choose a checkpoint
 scenes_occlusion = [(c, i) for c in UNIQUE for i in (TEST_LARGE if full else TEST[:1])]  # 40 at full scale
 scenes_light = [(c, TEST[0]) for c in (UNIQUE if full else UNIQUE[::3])]
@@ -98,7 +113,11 @@ def table(results: dict[str, dict], title: str) -> None:
 
 # %%
 rng = np.random.default_rng(SEED)
-clean = [render_pair(c, i, "small", 50, size, seed=SEED) for c, i in scenes_occlusion]
+if REAL:  # real pairs at the model's size, a few per scene and angle bin at ci scale
+    clean = load_pairs(DATA, per_bin=None if full else 2, seed=SEED, size=size)
+    print(f"{len(clean)} real pairs from {DATASET}; correspondences: {'; '.join(correspondence_kinds(clean))}")
+else:
+    clean = [render_pair(c, i, "small", 50, size, seed=SEED) for c, i in scenes_occlusion]
 occlusions = [priors.occlude(s, patch, N_OCCLUDED, rng) for s in clean]
 occluded = [o.sample for o in occlusions]
 
@@ -170,33 +189,37 @@ plt.tight_layout(); plt.show()
 # not move, so the ground truth is unchanged. The study uses medium viewpoint changes (45–75°).
 
 # %% tags=["nbval-check-output"]
-variants = [v for v in LIGHTINGS if v != "three_point"]
-lighting_results = {}
-for v in ["three_point"] + variants:
-    for mode in (("sym",) if v == "three_point" else ("asym", "sym")):
-        light = ("three_point", v) if mode == "asym" else (v, v)
-        pairs = [render_pair(c, i, "medium", 50, size, lighting=light, seed=SEED) for c, i in scenes_light]
-        lighting_results[(v, mode)] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE,
-                                                             matcher=matcher, device=DEVICE)
-methods = list(next(iter(lighting_results.values())))
-print(f"{'lighting':18s}" + "".join(f"{m:>22s}" for m in methods))
-print(f"{'':18s}" + "".join(f"{'fail   median px':>22s}" for _ in methods))
-for (v, mode), res in lighting_results.items():
-    row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
-    print(f"{v + ' (' + mode + ')':18s}{row}")
+if not REAL:
+    variants = [v for v in LIGHTINGS if v != "three_point"]
+    lighting_results = {}
+    for v in ["three_point"] + variants:
+        for mode in (("sym",) if v == "three_point" else ("asym", "sym")):
+            light = ("three_point", v) if mode == "asym" else (v, v)
+            pairs = [render_pair(c, i, "medium", 50, size, lighting=light, seed=SEED) for c, i in scenes_light]
+            lighting_results[(v, mode)] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE,
+                                                                 matcher=matcher, device=DEVICE)
+    methods = list(next(iter(lighting_results.values())))
+    print(f"{'lighting':18s}" + "".join(f"{m:>22s}" for m in methods))
+    print(f"{'':18s}" + "".join(f"{'fail   median px':>22s}" for _ in methods))
+    for (v, mode), res in lighting_results.items():
+        row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
+        print(f"{v + ' (' + mode + ')':18s}{row}")
+else:
+    print(SKIP.format("lighting"))
 
 # %%
-fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
-for ax, mode in zip(axes, ("asym", "sym")):
-    keys = [("three_point", "sym")] + [(v, mode) for v in variants]
-    x = np.arange(len(keys))
-    for k, m in enumerate(methods):
-        ax.bar(x + (k - (len(methods) - 1) / 2) * 0.25, [lighting_results[key][m]["failure_rate"] for key in keys],
-               0.25, label=m)
-    ax.set_xticks(x, ["normal"] + variants, rotation=30)
-    ax.set_title(f"{'one view' if mode == 'asym' else 'both views'} relit")
-axes[0].set_ylabel("failure rate"); axes[0].legend()
-plt.tight_layout(); plt.show()
+if not REAL:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
+    for ax, mode in zip(axes, ("asym", "sym")):
+        keys = [("three_point", "sym")] + [(v, mode) for v in variants]
+        x = np.arange(len(keys))
+        for k, m in enumerate(methods):
+            ax.bar(x + (k - (len(methods) - 1) / 2) * 0.25, [lighting_results[key][m]["failure_rate"] for key in keys],
+                   0.25, label=m)
+        ax.set_xticks(x, ["normal"] + variants, rotation=30)
+        ax.set_title(f"{'one view' if mode == 'asym' else 'both views'} relit")
+    axes[0].set_ylabel("failure rate"); axes[0].legend()
+    plt.tight_layout(); plt.show()
 
 # %% [markdown]
 # ## 3. Repetition and symmetry
@@ -208,23 +231,27 @@ plt.tight_layout(); plt.show()
 # method, and failing is the right answer.
 
 # %% tags=["nbval-check-output"]
-rep_configs = ("small", "medium") if not full else tuple(c for c in CONFIGS if c != "stereo")
-rep_results = {}
-for label, light in (("ambiguous + shadow", "three_point"), ("ambiguous", "top")):
-    pairs = [render_pair(c, REPETITION_INSTANCES[0], cfg, 50, size, lighting=light, seed=SEED, copies=5)
-             for c in SYMMETRIC for cfg in rep_configs]
-    rep_results[label] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE, matcher=matcher,
-                                                device=DEVICE)
-    table(rep_results[label], f"{label} ({len(pairs)} pairs)")
+if not REAL:
+    rep_configs = ("small", "medium") if not full else tuple(c for c in CONFIGS if c != "stereo")
+    rep_results = {}
+    for label, light in (("ambiguous + shadow", "three_point"), ("ambiguous", "top")):
+        pairs = [render_pair(c, REPETITION_INSTANCES[0], cfg, 50, size, lighting=light, seed=SEED, copies=5)
+                 for c in SYMMETRIC for cfg in rep_configs]
+        rep_results[label] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE, matcher=matcher,
+                                                    device=DEVICE)
+        table(rep_results[label], f"{label} ({len(pairs)} pairs)")
+else:
+    print(SKIP.format("repetition and symmetry"))
 
 # %%
-example_rep = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="three_point", seed=SEED, copies=5)
-example_amb = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="top", seed=SEED, copies=5)
-fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
-for ax, img, title in zip(axes, [*example_rep.images, *example_amb.images],
-                          ["shadow: view 1", "shadow: view 2", "top light: view 1", "top light: view 2"]):
-    ax.imshow(img); ax.set_title(title); ax.set_axis_off()
-plt.tight_layout(); plt.show()
+if not REAL:
+    example_rep = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="three_point", seed=SEED, copies=5)
+    example_amb = render_pair(SYMMETRIC[0], REPETITION_INSTANCES[0], "medium", 50, size, lighting="top", seed=SEED, copies=5)
+    fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
+    for ax, img, title in zip(axes, [*example_rep.images, *example_amb.images],
+                              ["shadow: view 1", "shadow: view 2", "top light: view 1", "top light: view 2"]):
+        ax.imshow(img); ax.set_title(title); ax.set_axis_off()
+    plt.tight_layout(); plt.show()
 
 # %% [markdown]
 # ## 4. Focal length
@@ -233,26 +260,30 @@ plt.tight_layout(); plt.show()
 # and 85 mm (of its 24–100 mm range) across the four camera configurations.
 
 # %% tags=["nbval-check-output"]
-focals = FOCALS_MM if full else (35, 50, 85)
-focal_results = {}
-for cfg in CONFIGS:
-    for f in focals:
-        pairs = [render_pair(c, i, cfg, f, size, seed=SEED) for c, i in scenes_light]
-        focal_results[(cfg, f)] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE,
-                                                         matcher=matcher, device=DEVICE)
-print(f"{'config':8s}{'focal':>6s}" + "".join(f"{m:>22s}" for m in methods))
-for (cfg, f), res in focal_results.items():
-    row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
-    print(f"{cfg:8s}{f:>6d}{row}")
+if not REAL:
+    focals = FOCALS_MM if full else (35, 50, 85)
+    focal_results = {}
+    for cfg in CONFIGS:
+        for f in focals:
+            pairs = [render_pair(c, i, cfg, f, size, seed=SEED) for c, i in scenes_light]
+            focal_results[(cfg, f)] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE,
+                                                             matcher=matcher, device=DEVICE)
+    print(f"{'config':8s}{'focal':>6s}" + "".join(f"{m:>22s}" for m in methods))
+    for (cfg, f), res in focal_results.items():
+        row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
+        print(f"{cfg:8s}{f:>6d}{row}")
+else:
+    print(SKIP.format("focal length"))
 
 # %%
-fig, axes = plt.subplots(1, len(CONFIGS), figsize=(13, 3.2), sharey=True)
-for ax, cfg in zip(axes, CONFIGS):
-    for m in methods:
-        ax.plot(focals, [focal_results[(cfg, f)][m]["failure_rate"] for f in focals], "o-", label=m)
-    ax.set_title(cfg); ax.set_xlabel("focal length (mm)")
-axes[0].set_ylabel("failure rate"); axes[0].legend()
-plt.tight_layout(); plt.show()
+if not REAL:
+    fig, axes = plt.subplots(1, len(CONFIGS), figsize=(13, 3.2), sharey=True)
+    for ax, cfg in zip(axes, CONFIGS):
+        for m in methods:
+            ax.plot(focals, [focal_results[(cfg, f)][m]["failure_rate"] for f in focals], "o-", label=m)
+        ax.set_title(cfg); ax.set_xlabel("focal length (mm)")
+    axes[0].set_ylabel("failure rate"); axes[0].legend()
+    plt.tight_layout(); plt.show()
 
 # %% [markdown]
 # ## What reproduces
@@ -283,17 +314,23 @@ def change(name):
 
 per_pair_mean = lambda v: np.bincount(heads_pair, v, len(clean)) / np.maximum(np.bincount(heads_pair, minlength=len(clean)), 1)  # noqa: E731
 pairwise = ("model", "sift_ransac")
-ev = verdicts.priors_claims(
-    thr, clean_failed=occ_clean["model"]["failed"], occlusion_change={m: change(m) for m in pairwise},
-    heads_occluded=per_pair_mean(heads_occ), heads_chance=per_pair_mean(heads_chance),
-    lighting_failed={mode: {m: failed(lighting_results, [(v, mode) for v in variants], m) for m in pairwise}
-                     for mode in ("asym", "sym")},
-    shadow_failed={m: rep_results["ambiguous + shadow"][m]["failed"] for m in pairwise},
-    ambiguous_failed={m: r["failed"] for m, r in rep_results["ambiguous"].items()},
-    focal_failed={m: failed(focal_results, list(focal_results), m) for m in pairwise}, seed=SEED)
+if REAL:
+    ev = []
+    print(f"claims skipped on {DATASET}: the chapter's rules judge the four experiments together (lighting, "
+          "repetition and focal length need rendered controls); the occlusion comparison above is the result")
+else:
+    ev = verdicts.priors_claims(
+        thr, clean_failed=occ_clean["model"]["failed"], occlusion_change={m: change(m) for m in pairwise},
+        heads_occluded=per_pair_mean(heads_occ), heads_chance=per_pair_mean(heads_chance),
+        lighting_failed={mode: {m: failed(lighting_results, [(v, mode) for v in variants], m) for m in pairwise}
+                         for mode in ("asym", "sym")},
+        shadow_failed={m: rep_results["ambiguous + shadow"][m]["failed"] for m in pairwise},
+        ambiguous_failed={m: r["failed"] for m, r in rep_results["ambiguous"].items()},
+        focal_failed={m: failed(focal_results, list(focal_results), m) for m in pairwise}, seed=SEED)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
-claims.record("07", ev, RESULTS, MODEL, CKPT_TAG, "synthetic", SCALE, extra={"failure_threshold_px": thr})
-claims.format_table([{"chapter": "07", **e.as_dict()} for e in ev])
+if ev:
+    claims.record("07", ev, RESULTS, MODEL, CKPT_TAG, DATASET, SCALE, extra={"failure_threshold_px": thr})
+claims.format_table([{"chapter": "07", **e.as_dict()} for e in ev]) if ev else None
 
 # %% [markdown]
 # ## The study's claims, chapter by chapter
@@ -302,7 +339,7 @@ claims.format_table([{"chapter": "07", **e.as_dict()} for e in ev])
 # (a chapter that has not run in this build is missing from it).
 
 # %%
-records = claims.collect(RESULTS, MODEL, CKPT_TAG, "synthetic")
+records = claims.collect(RESULTS, MODEL, CKPT_TAG, DATASET)   # the claims of this model on this dataset
 book = claims.book_verdicts(records)          # Holm over every claim of the book that ran
 display(claims.format_table(book))  # IPython's display: the table as HTML in the book
 counts = {v: sum(r["verdict"] == v for r in book) for v in claims.VERDICTS}
@@ -320,6 +357,8 @@ if missing:
 
 # %%
 committed = claims.collect(COMMITTED, MODEL, CKPT_TAG, "synthetic")
+if REAL and committed:
+    print(f"the committed full-scale results below are on the synthetic data, not on {DATASET}")
 if committed:
     full = claims.book_verdicts(committed)
     prov = committed[0].get("provenance", {})

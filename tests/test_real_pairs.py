@@ -77,3 +77,90 @@ def test_temple_ring_order(shared_dir):
     with pytest.raises(ValueError, match="coincident camera centres"):
         middlebury.load_middlebury_pair(shared_dir / "data/middlebury_temple_sparse_ring",
                                         "templeSR0001.png", "templeSR0011.png")
+
+
+# ---------------------------------------------------------------------------------------------
+# real pairs at a model's input size (helpers.datasets.realpairs, data_scripts/convert_middlebury.py)
+# ---------------------------------------------------------------------------------------------
+
+from helpers.datasets import realpairs as rp  # noqa: E402
+
+
+def test_square_window_keeps_the_epipolar_geometry():
+    d = motorcycle.load_motorcycle()
+    ys, xs = np.nonzero(np.isfinite(d["disparity"]))
+    sel = np.random.default_rng(0).choice(len(xs), 2000, replace=False)
+    x1 = np.stack([xs[sel], ys[sel]], 1).astype(np.float64)
+    x2 = x1 - np.stack([d["disparity"][ys[sel], xs[sel]], np.zeros(len(sel))], 1)
+    K1, to_w = rp.square_window(d["K"][0], 120, 0, 500, 96)
+    K2, _ = rp.square_window(d["K"][1], 120, 0, 500, 96)
+    F = g.fundamental_from_cameras(K1, d["extrinsics"][0], K2, d["extrinsics"][1])
+    assert g.sampson_distance(to_w(x1), to_w(x2), F, squared=False).max() < 1e-6
+    # pixel centres: the window's first pixel centre is the mean of the 500/96 source pixels it covers
+    np.testing.assert_allclose(to_w([[120 + (500 / 96 - 1) / 2, (500 / 96 - 1) / 2]]), [[0, 0]], atol=1e-9)
+
+
+def test_visible_disparity_hides_what_a_nearer_surface_covers():
+    disp = np.ones((1, 12))
+    disp[0, 6:9] = 3.0            # a near object: its pixels land 3 px left in the right view
+    disp[0, 11] = np.inf          # unknown
+    vis = rp._visible_disparity(disp, tol=0.5)
+    # background pixels 4 and 5 land on right pixels 3 and 4, which the object (6, 7 -> 3, 4) covers
+    assert not vis[0, 4] and not vis[0, 5] and not vis[0, 11]
+    assert vis[0, 3] and vis[0, 6:9].all() and vis[0, 9]
+
+
+def test_motorcycle_pairs_are_dense_and_on_their_rows():
+    pairs = rp.motorcycle_pairs(size=32, windows=2)
+    assert len(pairs) == 2 and pairs[0].meta["window"][0] == 0 and pairs[1].meta["window"][0] == 741 - 500
+    for p in pairs:
+        assert p.images.shape == (2, 32, 32, 3) and p.meta["correspondences"] == rp.DISPARITY
+        assert len(p.pts1) > 0.5 * 32 * 32                    # dense: most window pixels
+        np.testing.assert_allclose(p.pts1[:, 1], p.pts2[:, 1], atol=1e-4)   # rectified: same row
+        assert (p.pts2[:, 0] <= p.pts1[:, 0] + 1e-4).all()      # x_right = x_left - d, d > 0
+        assert p.sampson().max() < 1e-3 and rp.angle_bin_label(p.angle_deg) == "0 (parallel)"
+
+
+def test_angle_bins_are_the_study_s():
+    assert [rp.angle_bin_label(a) for a in (0.0, 10, 15, 15.1, 120, 130)] == \
+        ["0 (parallel)", "(0, 15]", "(0, 15]", "(15, 30]", "(105, 120]", "> 120"]
+    labels = ["(105, 120]", "> 120", "(15, 30]", "0 (parallel)", "(90, 105]"]
+    assert sorted(labels, key=rp.angle_bin_order) == ["0 (parallel)", "(15, 30]", "(90, 105]", "(105, 120]", "> 120"]
+
+
+def test_pair_folders_write_resumably_and_read_back(tmp_path):
+    pairs = rp.motorcycle_pairs(size=32, windows=2)
+    out = tmp_path / "moto"
+    m1 = rp.write_pairs(pairs, out, {"size": 32})
+    stamps = {f.name: f.stat().st_mtime_ns for f in out.glob("*.npz")}
+    m2 = rp.write_pairs(pairs, out, {"size": 32})          # resumed: nothing rewritten
+    assert m1 == m2 and m1["num_pairs"] == 2
+    assert stamps == {f.name: f.stat().st_mtime_ns for f in out.glob("*.npz")}
+    with pytest.raises(ValueError, match="size=32"):
+        rp.write_pairs(pairs, out, {"size": 64})
+    back = rp.load_pairs(out, size=32)
+    assert [p.meta["pair_id"] for p in back] == ["motorcycle_w0", "motorcycle_w1"]
+    np.testing.assert_array_equal(back[1].pts2, pairs[1].pts2)
+    assert len(rp.load_pairs(out, per_bin=1)) == 1           # one scene, one angle bin
+    with pytest.raises(ValueError, match="--size 96"):
+        rp.load_pairs(out, size=96)
+    assert rp.data_kind(out) == "pairs" and rp.data_kind(None) == "synthetic"
+    (tmp_path / "syn" / "test").mkdir(parents=True)
+    (tmp_path / "syn" / "test" / "manifest.json").write_text('{"split": "test", "scale": "ci", "files": {}}')
+    assert rp.data_kind(tmp_path / "syn") == "synthetic"
+    with pytest.raises(FileNotFoundError, match="not a folder"):
+        rp.data_kind(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no pair .npz"):
+        rp.data_kind(tmp_path / "empty")
+
+
+def test_temple_ring_pairs_are_sift_verified_by_the_ground_truth(shared_dir):
+    pairs = list(rp.temple_ring_pairs(shared_dir / "data/middlebury_temple_sparse_ring", size=96, per_bin=1))
+    assert len(pairs) >= 3
+    bins = [rp.angle_bin_label(p.angle_deg) for p in pairs]
+    assert len(set(bins)) == len(bins) and all(b != "> 120" for b in bins)   # at most one per study bin
+    for p in pairs:
+        assert p.meta["correspondences"] == rp.SIFT_GT_F and len(p.pts1) >= 8
+        assert p.sampson().max() < 1.0 * 96 / 480 + 1e-3    # < 1 px at 480 px, scaled to the window
+        assert p.images.shape == (2, 96, 96, 3) and {"templeSR0001.png", "templeSR0011.png"} != set(p.meta["names"])

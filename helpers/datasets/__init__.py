@@ -4,9 +4,12 @@
     views_from_samples                                          pairs -> model input (B, 2, 3, H, W)
     synthetic_split, synthetic_triplets                         the study's synthetic splits
     real: load_colmap, load_middlebury, load_dtu, sample_pairs_by_angle, ANGLE_BINS
+    realpairs: data_kind, load_pairs, angle_bin_label (any pair folder for the chapters' DATA);
+               motorcycle_pairs, temple_ring_pairs, write_pairs (data_scripts/convert_middlebury.py)
 """
 
 from .pairs import PairSample, dense_correspondences, patch_correspondences, views_from_samples  # noqa: F401
 from .real import (ANGLE_BINS, PAIRS_PER_BIN, Views, bin_pairs_by_angle, load_colmap,  # noqa: F401
                    load_dtu, load_middlebury, pair_angle_histogram, sample_pairs_by_angle)
+from .realpairs import angle_bin_label, data_kind, load_pairs  # noqa: F401
 from .synthetic import synthetic_split, synthetic_triplets  # noqa: F401
