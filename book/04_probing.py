@@ -350,38 +350,37 @@ if tri is not None:
 # | 1 epoch | same trend, higher error | same | printed below |
 # | controls | not reported | not reported | constant F, shuffled, random weights |
 
+# %% [markdown]
+# The measurements behind that table, as numbers only; whether each one reproduces the study is
+# decided in the next section, by rules fixed before the run (a point estimate alone decides nothing).
+
 # %%
-def verdict():
+def measurements():
     lin = results["linear"]["median"]
     one = results["mlp_1epoch"]["median"]
-    margin = ctrl_best - float(mlp.min())
     err = results["mlp"]["error"][best_layer]
     d_c, lo_c, hi_c = P.paired_bootstrap(err, results["constant"]["error"][0], seed=SEED)
     lines = [
         f"model: {MODEL} ({feats['train'].info.get('checkpoint', CHECKPOINT) if features_root else CHECKPOINT or 'shipped'}), "
-        f"{L} layers, {len(feats['train'])} training pairs, {EPOCHS} epochs",
+        f"{L} layers, {len(feats['train'])} training pairs, {EPOCHS} epochs, {len(err)} test pairs",
         f"MLP: {float(mlp[0]):.2f} px at layer 0, {float(mlp.min()):.2f} px at best; layer {best_layer} "
         f"(best on validation) {float(mlp[best_layer]):.2f} px; "
         f"largest drop at layer {t_layer} ({t_layer / max(L - 1, 1):.0%} of the depth; the study: 12-14 of 24, ~50-60%)",
-        f"best control {ctrl_best:.2f} px: the best probe is {'better' if margin > 0 else 'NOT better'} "
-        f"by {abs(margin):.2f} px; best layer minus constant F on the same test pairs: {d_c:+.2f} px "
-        f"(95% bootstrap interval {lo_c:+.2f} to {hi_c:+.2f}: "
-        f"{'significant' if hi_c < 0 else 'not significant'})",
+        f"best probe minus best control: {float(mlp.min()) - ctrl_best:+.2f} px (medians); best layer minus "
+        f"constant F on the same test pairs: {d_c:+.2f} px (95% pair-bootstrap interval {lo_c:+.2f} to {hi_c:+.2f})",
         *([f"same layer, trained minus random weights: "
             + "{:+.2f} px (95% interval {:+.2f} to {:+.2f})".format(
                 *P.paired_bootstrap(err, results["random_weights"]["error"][best_layer], seed=SEED))]
           if "random_weights" in results else []),
-        f"linear probe best {float(lin.min()):.2f} px vs MLP {float(mlp.min()):.2f} px "
-        f"({'MLP lower, as the study' if float(mlp.min()) < float(lin.min()) else 'linear not worse: differs from the study'})",
-        f"1-epoch MLP best {float(one.min()):.2f} px "
-        f"({'higher than 30 epochs, as the study' if float(one.min()) > float(mlp.min()) else 'not higher: differs from the study'})",
-        f"σ3/σ1 min {float(sv.min()):.1e} at layer {int(sv.argmin())} "
-        f"({'within 1 layer of the drop' if abs(int(sv.argmin()) - t_layer) <= 1 else 'not at the drop'}; the study ≈2.5e-4)",
+        f"best layer, MLP minus linear probe: {float(mlp.min()) - float(lin.min()):+.2f} px (the study: MLP lower)",
+        f"best layer, 1-epoch minus 30-epoch MLP: {float(one.min()) - float(mlp.min()):+.2f} px (the study: 1 epoch higher)",
+        f"σ3/σ1 min {float(sv.min()):.1e} at layer {int(sv.argmin())}, {abs(int(sv.argmin()) - t_layer)} "
+        f"layer(s) from the drop (the study: ≈2.5e-4, at the drop)",
     ]
     return lines
 
 
-for line in verdict():
+for line in measurements():
     print("-", line)
 
 # %% [markdown]

@@ -423,8 +423,8 @@ plt.show()
 # hundred scored patches per direction (`acc.counts`), so differences of a few points between
 # heads are within the noise.
 #
-# The study's findings, and ours on this model (the verdicts below are computed from the numbers
-# above, not written in advance):
+# The study's findings, and ours on this model, as numbers (point estimates on the pairs the heads
+# were chosen on; the claims in the next cell decide, with intervals, on held-out pairs):
 
 # %% tags=["nbval-check-output"]
 best = acc.layer_scores()
@@ -439,9 +439,8 @@ print(f"1. Matching heads exist: best head {float(best.max()):.3f} vs chance {fl
       "the best of many heads, on the pairs it was chosen on: the claims below score held-out pairs.")
 print(f"2. Where: the best head is in layer {best_layer} of 0..{L - 1} ({third} layers). "
       "Study: VGGT layers ~10-16 of 24 (middle), DA3 middle layers, DUSt3R from the first decoder block.")
-beats_same = float(best.max()) > float(acc.same_position.mean())
-print(f"3. Beats the same-position guess: {'yes' if beats_same else 'no'} "
-      f"({float(best.max()):.3f} vs {float(acc.same_position.mean()):.3f}).")
+print(f"3. Best head minus the same-position guess: {float(best.max()) - float(acc.same_position.mean()):+.3f} "
+      f"({float(best.max()):.3f} vs {float(acc.same_position.mean()):.3f}; decided on held-out pairs below).")
 print(f"4. Symmetry: forward/reverse correlation over heads {acc.symmetry():.2f} "
       "(study: VGGT and DA3 symmetric, DUSt3R asymmetric with the reverse stronger).")
 fb = feat[1].disp_acc.mean(-1)
