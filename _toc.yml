@@ -19,6 +19,9 @@ parts:
   - caption: Beyond the study
     chapters:
       - file: book/09_emergence
+      - file: book/10_causal_ladder
+      - file: book/11_heads_as_matchers
+      - file: book/12_trifocal_probing
   - caption: For teachers
     chapters:
       - file: book/teaching

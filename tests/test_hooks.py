@@ -110,3 +110,49 @@ def test_attention_sites_layout(model):
     assert s.patch_tokens("key", 2) == slice(18, 24)
     m = s.token_mask(torch.eye(6, dtype=torch.bool), 0, 1)
     assert m.shape == (24, 24) and m.sum() == 6 and m[2, 10]
+
+
+# ------------------------------------------------------------------ pre-softmax scores (hook_scores)
+
+def test_scores_hook_sees_scaled_qk():
+    from helpers.models.hooks import HookPoint, attention
+
+    g = torch.Generator().manual_seed(2)
+    q, k, v = (torch.randn(2, 3, 5, 8, generator=g) for _ in range(3))
+    hp, hs = HookPoint(), HookPoint()
+    seen = {}
+    hs.add(lambda x, n: seen.__setitem__("scores", x.clone()))
+    hp.add(lambda x, n: seen.__setitem__("pattern", x.clone()))
+    out = attention(q, k, v, hp, hs)
+    torch.testing.assert_close(seen["scores"], q @ k.transpose(-2, -1) / 8 ** 0.5)
+    torch.testing.assert_close(seen["pattern"], seen["scores"].softmax(-1))
+    torch.testing.assert_close(out, torch.nn.functional.scaled_dot_product_attention(q, k, v), atol=1e-5, rtol=0)
+    # only the scores hooked (no pattern hook): still the explicit path, same output
+    hp2, hs2 = HookPoint(), HookPoint()
+    hs2.add(lambda x, n: None)
+    torch.testing.assert_close(attention(q, k, v, hp2, hs2), out, atol=1e-5, rtol=0)
+
+
+def test_scores_hook_on_model(model, views):
+    names = model.hook_names()
+    for i in range(model.num_layers):
+        assert f"aggregator.global_blocks.{i}.attn.hook_scores" in names
+        assert f"aggregator.frame_blocks.{i}.attn.hook_scores" in names
+    assert not any("hook_scores" in k for k in model.state_dict())  # checkpoints load strictly as before
+    site = "aggregator.global_blocks.1.attn"
+    ref, trace = model.run_with_trace(views, [f"{site}.hook_scores", f"{site}.hook_pattern"])
+    scores, pattern = trace[f"{site}.hook_scores"], trace[f"{site}.hook_pattern"]
+    assert scores.shape == pattern.shape
+    torch.testing.assert_close(scores.softmax(-1), pattern, atol=1e-6, rtol=0)
+    assert not torch.allclose(scores, pattern)  # the logits, not the probabilities
+    with torch.no_grad():
+        fused = model(views)
+        # a per-row constant added to the logits leaves the softmax, hence the output, unchanged ...
+        with model.hooks({f"{site}.hook_scores": lambda x, n: x + 3.0}):
+            shifted = model(views)
+        # ... flattening them (uniform attention) does not
+        with model.hooks({f"{site}.hook_scores": lambda x, n: torch.zeros_like(x)}):
+            flat = model(views)
+    torch.testing.assert_close(ref.extrinsics, fused.extrinsics, atol=1e-5, rtol=0)
+    torch.testing.assert_close(shifted.extrinsics, fused.extrinsics, atol=1e-5, rtol=0)
+    assert (flat.extrinsics - fused.extrinsics).abs().max() > 1e-4

@@ -41,6 +41,7 @@ name                                           shape                meaning
 ``dec_blocks2.{i}.attn.hook_pattern``          (B, h, P, P)         decoder 2 (view 2) self-attention
 ``dec_blocks.{i}.cross_attn.hook_pattern``     (B, h, P, P)         view 1 queries -> view 2 keys (cross-view)
 ``dec_blocks2.{i}.cross_attn.hook_pattern``    (B, h, P, P)         view 2 queries -> view 1 keys (cross-view)
+``<each of the above>.hook_scores``            as its hook_pattern  pre-softmax scores q k^T / sqrt(Dh)
 ``layers.{i}.hook_features``                   (B, 2, P, C_dec)     raw outputs of decoder block i: view 1
                                                                     (decoder 1) and view 2 (decoder 2) stacked
 =============================================  ===================  ==========================================
@@ -145,11 +146,12 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(dim, 3 * dim)
         self.proj = nn.Linear(dim, dim)
         self.hook_pattern = HookPoint()
+        self.hook_scores = HookPoint()  # pre-softmax scores; no parameters
 
     def forward(self, x: Tensor, pos: Tensor) -> Tensor:
         q, k, v = self.qkv(x).unflatten(-1, (3, self.num_heads, -1)).permute(2, 0, 3, 1, 4)
         q, k = rope2d(q, pos, self.rope_freq), rope2d(k, pos, self.rope_freq)
-        out = attention(q, k, v, self.hook_pattern)  # (B, h, N, Dh)
+        out = attention(q, k, v, self.hook_pattern, self.hook_scores)  # (B, h, N, Dh)
         return self.proj(out.transpose(1, 2).flatten(2))
 
 
@@ -162,12 +164,13 @@ class CrossAttention(nn.Module):
         self.projq, self.projk, self.projv = nn.Linear(dim, dim), nn.Linear(dim, dim), nn.Linear(dim, dim)
         self.proj = nn.Linear(dim, dim)
         self.hook_pattern = HookPoint()
+        self.hook_scores = HookPoint()  # pre-softmax scores; no parameters
 
     def forward(self, x: Tensor, y: Tensor, qpos: Tensor, kpos: Tensor) -> Tensor:
         n = self.num_heads
         q = rope2d(_heads(self.projq(x), n), qpos, self.rope_freq)
         k = rope2d(_heads(self.projk(y), n), kpos, self.rope_freq)
-        out = attention(q, k, _heads(self.projv(y), n), self.hook_pattern)
+        out = attention(q, k, _heads(self.projv(y), n), self.hook_pattern, self.hook_scores)
         return self.proj(out.transpose(1, 2).flatten(2))
 
 

@@ -13,6 +13,7 @@ Conventions (stated once, used by every model)
   scale; ``intrinsics (B, S, 3, 3)`` in pixels of the input image, OpenCV pixel convention (the
   centre of the top-left pixel is (0, 0)). Each wrapper converts from its model's own convention.
 * Attention patterns are post-softmax probabilities ``(B, heads, N_query, N_key)``; rows sum to 1.
+  Attention scores (``hook_scores``) are the logits before that softmax, same shape.
 * Knockout zeroes post-softmax probabilities and does not renormalise (as the study does).
 
 Standard hook names (each model lists its own with :meth:`HookedModel.hook_names`)
@@ -26,6 +27,11 @@ name                                 shape                  meaning
 ``<module path>.attn.hook_pattern``  (B, heads, Nq, Nk)     post-softmax attention of one block; the
                                                             cross-view ones are listed, with their token
                                                             layout, by ``attention_sites``
+``<module path>.attn.hook_scores``   (B, heads, Nq, Nk)     pre-softmax scores ``q k^T / sqrt(Dh)`` of the
+                                                            same block (the softmax's logits; a hook may
+                                                            replace them). Organism, VGGT and DUSt3R;
+                                                            DA3's blocks (the package's own attention)
+                                                            have ``hook_pattern`` only
 ===================================  =====================  =============================================
 
 "Layer i" means what the study calls layer i: for VGGT one frame block followed by one global block
@@ -75,21 +81,27 @@ class HookPoint(nn.Module):
         return x
 
 
-def attention(q: Tensor, k: Tensor, v: Tensor, hook_pattern: HookPoint) -> Tensor:
-    """Scaled dot-product attention that materialises the pattern only when a hook is attached.
+def attention(q: Tensor, k: Tensor, v: Tensor, hook_pattern: HookPoint,
+              hook_scores: HookPoint | None = None) -> Tensor:
+    """Scaled dot-product attention that materialises scores and pattern only when a hook is attached.
 
     Args:
         q: ``(B, heads, Nq, Dh)``; k, v: ``(B, heads, Nk, Dh)``.
-        hook_pattern: the block's pattern hook point.
+        hook_pattern: the block's pattern hook point (post-softmax probabilities).
+        hook_scores: the block's pre-softmax score hook point, or None for a block without one.
 
     Returns:
         ``(B, heads, Nq, Dh)``. Without hooks this is the fused kernel; with hooks it is
-        ``hook(softmax(q k^T / sqrt(Dh))) @ v`` (equal to float32 tolerance, tested).
+        ``hook_pattern(softmax(hook_scores(q k^T / sqrt(Dh)))) @ v`` (equal to float32 tolerance,
+        tested). A hook on the scores that returns a tensor edits the logits the softmax sees.
     """
-    if not hook_pattern.active:
+    scores_hooked = hook_scores is not None and hook_scores.active
+    if not hook_pattern.active and not scores_hooked:
         return F.scaled_dot_product_attention(q, k, v)
-    pattern = (q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5).softmax(dim=-1)
-    pattern = hook_pattern(pattern)
+    scores = q @ k.transpose(-2, -1) * q.shape[-1] ** -0.5
+    if scores_hooked:
+        scores = hook_scores(scores)
+    pattern = hook_pattern(scores.softmax(dim=-1))
     return pattern @ v
 
 

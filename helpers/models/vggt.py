@@ -38,6 +38,7 @@ Hook points (``model.hook_names()`` lists them all)::
     layers.{i}.hook_features                     (B, S, P, 2C) patch tokens after layer i
     aggregator.frame_blocks.{i}.attn.hook_pattern   (B*S, heads, T, T)   within-frame attention
     aggregator.global_blocks.{i}.attn.hook_pattern  (B, heads, S*T, S*T) all views; see attention_sites
+    <every block above>.attn.hook_scores         the same block's pre-softmax scores q k^T / sqrt(Dh)
     aggregator.patch_embed.blocks.{j}.attn.hook_pattern   DINOv2 (per image)
     camera_head.trunk.{j}.attn.hook_pattern      (B, heads, S, S)   camera trunk, across views
 
@@ -151,7 +152,8 @@ class Attention(nn.Module):
     """Multi-head self-attention with optional q/k LayerNorm (over the head dim) and 2D RoPE.
 
     Keys: ``qkv``, ``q_norm``, ``k_norm`` (only with ``qk_norm``), ``proj``. The pattern hook point
-    ``hook_pattern`` sees the post-softmax probabilities ``(B, heads, N, N)``.
+    ``hook_pattern`` sees the post-softmax probabilities ``(B, heads, N, N)``; ``hook_scores`` the
+    pre-softmax scores ``q k^T / sqrt(Dh)`` (after q/k norm and RoPE) of the same shape.
     """
 
     def __init__(self, dim: int, num_heads: int, qkv_bias: bool = True, proj_bias: bool = True,
@@ -165,6 +167,7 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim, bias=proj_bias)
         self.rope_freq = rope_freq
         self.hook_pattern = HookPoint()
+        self.hook_scores = HookPoint()  # no parameters: state dicts are unchanged
 
     def forward(self, x: Tensor, pos: Tensor | None = None) -> Tensor:
         B, N, C = x.shape
@@ -172,7 +175,7 @@ class Attention(nn.Module):
         q, k = self.q_norm(q), self.k_norm(k)
         if self.rope_freq is not None and pos is not None:
             q, k = rope_2d(q, pos, self.rope_freq), rope_2d(k, pos, self.rope_freq)
-        x = attention(q, k, v, self.hook_pattern)
+        x = attention(q, k, v, self.hook_pattern, self.hook_scores)
         return self.proj(x.transpose(1, 2).reshape(B, N, C))
 
 

@@ -1,0 +1,625 @@
+"""Heads as matchers (chapter 11): pre- vs post-softmax scores, reciprocity, and a head used as a matcher.
+
+Chapter 5 (:mod:`helpers.correspondence`) scores a cross-view head by the argmax of its post-softmax
+pattern over the other view's patches. This module asks three further questions, results as data
+(plotting in separate ``plot_*`` functions):
+
+* **Pre vs post softmax** -- :func:`head_matching` reads, for every cross-view head, both the raw scores
+  ``s = q k^T / sqrt(Dh)`` (``attn.hook_scores``) and the pattern ``p = softmax(s)`` over the *whole* row
+  (``attn.hook_pattern``). Within one query row restricted to the other view's patches the argmax is the
+  same (softmax is monotonic per row; ``agree`` counts it and is 1 up to exact ties), so the chapter-5
+  accuracy cannot tell them apart. They differ in
+
+  - soft measures: the model's own pattern puts mass ``p_ij`` on the true patch, out of a row that also
+    attends to its own view and the special tokens, while the scores read as a matcher over the other
+    view give ``softmax_j(s_ij)`` (the pattern renormalised over that view): ``soft_post = m_i * soft_pre``
+    with ``m_i`` the row's mass on the other view (``row_mass``); also over the 3x3 neighbourhood of the
+    true patches (``*3``);
+  - column operations: the dual softmax ``softmax_j(s) * softmax_i(s)`` of the scores vs the row- and
+    column-normalised pattern (``dual_pre`` / ``dual_post``): ``p_ij = exp(s_ij) / Z_i`` carries a
+    per-row constant that cancels along a row but not down a column;
+  - the full row: the argmax over *all* keys may leave the other view's patches (``inside`` is the
+    fraction that do not; ``full_row`` the hits of that stricter rule -- the same pre and post, again).
+
+* **Reciprocity** -- a source patch ``i`` of view 1 is *mutual* when the view-2 patch ``j`` it points at
+  points back at it (``argmax_i' a21[j, i'] = i``); ``mutual_fraction`` and ``mutual_accuracy`` (hits
+  among the mutual ones). Chance (:func:`mutual_chance`): independent uniform argmaxes are mutual with
+  probability ``1 / P_src``, and a mutual match is then correct with the ordinary chance level.
+
+* **A head as a matcher** -- :func:`cost_volumes` averages the chosen heads' patterns (or scores) into
+  one view1->view2 and one view2->view1 volume; :func:`mutual_nearest` keeps the mutual patch matches,
+  :func:`patch_centres` turns them into points (the centre of each patch: a patch-level matcher is
+  quantised to the patch grid), and :func:`score_matches` fits F by RANSAC (OpenCV, as
+  :mod:`helpers.matching`) and scores it by the Sampson error against the dense ground truth and the
+  rotation error of the pose it implies. :func:`sift_rows` is SIFT + ratio test + RANSAC scored the same way.
+
+Shapes: a *block* is ``(..., P_src, P_dst)`` (row i: source patch i over the target view's patches);
+a *patch map* is the bool block of ground-truth matches (:func:`helpers.correspondence.patch_maps_for`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import geometry, stats
+from .correspondence import (DIRECTIONS, _batches, _geometry, _model_device, chance_level, dilate_patch_map,
+                             patch_maps_for)
+from .datasets.pairs import views_from_samples
+from .evaluation import relative_pose, rotation_error_deg, sampson_rms
+from .matching import estimate_fundamental, sift_matches
+
+#: metric -> (numerator tally, denominator tally) of :class:`HeadMatching`
+METRICS: dict[str, tuple[str, str]] = {
+    "argmax_post": ("hits_post", "sources"), "argmax_pre": ("hits_pre", "sources"),
+    "agree": ("agree", "sources"), "inside": ("inside", "sources"), "full_row": ("full_hits", "sources"),
+    "row_mass": ("row_mass", "sources"),
+    "soft_post": ("soft_post", "sources"), "soft_pre": ("soft_pre", "sources"),
+    "soft_post3": ("soft_post3", "sources"), "soft_pre3": ("soft_pre3", "sources"),
+    "dual_post": ("dual_post", "sources"), "dual_pre": ("dual_pre", "sources"),
+    "mutual_fraction": ("mutual", "sources"), "mutual_accuracy": ("mutual_hits", "mutual"),
+}
+#: chance of each metric under uniform attention / uniformly random argmaxes: (numerator, denominator)
+CHANCE: dict[str, tuple[str, str]] = {
+    "argmax_post": ("expected", "sources"), "argmax_pre": ("expected", "sources"),
+    "full_row": ("expected", "sources"), "soft_post": ("expected", "sources"), "soft_pre": ("expected", "sources"),
+    "soft_post3": ("expected3", "sources"), "soft_pre3": ("expected3", "sources"),
+    "dual_post": ("expected", "sources"), "dual_pre": ("expected", "sources"),
+    "mutual_fraction": ("mutual_expected", "sources"), "mutual_accuracy": ("expected", "sources"),
+}
+
+
+# ----------------------------------------------------------------------------------------------
+# the rules on blocks (no model)
+# ----------------------------------------------------------------------------------------------
+
+def hits_at(argmax: Tensor, patch_map: Tensor) -> Tensor:
+    """Bool ``(..., P_src)``: is target ``argmax[..., i]`` a valid target of source ``i``?
+
+    argmax: long ``(..., P_src)``; patch_map: bool ``(..., P_src, P_dst)``, broadcast against it.
+    """
+    m = patch_map.bool().expand(*argmax.shape, patch_map.shape[-1])
+    return m.gather(-1, argmax.unsqueeze(-1)).squeeze(-1)
+
+
+def target_mass(prob: Tensor, patch_map: Tensor) -> Tensor:
+    """``(..., P_src)``: the probability mass row ``i`` of ``prob (..., P_src, P_dst)`` puts on its valid targets."""
+    return (prob * patch_map.to(prob.dtype)).sum(-1)
+
+
+def dual_softmax(scores: Tensor) -> Tensor:
+    """``softmax_j(s) * softmax_i(s)`` of a scores block ``(..., P_src, P_dst)`` (the dual softmax of LoFTR)."""
+    return scores.softmax(-1) * scores.softmax(-2)
+
+
+def dual_normalise(pattern: Tensor, eps: float = 1e-30) -> Tensor:
+    """The pattern block normalised along its rows times along its columns: ``(p / sum_j p) (p / sum_i p)``."""
+    return pattern / pattern.sum(-1, keepdim=True).clamp_min(eps) * (pattern / pattern.sum(-2, keepdim=True).clamp_min(eps))
+
+
+def mutual_mask(arg12: Tensor, arg21: Tensor) -> Tensor:
+    """Bool ``(..., P1)``: source ``i`` of view 1 and its target ``j = arg12[i]`` point at each other.
+
+    arg12: long ``(..., P1)`` indices into view 2; arg21: long ``(..., P2)`` indices into view 1.
+    """
+    back = arg21.gather(-1, arg12)
+    return back == torch.arange(arg12.shape[-1], device=arg12.device)
+
+
+def mutual_chance(patch_map: Tensor) -> tuple[float, float]:
+    """Chance of the mutual rule for independent, uniformly random argmaxes in both directions.
+
+    Source ``i``'s target ``j`` is uniform over ``P_dst``, and ``j``'s own argmax is ``i`` with probability
+    ``1 / P_src`` whatever ``j`` is; so a source is mutual with probability ``1 / P_src``, and a mutual
+    match is correct with probability ``n_i / P_dst``, the ordinary chance level. Returns
+    ``(mutual fraction, accuracy among mutual matches)`` over the valid sources of ``patch_map (..., P_src, P_dst)``.
+    """
+    return 1.0 / patch_map.shape[-2], chance_level(patch_map)
+
+
+# ----------------------------------------------------------------------------------------------
+# tracing: every statistic is reduced inside the hooks
+# ----------------------------------------------------------------------------------------------
+
+def _direction_stats(scores: Tensor | None, pattern: Tensor, site, src: int, dst: int, m: Tensor,
+                     near: Tensor) -> dict[str, Tensor]:
+    """Per-source statistics ``(B, heads, P_src)`` of one site and direction (see the module docstring)."""
+    q, k = site.patch_tokens("query", src), site.patch_tokens("key", dst)
+    rows = pattern[..., q, :].float()                       # (B, H, P_src, N_key): whole rows
+    post = rows[..., k]                                     # (B, H, P_src, P_dst)
+    pre = post.clamp_min(1e-30).log() if scores is None else scores.float()
+    m = m[:, None]
+    near = near[:, None]
+    arg_post, arg_pre = post.argmax(-1), pre.argmax(-1)
+    full = rows.argmax(-1) - k.start
+    inside = (full >= 0) & (full < post.shape[-1])
+    restricted = pre.softmax(-1)
+    out = {"arg": arg_post, "hits_post": hits_at(arg_post, m), "hits_pre": hits_at(arg_pre, m),
+           "agree": arg_post == arg_pre, "inside": inside,
+           "full_hits": inside & hits_at(full.clamp(0, post.shape[-1] - 1), m),
+           "row_mass": post.sum(-1),
+           "soft_post": target_mass(post, m), "soft_pre": target_mass(restricted, m),
+           "soft_post3": target_mass(post, near), "soft_pre3": target_mass(restricted, near),
+           "dual_post": hits_at(dual_normalise(post).argmax(-1), m)}
+    dual = torch.full_like(out["row_mass"], math.nan) if scores is None else hits_at(dual_softmax(pre).argmax(-1), m)
+    out["dual_pre"] = dual
+    return out
+
+
+@dataclass
+class HeadMatching:
+    """Per-pair tallies of every cross-view head's matching statistics.
+
+    tallies: ``{name: float (N, layers, heads, 2)}`` sums over each pair's valid source patches (last axis:
+        directions "12", "21"); consts: ``{"sources", "expected", "expected3", "mutual_expected": float (N, 2)}``
+        (valid sources; expected hits of a uniform target; the same for the 3x3 neighbourhood; expected
+        mutual sources). A metric of :data:`METRICS` is a ratio of sums over pairs.
+    """
+
+    tallies: dict[str, Tensor]
+    consts: dict[str, Tensor]
+    layers: tuple[int, ...]
+    heads: tuple[int, ...]
+    grid: tuple[int, int]
+    patch_size: int
+    has_scores: bool
+    label: str = ""
+    directions: tuple[str, ...] = ("12", "21")
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def num_pairs(self) -> int:
+        return int(self.consts["sources"].shape[0])
+
+    def _sum(self, name: str, idx) -> Tensor:
+        t = self.tallies[name] if name in self.tallies else self.consts[name][:, None, None, :]
+        t = t if idx is None else t[torch.as_tensor(idx, dtype=torch.long)]
+        return t.sum(0).expand(len(self.layers), len(self.heads), 2)
+
+    def rate(self, metric: str, pairs=None) -> Tensor:
+        """``(layers, heads, 2)``: the metric pooled over ``pairs`` (indices, repeats allowed; default all)."""
+        num, den = METRICS[metric]
+        return self._sum(num, pairs) / self._sum(den, pairs).clamp_min(1e-12)
+
+    def chance(self, metric: str) -> Tensor:
+        """``(2,)``: the metric's chance level (uniform attention / random argmaxes), per direction."""
+        num, den = CHANCE[metric]
+        return self.consts[num].sum(0) / self.consts[den].sum(0).clamp_min(1e-12)
+
+    def per_layer(self, metric: str, reduce: str = "max") -> Tensor:
+        """``(layers, 2)``: the best ("max") or mean head of each layer."""
+        r = self.rate(metric)
+        return r.amax(1) if reduce == "max" else r.mean(1)
+
+    def top(self, k: int = 3, metric: str = "argmax_post") -> list[tuple[int, int]]:
+        """The ``k`` best ``(layer, head)`` by the metric's mean over both directions, best first."""
+        s = torch.nan_to_num(self.rate(metric).mean(-1), nan=-1.0).flatten()
+        order = torch.argsort(s, descending=True, stable=True)[:k]
+        return [(self.layers[i // len(self.heads)], self.heads[i % len(self.heads)]) for i in order.tolist()]
+
+    def value(self, metric: str, layer: int, head: int, direction: str = "12") -> float:
+        return float(self.rate(metric)[self.layers.index(layer), self.heads.index(head),
+                                       self.directions.index(direction)])
+
+    def interval(self, metric: str, layer: int, head: int, direction: str = "12", n_boot: int = 2000,
+                 seed: int = 0, level: float = 0.95) -> tuple[float, float, float]:
+        """``(value, lo, hi)``: the metric of one head and its bootstrap interval over pairs."""
+        i, h, d = self.layers.index(layer), self.heads.index(head), self.directions.index(direction)
+        num, den = METRICS[metric]
+        a = self._per_pair(num)[:, i, h, d].numpy()
+        b = self._per_pair(den)[:, i, h, d].numpy()
+        reps = stats.bootstrap(lambda idx: a[idx].sum(1) / np.maximum(b[idx].sum(1), 1e-12), len(a), n_boot, seed)
+        lo, hi = stats.percentile_interval(reps, level)
+        return float(a.sum() / max(b.sum(), 1e-12)), lo, hi
+
+    def _per_pair(self, name: str) -> Tensor:
+        t = self.tallies[name] if name in self.tallies else self.consts[name][:, None, None, :]
+        return t.double().expand(self.num_pairs, len(self.layers), len(self.heads), 2)
+
+
+@torch.no_grad()
+def head_matching(model, samples: Sequence, batch_size: int = 4, label: str = "",
+                  neighbourhood: int = 1) -> HeadMatching:
+    """Pre- and post-softmax matching statistics and reciprocity of every cross-view head of ``model``.
+
+    Args:
+        model: a :class:`~helpers.models.hooks.HookedModel`; its ``attention_sites(2, hw)`` are read
+            through ``<site>.hook_pattern`` and, where the block has one, ``<site>.hook_scores``
+            (without it -- DA3 -- the pre-softmax row measures are computed from ``log p``, which differs
+            from the scores by a per-row constant, and the dual softmax of the scores is NaN).
+        samples: PairSamples at the model's input size.
+        neighbourhood: Chebyshev radius (patches) of the soft "near the true patch" mass (1: 3x3).
+
+    Returns:
+        :class:`HeadMatching` (per-pair tallies; metrics are ratios of sums over pairs).
+    """
+    samples = list(samples)
+    if not samples:
+        raise ValueError("head_matching needs at least one pair")
+    device = _model_device(model)
+    names = set(model.hook_names())
+    per_pair: dict[tuple[int, str, str], list[Tensor]] = {}
+    consts: dict[str, list[Tensor]] = {k: [] for k in ("sources", "expected", "expected3", "mutual_expected")}
+    has_scores = True
+    grid = ps = None
+    for batch in _batches(samples, batch_size):
+        views = views_from_samples(batch).to(device)
+        sites, grid, ps = _geometry(model, tuple(views.shape[-2:]), None)
+        maps = [patch_maps_for(s, ps, grid) for s in batch]
+        pm = {d: torch.stack([m[d] for m in maps]).to(device) for d in DIRECTIONS}
+        near = {d: dilate_patch_map(m, grid, neighbourhood) for d, m in pm.items()}
+        valid = {d: m.any(-1) for d, m in pm.items()}
+        consts["sources"].append(torch.stack([valid[d].sum(-1) for d in DIRECTIONS], -1).double().cpu())
+        for key, mp in (("expected", pm), ("expected3", near)):
+            consts[key].append(torch.stack([(mp[d].sum(-1).double() * valid[d]).sum(-1) / mp[d].shape[-1]
+                                            for d in DIRECTIONS], -1).cpu())
+        consts["mutual_expected"].append(torch.stack([valid[d].sum(-1).double() / pm[d].shape[-2]
+                                                      for d in DIRECTIONS], -1).cpu())
+        cache: dict[str, Tensor] = {}
+        per_site: dict[tuple[int, str], dict[str, Tensor]] = {}
+        fns = {}
+        for site in sites:
+            base = site.name.rsplit(".", 1)[0]
+            covered = [(d, sd) for d, sd in DIRECTIONS.items() if site.covers(*sd)]
+            if f"{base}.hook_scores" in names:
+                def keep_scores(x, n, base=base):
+                    cache[base] = x
+                fns[f"{base}.hook_scores"] = keep_scores
+            else:
+                has_scores = False
+
+            def on_pattern(x, n, site=site, base=base, covered=covered):
+                scores = cache.pop(base, None)
+                for d, (src, dst) in covered:
+                    q, k = site.patch_tokens("query", src), site.patch_tokens("key", dst)
+                    block = None if scores is None else scores[..., q, k]
+                    per_site[(site.layer, d)] = _direction_stats(block, x, site, src, dst, pm[d], near[d])
+            fns[site.name] = on_pattern
+        with model.hooks(fns):
+            model(views)
+        for (layer, d), st in per_site.items():
+            ok = valid[d][:, None]
+            other = per_site.get((layer, "21" if d == "12" else "12"))
+            if other is not None:
+                mutual = mutual_mask(st["arg"], other["arg"]) & ok
+                st["mutual"], st["mutual_hits"] = mutual, mutual & st["hits_post"]
+            for name, v in st.items():
+                if name != "arg":
+                    per_pair.setdefault((layer, d, name), []).append((v.double() * ok).sum(-1).cpu())
+    layers = tuple(sorted({layer for layer, _, _ in per_pair}))
+    num_heads = max(torch.cat(v).shape[1] for v in per_pair.values())
+    n = len(samples)
+    tallies: dict[str, Tensor] = {}
+    for (layer, d, name), v in per_pair.items():
+        t = tallies.setdefault(name, torch.full((n, len(layers), num_heads, 2), math.nan, dtype=torch.float64))
+        v = torch.cat(v)
+        t[:, layers.index(layer), : v.shape[1], list(DIRECTIONS).index(d)] = v
+    return HeadMatching(tallies=tallies, consts={k: torch.cat(v) for k, v in consts.items()}, layers=layers,
+                        heads=tuple(range(num_heads)), grid=tuple(grid), patch_size=int(ps), has_scores=has_scores,
+                        label=label)
+
+
+# ----------------------------------------------------------------------------------------------
+# heads as a matcher: cost volume -> mutual patch matches -> F
+# ----------------------------------------------------------------------------------------------
+
+@torch.no_grad()
+def cost_volumes(model, samples: Sequence, heads: Sequence[tuple[int, int]], source: str = "pattern",
+                 batch_size: int = 4) -> tuple[Tensor, Tensor]:
+    """The mean over ``heads`` (``(layer, head)``) of their cross-view blocks, per pair.
+
+    source: ``"pattern"`` (post-softmax, the model's own attention) or ``"scores"`` (pre-softmax logits).
+    Returns ``(C12 (N, P1, P2), C21 (N, P2, P1))`` float32 on the CPU.
+    """
+    if source not in ("pattern", "scores"):
+        raise ValueError(f"source must be 'pattern' or 'scores'; got {source!r}")
+    heads = [(int(l), int(h)) for l, h in heads]
+    if not heads:
+        raise ValueError("cost_volumes needs at least one (layer, head)")
+    device = _model_device(model)
+    out12, out21 = [], []
+    for batch in _batches(list(samples), batch_size):
+        views = views_from_samples(batch).to(device)
+        sites, _, _ = _geometry(model, tuple(views.shape[-2:]), None)
+        acc = {d: 0.0 for d in DIRECTIONS}
+        fns = {}
+        for site in sites:
+            chosen = [h for l, h in heads if l == site.layer]
+            if not chosen:
+                continue
+            name = site.name if source == "pattern" else site.name.rsplit(".", 1)[0] + ".hook_scores"
+
+            def reduce(x, n, site=site, chosen=chosen):
+                for d, (src, dst) in DIRECTIONS.items():
+                    if site.covers(src, dst):
+                        acc[d] = acc[d] + site.patch_block(x, src, dst)[:, chosen].float().sum(1)
+            fns[name] = reduce
+        if not fns:
+            raise ValueError(f"none of the heads {heads} is at a cross-view attention site of this model")
+        with model.hooks(fns):
+            model(views)
+        out12.append(acc["12"].cpu() / len(heads))
+        out21.append(acc["21"].cpu() / len(heads))
+    return torch.cat(out12), torch.cat(out21)
+
+
+def mutual_nearest(c12: Tensor, c21: Tensor) -> Tensor:
+    """Long ``(M, 2)`` patch pairs ``(i, j)``: ``j = argmax c12[i]`` and ``i = argmax c21[j]``.
+
+    c12: ``(P1, P2)`` view-1 sources over view-2 targets; c21: ``(P2, P1)`` (the reverse direction's
+    block; pass ``c12.T`` for a single symmetric volume).
+    """
+    if c12.dim() != 2 or c21.shape != c12.shape[::-1]:
+        raise ValueError(f"mutual_nearest needs c12 (P1, P2) and c21 (P2, P1); got {tuple(c12.shape)}, "
+                         f"{tuple(c21.shape)}")
+    arg12 = c12.argmax(-1)
+    keep = mutual_mask(arg12, c21.argmax(-1))
+    i = torch.nonzero(keep).flatten()
+    return torch.stack([i, arg12[i]], -1)
+
+
+def patch_centres(index: Tensor | np.ndarray, grid: tuple[int, int], patch_size: int) -> np.ndarray:
+    """``(M, 2)`` float64 pixel ``(x, y)`` of patch centres (OpenCV pixel centres: ``c * p + (p - 1) / 2``)."""
+    r, c = np.divmod(np.asarray(index, dtype=np.int64), grid[1])
+    half = (patch_size - 1) / 2.0
+    return np.stack([c * patch_size + half, r * patch_size + half], -1).astype(np.float64)
+
+
+def match_points(c12: Tensor, c21: Tensor, grid: tuple[int, int], patch_size: int) -> tuple[np.ndarray, np.ndarray, Tensor]:
+    """Mutual patch matches of one pair as point matches: ``(pts1 (M, 2), pts2 (M, 2), pairs (M, 2))``."""
+    pairs = mutual_nearest(c12, c21)
+    return patch_centres(pairs[:, 0], grid, patch_size), patch_centres(pairs[:, 1], grid, patch_size), pairs
+
+
+def score_matches(sample, pts1: np.ndarray, pts2: np.ndarray, threshold: float, seed: int = 0) -> dict:
+    """RANSAC F from matches (``helpers.matching.estimate_fundamental``), scored against the pair's truth.
+
+    Returns ``{"matches", "inliers", "valid", "sampson" (px, mean root Sampson over the dense ground-truth
+    correspondences), "rot_err" (deg, of the pose from E = K2^T F K1 with the true intrinsics)}``;
+    ``sampson`` and ``rot_err`` are NaN when no F is found (fewer than 8 matches, degenerate).
+    """
+    F, inl = estimate_fundamental(pts1, pts2, method="ransac", threshold=threshold, seed=seed)
+    row = {"matches": int(len(pts1)), "inliers": 0 if inl is None else int(inl.sum()), "valid": F is not None,
+           "sampson": math.nan, "rot_err": math.nan}
+    if F is None:
+        return row
+    row["sampson"] = sampson_rms(sample.pts1, sample.pts2, F)
+    K1, K2 = np.asarray(sample.K[0], np.float64), np.asarray(sample.K[1], np.float64)
+    E = K2.T @ F @ K1
+    try:
+        R, _, _ = geometry.pose_from_essential(E, pts1[inl], pts2[inl], K1, K2)
+        R_gt, _ = relative_pose(np.asarray(sample.extrinsics[0]), np.asarray(sample.extrinsics[1]))
+        row["rot_err"] = float(rotation_error_deg(np.asarray(R)[None], R_gt[None])[0])
+    except ValueError:  # E of rank < 2 or no pose puts the matches in front: no pose from this F
+        pass
+    return row
+
+
+def volume_rows(samples: Sequence, c12: Tensor, c21: Tensor, grid: tuple[int, int], patch_size: int,
+                label: str, threshold: float | None = None, seed: int = 0) -> list[dict]:
+    """Per pair: mutual-nearest patch matches of the volumes -> patch centres -> F by RANSAC -> scores.
+
+    threshold: RANSAC's inlier distance (px); default ``patch_size / 2``, the size of the quantisation
+    error of a patch-centre match. Each row also has ``correct``: the fraction of the patch matches that
+    are ground-truth patch matches (``patch_maps_for``).
+    """
+    thr = patch_size / 2.0 if threshold is None else float(threshold)
+    rows = []
+    for k, s in enumerate(samples):
+        p1, p2, pairs = match_points(c12[k], c21[k], grid, patch_size)
+        m = patch_maps_for(s, patch_size, grid)["12"]
+        correct = float(m[pairs[:, 0], pairs[:, 1]].float().mean()) if len(pairs) else math.nan
+        rows.append({"method": label, "config": str(s.meta.get("config", "all")), "correct": correct,
+                     **score_matches(s, p1, p2, thr, seed)})
+    return rows
+
+
+def oracle_patch_matches(pts1: np.ndarray, pts2: np.ndarray, grid: tuple[int, int], patch_size: int) -> Tensor:
+    """A perfect patch matcher: long ``(M, 2)`` patch pairs ``(i, j)``, one per view-1 patch with a match.
+
+    ``j`` is the view-2 patch holding the match of the view-1 point nearest the centre of patch ``i``
+    (from dense ground truth ``pts1, pts2 (N, 2)``). Its F error is what patch-centre quantisation alone costs.
+    """
+    p1, p2 = np.asarray(pts1, np.float64), np.asarray(pts2, np.float64)
+    c1, c2 = np.floor((p1 + 0.5) / patch_size).astype(int), np.floor((p2 + 0.5) / patch_size).astype(int)
+    rows, cols = grid
+    ok = (c1 >= 0).all(1) & (c1[:, 0] < cols) & (c1[:, 1] < rows) & (c2 >= 0).all(1) & (c2[:, 0] < cols) & (c2[:, 1] < rows)
+    i, j = c1[ok, 1] * cols + c1[ok, 0], c2[ok, 1] * cols + c2[ok, 0]
+    dist = np.abs(p1[ok] - patch_centres(i, grid, patch_size)).sum(1)
+    order = np.lexsort((dist, i))                 # by patch, nearest to its centre first
+    first = np.unique(i[order], return_index=True)[1]
+    return torch.as_tensor(np.stack([i[order][first], j[order][first]], -1), dtype=torch.long).reshape(-1, 2)
+
+
+def oracle_rows(samples: Sequence, patch_size: int, grid: tuple[int, int] | None = None,
+                threshold: float | None = None, seed: int = 0) -> list[dict]:
+    """:func:`oracle_patch_matches` -> patch centres -> RANSAC F, scored as :func:`volume_rows`.
+
+    grid: default the image size over ``patch_size``; a smaller ``patch_size`` shows what a finer grid buys.
+    """
+    thr = patch_size / 2.0 if threshold is None else float(threshold)
+    rows = []
+    for s in samples:
+        h, w = s.image_size(0)
+        g = grid or (h // patch_size, w // patch_size)
+        pairs = oracle_patch_matches(s.pts1, s.pts2, g, patch_size)
+        p1, p2 = patch_centres(pairs[:, 0], g, patch_size), patch_centres(pairs[:, 1], g, patch_size)
+        rows.append({"method": f"true patch matches ({patch_size} px cells)", "config": str(s.meta.get("config", "all")),
+                     "correct": 1.0, **score_matches(s, p1, p2, thr, seed)})
+    return rows
+
+
+def sift_rows(samples: Sequence, upsample: int = 1, threshold: float = 1.0, ratio: float = 0.8,
+              seed: int = 0, hires: Sequence | None = None) -> list[dict]:
+    """SIFT + Lowe's ratio test + RANSAC (``helpers.matching``) per pair, scored as :func:`volume_rows`.
+
+    upsample: SIFT runs on images enlarged this many times (small renders give it few keypoints); the
+        keypoints are mapped back to the original pixels (``x = (x_big + 0.5) / u - 0.5``).
+    hires: the same pairs rendered at a higher resolution (same cameras, K scaled with the image, as
+        :func:`helpers.scenes.render_pair` does): SIFT runs on those images instead, its keypoints are
+        mapped back the same way, and F is scored on ``samples``' ground truth.
+    """
+    import cv2
+
+    if hires is not None and len(hires) != len(samples):
+        raise ValueError(f"hires has {len(hires)} pairs for {len(samples)} samples: render the same pairs")
+    rows = []
+    for k, s in enumerate(samples):
+        im1, im2 = np.asarray(s.images[0]), np.asarray(s.images[1])
+        u = upsample
+        if hires is not None:
+            im1, im2 = np.asarray(hires[k].images[0]), np.asarray(hires[k].images[1])
+            u = im1.shape[1] / s.images[0].shape[1]
+        elif upsample > 1:
+            im1, im2 = (cv2.resize(im, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_CUBIC)
+                        for im in (im1, im2))
+        p1, p2 = sift_matches(im1, im2, ratio=ratio)
+        p1, p2 = ((p + 0.5) / u - 0.5 for p in (p1.astype(np.float64), p2.astype(np.float64)))
+        label = ("SIFT" + (f" ({upsample}x upsampled)" if upsample > 1 else "")) if hires is None \
+            else f"SIFT ({u:g}x renders)"
+        rows.append({"method": label, "config": str(s.meta.get("config", "all")), "correct": math.nan,
+                     **score_matches(s, p1, p2, threshold, seed)})
+    return rows
+
+
+def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], key: str = "sampson", n_boot: int = 2000,
+            seed: int = 0, groups: Sequence | None = None) -> dict:
+    """Method a vs b on the same pairs: paired median difference of ``key`` (a - b; negative: a is better)
+    with its bootstrap interval over the pairs where both found an F (``groups``: one label per pair, e.g.
+    the scene, to resample whole scenes), and each method's failures.
+
+    Returns ``{"diff", "lo", "hi", "n" (pairs in the difference), "median_a", "median_b", "wins_a" (share
+    of those pairs where a is lower), "fail_a", "fail_b", "fail_a_ci", "fail_b_ci", "pairs"}``.
+    """
+    a = np.array([r[key] for r in rows_a], float)
+    b = np.array([r[key] for r in rows_b], float)
+    both = np.isfinite(a) & np.isfinite(b)
+    out = {"pairs": len(a), "n": int(both.sum()), "fail_a": int((~np.isfinite(a)).sum()),
+           "fail_b": int((~np.isfinite(b)).sum())}
+    out["fail_a_ci"] = stats.binomial_interval(out["fail_a"], len(a))
+    out["fail_b_ci"] = stats.binomial_interval(out["fail_b"], len(b))
+    if out["n"] >= 2:
+        d, lo, hi, _ = stats.paired_difference(a, b, "median", n_boot, seed, groups)
+        out.update(diff=d, lo=lo, hi=hi, median_a=float(np.median(a[both])), median_b=float(np.median(b[both])),
+                   wins_a=float((a[both] < b[both]).mean()))
+    else:
+        out.update(diff=math.nan, lo=math.nan, hi=math.nan, median_a=math.nan, median_b=math.nan, wins_a=math.nan)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# figures (each takes the results above; no computation of its own)
+# ----------------------------------------------------------------------------------------------
+
+CONFIG_COLOURS = {"stereo": "C0", "small": "C1", "medium": "C2", "large": "C3"}
+
+
+def plot_pre_post(ax, hm: HeadMatching, neighbourhood: bool = False, direction: int = 0):
+    """Per layer, the best head's soft accuracy from the scores (softmax over the other view) and from the
+    model's pattern (whole-row softmax), with the argmax accuracy (identical for both) and chance."""
+    sfx = "3" if neighbourhood else ""
+    for metric, style, lab in ((f"soft_pre{sfx}", "-o", "pre-softmax scores (softmax over view 2)"),
+                               (f"soft_post{sfx}", "-s", "post-softmax pattern (whole row)"),
+                               ("argmax_post", ":^", "argmax hit rate (pre = post)")):
+        ax.plot(hm.layers, hm.per_layer(metric)[:, direction].numpy(), style, ms=4, label=lab)
+    chance = float(hm.chance(f"soft_post{sfx}")[direction])
+    ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
+    ax.set_xlabel("layer")
+    ax.set_ylabel("mass on the true patch" + (" or its 3x3 neighbours" if neighbourhood else "") + "\n(best head)")
+    ax.set_ylim(0, 1)
+    return ax
+
+
+def plot_mutual(axes, hm: HeadMatching, direction: int = 0):
+    """Left: per layer, the best head's mutual fraction with its chance. Right: every head's accuracy over
+    its mutual matches against over all its matches (colour: the mutual fraction)."""
+    ax = axes[0]
+    ax.plot(hm.layers, hm.per_layer("mutual_fraction")[:, direction].numpy(), "-o", ms=4, label="best head")
+    ax.plot(hm.layers, hm.per_layer("mutual_fraction", "mean")[:, direction].numpy(), "--s", ms=3, label="mean head")
+    ch = float(hm.chance("mutual_fraction")[direction])
+    ax.axhline(ch, color="k", ls=":", lw=1, label=f"chance 1/P ({ch:.4f})")
+    ax.set_xlabel("layer")
+    ax.set_ylabel("fraction of sources that are mutual")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=9)
+    ax = axes[1]
+    a = hm.rate("argmax_post")[..., direction].flatten().numpy()
+    mu = hm.rate("mutual_accuracy")[..., direction].flatten().numpy()
+    fr = hm.rate("mutual_fraction")[..., direction].flatten().numpy()
+    sc = ax.scatter(a, mu, c=fr, cmap="viridis", s=25, vmin=0)
+    ax.plot([0, 1], [0, 1], color="gray", lw=1, ls="--")
+    ax.axhline(float(hm.chance("mutual_accuracy")[direction]), color="k", ls=":", lw=1)
+    ax.set_xlabel("accuracy, all argmax matches")
+    ax.set_ylabel("accuracy, mutual matches only")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.figure.colorbar(sc, ax=ax, fraction=0.046, pad=0.04).set_label("mutual fraction")
+    return axes
+
+
+def plot_pairs_scatter(ax, rows_a: Sequence[dict], rows_b: Sequence[dict], key: str = "sampson",
+                       floor: float = 0.01):
+    """Per pair, method a's error (y) against b's (x), log axes, coloured by camera configuration;
+    failures (no F) drawn at the top / right edge as crosses."""
+    a = np.array([r[key] for r in rows_a], float)
+    b = np.array([r[key] for r in rows_b], float)
+    hi = float(np.nanmax(np.concatenate([a, b, [1.0]]))) * 2
+    for cfg, col in CONFIG_COLOURS.items():
+        sel = np.array([r["config"] == cfg for r in rows_a])
+        if not sel.any():
+            continue
+        x, y = np.clip(b[sel], floor, None), np.clip(a[sel], floor, None)
+        fail = ~np.isfinite(x) | ~np.isfinite(y)
+        ax.scatter(x[~fail], y[~fail], s=18, color=col, label=cfg)
+        ax.scatter(np.where(np.isfinite(x), x, hi)[fail], np.where(np.isfinite(y), y, hi)[fail], s=30,
+                   color=col, marker="x")
+    ax.plot([floor, hi], [floor, hi], color="gray", ls="--", lw=1)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"{rows_b[0]['method']}: {key} error")
+    ax.set_ylabel(f"{rows_a[0]['method']}: {key} error")
+    ax.legend(fontsize=9, title="below the diagonal: y is better", title_fontsize=9)
+    return ax
+
+
+def plot_differences(ax, comparisons: dict[str, dict], unit: str = "px"):
+    """Paired median differences (matcher - baseline) with their bootstrap intervals, one bar per comparison."""
+    labels = list(comparisons)
+    d = np.array([comparisons[k]["diff"] for k in labels])
+    lo = np.array([comparisons[k]["lo"] for k in labels])
+    hi = np.array([comparisons[k]["hi"] for k in labels])
+    y = np.arange(len(labels))
+    ax.barh(y, d, color=["C2" if h < 0 else "C3" if l > 0 else "C7" for l, h in zip(lo, hi)])
+    ax.errorbar(d, y, xerr=[d - lo, hi - d], fmt="none", ecolor="k", capsize=3)
+    ax.axvline(0, color="k", lw=1)
+    ax.set_yticks(y, [f"{k}\n(n={comparisons[k]['n']})" for k in labels], fontsize=9)
+    ax.set_xlabel(f"paired median difference ({unit}); < 0: the attention matcher is better")
+    return ax
+
+
+def plot_matches(axes, sample, pts1: np.ndarray, pts2: np.ndarray, correct: np.ndarray | None = None,
+                 patch_size: int | None = None, max_lines: int = 60, seed: int = 0):
+    """The two views side by side on ``axes[0]`` with match lines (green: a true patch match, red: not)."""
+    ax = axes if not isinstance(axes, (list, tuple, np.ndarray)) else np.atleast_1d(axes)[0]
+    im1, im2 = np.asarray(sample.images[0]), np.asarray(sample.images[1])
+    w = im1.shape[1]
+    ax.imshow(np.concatenate([im1, im2], 1))
+    idx = np.arange(len(pts1))
+    if len(idx) > max_lines:
+        idx = np.sort(np.random.default_rng(seed).choice(idx, max_lines, replace=False))
+    for k in idx:
+        ok = True if correct is None else bool(correct[k])
+        ax.plot([pts1[k, 0], pts2[k, 0] + w], [pts1[k, 1], pts2[k, 1]], color="lime" if ok else "red", lw=0.8)
+    if patch_size:
+        for x in range(0, 2 * w + 1, patch_size):
+            ax.axvline(x - 0.5, color="w", lw=0.2, alpha=0.5)
+        for yv in range(0, im1.shape[0] + 1, patch_size):
+            ax.axhline(yv - 0.5, color="w", lw=0.2, alpha=0.5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    return ax

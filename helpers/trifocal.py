@@ -1,0 +1,566 @@
+"""The trifocal tensor (Hartley & Zisserman ch. 15) and probes that read it out of three views' camera tokens.
+
+Geometry (torch, float64, batched over leading dimensions)
+----------------------------------------------------------
+The trifocal tensor of three cameras ``P1, P2, P3`` is a ``3 x 3 x 3`` array ``T[i, j, k] = T_i^{jk}``
+(view 1 index ``i`` covariant, views 2 and 3 contravariant). With the cameras moved to the canonical
+form ``P1 = [I | 0]``, ``P2 = [A | a4]``, ``P3 = [B | b4]`` (H&Z eq. 15.1)::
+
+    T_i = a_i b4^T - a4 b_i^T            (a_i, b_i: the i-th columns of A, B)
+
+Its incidence relations (H&Z table 15.1), for a point ``x`` in view 1, ``x'`` in view 2, ``x''`` in view 3
+and lines ``l'`` through ``x'``, ``l''`` through ``x''``::
+
+    point-line-line    x^i l'_j l''_k T_i^{jk} = 0
+    point-point-point  [x']_x (sum_i x^i T_i) [x'']_x = 0_{3x3}
+    point transfer     x''^k = x^i l'_j T_i^{jk}    (l' through x', not the epipolar line of x)
+
+:func:`transfer_point` takes ``l'`` through ``x'`` perpendicular to the epipolar line ``F_12 x``
+(H&Z sec. 15.3, the well-conditioned choice). The three fundamental matrices and the canonical
+cameras come back out of ``T`` by H&Z algorithm 15.1 (:func:`fundamentals_from_trifocal`,
+:func:`cameras_from_trifocal`). A ``3x3x3`` array has 26 degrees of freedom up to scale, a trifocal
+tensor 18: :func:`trifocal_consistency` measures how far an array is from the tensor of its own
+recovered cameras (0 for a true tensor), and :func:`epipolar_compatibility` checks three F's
+against each other (H&Z sec. 15.4: each camera centre's two images are corresponding points).
+
+Indices follow the rest of the book: views 0, 1, 2 (view 0 the reference), ``F[(i, j)]`` with
+``x_j^T F x_i = 0``.
+
+Probes (the study's future work)
+--------------------------------
+A probe reads all three views' camera tokens of one layer concatenated (``(L, N, 3C)``) and outputs
+27 numbers, read as the tensor ``T_n`` in the same normalised image coordinates as
+:mod:`helpers.probing` (``x_n = N x``, ``N`` from :func:`helpers.probing.make_targets`; ``T_n`` is
+``T_px`` transformed by :func:`transform_trifocal`). The loss is in **pixels**: the point-point-point
+transfer error ``|x''_transferred - x''|`` of ground-truth triple correspondences, under a pseudo-Huber
+penalty with scale ``ROBUST`` times the image size and clamped at the image size (a bad tensor sends
+some points to infinity).
+A triplet's reported error is the mean over its correspondences of the transfer error capped at the
+image size (a point sent off the image counts as lost, not as infinitely wrong). Training reuses
+:class:`helpers.probing.StackedProbe` (all layers at once) and chapter 4's recipe (Adam, StepLR, early
+stopping on validation, start at the best constant output, scale gauge): :func:`train_trifocal_probes`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from . import geometry as geo
+from . import probing as P
+from . import stats
+from .claims import Claim, Evidence, Exceeds, Near, decide
+
+ROBUST = 0.05          # pseudo-Huber scale of the training loss, as a fraction of max(H, W) (4.8 px at 96 px)
+PAIRS = ((0, 1), (0, 2), (1, 2))
+
+__all__ = ["ROBUST", "PAIRS", "trifocal_from_cameras", "transform_trifocal", "normalize_trifocal",
+           "perpendicular_lines", "transfer_point", "transfer_error", "point_line_line", "point_point_point",
+           "epipoles_from_trifocal", "cameras_from_trifocal", "fundamental_from_projections",
+           "fundamentals_from_trifocal", "trifocal_consistency", "epipolar_compatibility",
+           "triplet_correspondences", "triplet_points", "TripletTargets", "make_triplet_targets",
+           "train_trifocal_probes", "evaluate_trifocal_probes", "fit_constant_T", "constant_tensor_probe",
+           "drop_layer", "layer_bands", "trifocal_claims"]
+
+
+# ============================================================================ geometry
+def _t(x: Any, name: str, tail: tuple[int, ...]) -> Tensor:
+    x = torch.as_tensor(x)
+    if x.dim() < len(tail) or tuple(x.shape[-len(tail):]) != tail:
+        raise ValueError(f"{name} must have shape (*, {', '.join(map(str, tail))}); got {tuple(x.shape)}")
+    return x if x.is_floating_point() else x.double()
+
+
+def _hom(x: Tensor, name: str) -> Tensor:
+    if x.shape[-1] == 2:
+        return torch.cat([x, torch.ones_like(x[..., :1])], -1)
+    if x.shape[-1] == 3:
+        return x
+    raise ValueError(f"{name} must be (*, M, 2) pixels or (*, M, 3) homogeneous; got {tuple(x.shape)}")
+
+
+def normalize_trifocal(T: Tensor, eps: float = 1e-12) -> Tensor:
+    """Unit Frobenius norm and a fixed sign (the entry of largest magnitude positive): ``(*, 3, 3, 3)``."""
+    T = _t(T, "T", (3, 3, 3))
+    flat = T.flatten(-3)
+    sign = torch.sign(flat.gather(-1, flat.abs().argmax(-1, keepdim=True)))
+    return T / (flat.norm(dim=-1, keepdim=True).clamp_min(eps) * sign.where(sign != 0, torch.ones_like(sign)))[..., None, None]
+
+
+def trifocal_from_cameras(P1, P2, P3) -> Tensor:
+    """Trifocal tensor of three ``(*, 3, 4)`` camera matrices (H&Z eq. 15.1), unit norm.
+
+    The cameras are first moved to the canonical form ``P1 = [I | 0]`` by the world transformation
+    ``H = [[P1], [0 0 0 1]]^-1`` (needs ``P1``'s left 3x3 block invertible, i.e. a finite camera); any
+    other such transformation changes ``T`` only by its scale.
+
+    Returns:
+        ``T (*, 3, 3, 3)`` with ``T[..., i, j, k] = T_i^{jk}`` (:func:`normalize_trifocal`).
+    """
+    P1, P2, P3 = (_t(P, n, (3, 4)).double() for P, n in ((P1, "P1"), (P2, "P2"), (P3, "P3")))
+    bottom = torch.zeros(*P1.shape[:-2], 1, 4, dtype=P1.dtype)
+    bottom[..., 0, 3] = 1
+    H = torch.linalg.inv(torch.cat([P1, bottom], -2))
+    A, B = P2 @ H, P3 @ H
+    T = (torch.einsum("...ji,...k->...ijk", A[..., :3], B[..., 3])
+         - torch.einsum("...j,...ki->...ijk", A[..., 3], B[..., :3]))
+    return normalize_trifocal(T)
+
+
+def transform_trifocal(T, H1, H2, H3) -> Tensor:
+    """The tensor of the same cameras after the image transformations ``x_v -> H_v x_v`` (e.g. pixel ->
+    normalised coordinates): ``T'_i^{jk} = (H1^-1)^r_i H2^j_s H3^k_t T_r^{st}`` (H&Z sec. 15.1.3).
+
+    Args:
+        T: ``(*, 3, 3, 3)``; H1, H2, H3: ``(*, 3, 3)`` invertible. Returns ``(*, 3, 3, 3)``, unit norm.
+    """
+    T = _t(T, "T", (3, 3, 3))
+    H1, H2, H3 = (_t(H, n, (3, 3)).to(T.dtype) for H, n in ((H1, "H1"), (H2, "H2"), (H3, "H3")))
+    return normalize_trifocal(torch.einsum("...ri,...js,...kt,...rst->...ijk", torch.linalg.inv(H1), H2, H3, T))
+
+
+def perpendicular_lines(x1, x2, F12) -> Tensor:
+    """Lines in view 2 through ``x2``, perpendicular to the epipolar lines ``F12 x1`` (H&Z sec. 15.3):
+    ``l' = (l_2, -l_1, -x'_1 l_2 + x'_2 l_1)`` for ``F12 x1 = (l_1, l_2, l_3)``.
+
+    Args:
+        x1, x2: ``(*, M, 2)`` points (pixels, or any coordinates F12 is expressed in); F12: ``(*, 3, 3)``
+            with ``x2^T F12 x1 = 0``. Returns ``(*, M, 3)``.
+    """
+    x1h = _hom(torch.as_tensor(x1), "x1")
+    x2 = torch.as_tensor(x2)[..., :2]
+    le = x1h @ torch.as_tensor(F12).to(x1h.dtype).transpose(-1, -2)
+    a, b = le[..., 0], le[..., 1]
+    return torch.stack([b, -a, -x2[..., 0] * b + x2[..., 1] * a], -1)
+
+
+def transfer_point(T, x1, x2, F12) -> Tensor:
+    """Point transfer to view 3, ``x''^k = x^i l'_j T_i^{jk}`` with ``l'`` from :func:`perpendicular_lines`.
+
+    Args:
+        T: ``(*, 3, 3, 3)``; x1, x2: ``(*, M, 2)`` corresponding points of views 1 and 2; F12: ``(*, 3, 3)``
+            (only chooses the line through ``x2``; the ground truth when scoring a predicted ``T``).
+    Returns:
+        ``(*, M, 3)`` homogeneous points of view 3 (unnormalised; any scale of ``T`` gives the same point).
+    """
+    T = _t(T, "T", (3, 3, 3))
+    x1h = _hom(torch.as_tensor(x1).to(T.dtype), "x1")
+    l2 = perpendicular_lines(x1h, torch.as_tensor(x2).to(T.dtype), torch.as_tensor(F12).to(T.dtype))
+    return torch.einsum("...mi,...mj,...ijk->...mk", x1h, l2, T)
+
+
+def _dehomogenise(xh: Tensor, eps: float = 1e-6) -> Tensor:
+    xh = xh / xh.norm(dim=-1, keepdim=True).clamp_min(1e-30)
+    z = xh[..., 2:]
+    z = torch.where(z.abs() < eps, torch.full_like(z, eps) * torch.where(z < 0, -1.0, 1.0), z)
+    return xh[..., :2] / z
+
+
+def transfer_error(T, x1, x2, x3, F12) -> Tensor:
+    """Euclidean distance ``|x3_transferred - x3|`` (in the points' units, e.g. px): ``(*, M)``."""
+    return (_dehomogenise(transfer_point(T, x1, x2, F12)) - torch.as_tensor(x3).to(torch.as_tensor(T).dtype)[..., :2]
+            ).norm(dim=-1)
+
+
+def point_line_line(T, x1, l2, l3) -> Tensor:
+    """Algebraic point-line-line residual ``x^i l'_j l''_k T_i^{jk}``: ``(*, M)`` (0 for a true incidence)."""
+    T = _t(T, "T", (3, 3, 3))
+    x1h = _hom(torch.as_tensor(x1).to(T.dtype), "x1")
+    return torch.einsum("...mi,...mj,...mk,...ijk->...m", x1h, torch.as_tensor(l2).to(T.dtype),
+                        torch.as_tensor(l3).to(T.dtype), T)
+
+
+def point_point_point(T, x1, x2, x3) -> Tensor:
+    """``[x']_x (sum_i x^i T_i) [x'']_x``, ``(*, M, 3, 3)``: zero for a true triple correspondence (H&Z 15.8)."""
+    T = _t(T, "T", (3, 3, 3))
+    x1h, x2h, x3h = (_hom(torch.as_tensor(x).to(T.dtype), n) for x, n in ((x1, "x1"), (x2, "x2"), (x3, "x3")))
+    return geo.skew(x2h) @ torch.einsum("...mi,...ijk->...mjk", x1h, T) @ geo.skew(x3h)
+
+
+def epipoles_from_trifocal(T) -> tuple[Tensor, Tensor]:
+    """The epipoles ``e'`` (view 2) and ``e''`` (view 3) of camera 1's centre (H&Z alg. 15.1 (i)): the
+    common null vectors of the left null vectors ``u_i`` (``u_i^T T_i = 0``) and of the right null
+    vectors ``v_i`` (``T_i v_i = 0``). Least squares (SVD) for an array that is not quite a tensor.
+
+    Returns: ``e2, e3 (*, 3)`` unit vectors.
+    """
+    T = _t(T, "T", (3, 3, 3))
+    U, _, Vh = torch.linalg.svd(T)                        # T_i for each i: (*, 3, 3, 3)
+    u = U[..., :, :, 2]                                   # (*, 3 (i), 3): left null vector of T_i
+    v = Vh[..., :, 2, :]                                  # right null vector of T_i
+    e2 = torch.linalg.svd(u.transpose(-1, -2))[0][..., :, 2]   # e2^T [u1 u2 u3] = 0
+    e3 = torch.linalg.svd(v.transpose(-1, -2))[0][..., :, 2]
+    return e2, e3
+
+
+def cameras_from_trifocal(T) -> tuple[Tensor, Tensor]:
+    """Canonical cameras ``P2, P3 (*, 3, 4)`` of a tensor, with ``P1 = [I | 0]`` (H&Z alg. 15.1 (iii)):
+    ``P2 = [[T1, T2, T3] e'' | e']``, ``P3 = [(e'' e''^T - I) [T1^T, T2^T, T3^T] e' | e'']``."""
+    T = _t(T, "T", (3, 3, 3))
+    e2, e3 = epipoles_from_trifocal(T)
+    Te3 = torch.einsum("...ijk,...k->...ji", T, e3)         # column i: T_i e''
+    Tte2 = torch.einsum("...ijk,...j->...ki", T, e2)        # column i: T_i^T e'
+    eye = torch.eye(3, dtype=T.dtype)
+    P2 = torch.cat([Te3, e2[..., None]], -1)
+    P3 = torch.cat([(e3[..., :, None] * e3[..., None, :] - eye) @ Tte2, e3[..., None]], -1)
+    return P2, P3
+
+
+def fundamental_from_projections(Pa, Pb) -> Tensor:
+    """F of two projective cameras ``(*, 3, 4)``, ``x_b^T F x_a = 0``: ``[Pb C_a]_x Pb Pa^+`` (H&Z 9.1),
+    unit norm (sign fixed as :func:`helpers.geometry.normalize_fundamental`)."""
+    Pa, Pb = _t(Pa, "Pa", (3, 4)).double(), _t(Pb, "Pb", (3, 4)).double()
+    C = torch.linalg.svd(Pa)[2][..., -1, :]                   # centre: Pa C = 0
+    return geo.normalize_fundamental(geo.skew((Pb @ C[..., None])[..., 0]) @ Pb @ torch.linalg.pinv(Pa))
+
+
+def fundamentals_from_trifocal(T) -> dict[tuple[int, int], Tensor]:
+    """The three pairwise F of a tensor (H&Z alg. 15.1 (ii)), ``{(i, j): F (*, 3, 3)}`` with ``x_j^T F x_i = 0``:
+    ``F01 = [e']_x [T1, T2, T3] e''``, ``F02 = [e'']_x [T1^T, T2^T, T3^T] e'``, ``F12`` from the canonical
+    cameras. Each unit norm. Three F's that come out of one array are compatible by construction
+    (they are the F's of three cameras): an inconsistent array shows in :func:`trifocal_consistency`."""
+    T = _t(T, "T", (3, 3, 3)).double()
+    e2, e3 = epipoles_from_trifocal(T)
+    F01 = geo.skew(e2) @ torch.einsum("...ijk,...k->...ji", T, e3)
+    F02 = geo.skew(e3) @ torch.einsum("...ijk,...j->...ki", T, e2)
+    P2, P3 = cameras_from_trifocal(T)
+    return {(0, 1): geo.normalize_fundamental(F01), (0, 2): geo.normalize_fundamental(F02),
+            (1, 2): fundamental_from_projections(P2, P3)}
+
+
+def trifocal_consistency(T) -> Tensor:
+    """How far a ``(*, 3, 3, 3)`` array is from a trifocal tensor: the sine of the angle between it and
+    the tensor of its own recovered cameras (:func:`cameras_from_trifocal`), as 27-vectors (sign
+    ignored). 0 for a true tensor; about 1 for a random array. Returns ``(*,)``."""
+    T = _t(T, "T", (3, 3, 3)).double()
+    P2, P3 = cameras_from_trifocal(T)
+    P1 = torch.zeros_like(P2)
+    P1[..., :3, :3] = torch.eye(3, dtype=T.dtype)
+    a, b = normalize_trifocal(T).flatten(-3), trifocal_from_cameras(P1, P2, P3).flatten(-3)
+    cos = (a * b).sum(-1).abs().clamp(max=1.0)
+    return (1 - cos ** 2).clamp_min(0).sqrt()
+
+
+def epipolar_compatibility(F01, F02, F12) -> Tensor:
+    """H&Z sec. 15.4: three F's belong to one camera triple only if, for each camera ``k``, its centre's
+    images in the other two views correspond: ``e_{j,k}^T F_ij e_{i,k} = 0`` (``e_{a,b}``: the epipole in
+    view ``a`` of camera ``b``). Returns ``(*, 3)`` residuals ``|e^T F e|`` of unit vectors and unit-norm
+    F, for ``k = 2, 1, 0``: 0 for a compatible triple."""
+    F01, F02, F12 = (geo.normalize_fundamental(_t(F, n, (3, 3)).double())
+                     for F, n in ((F01, "F01"), (F02, "F02"), (F12, "F12")))
+    e01_r, e01_l = geo.epipoles(F01)      # e_{0,1}, e_{1,0}
+    e02_r, e02_l = geo.epipoles(F02)      # e_{0,2}, e_{2,0}
+    e12_r, e12_l = geo.epipoles(F12)      # e_{1,2}, e_{2,1}
+
+    def form(a, F, b):
+        return (a[..., None, :] @ F @ b[..., :, None])[..., 0, 0].abs()
+
+    return torch.stack([form(e12_r, F01, e02_r), form(e12_l, F02, e01_r), form(e02_l, F12, e01_l)], -1)
+
+
+# ============================================================================ triplet correspondences
+def triplet_correspondences(sample: Any, rel_tol: float = 0.01) -> np.ndarray:
+    """Pixels of view 0 that see a surface visible in views 1 and 2, with their matches: ``(3, N, 2)``
+    float32 (depth-checked by :func:`helpers.probing.correspondences_from_depth`, view 0 pixel centres)."""
+    d, K, T = (np.asarray(getattr(sample, k)) for k in ("depth", "K", "extrinsics"))
+    if len(K) != 3:
+        raise ValueError(f"a triplet has 3 views; this sample has {len(K)}")
+    a0, a1 = P.correspondences_from_depth(d[0], K[0], T[0], d[1], K[1], T[1], rel_tol)
+    b0, b2 = P.correspondences_from_depth(d[0], K[0], T[0], d[2], K[2], T[2], rel_tol)
+    w = d.shape[-1]
+    ka = a0[:, 1].astype(np.int64) * w + a0[:, 0].astype(np.int64)
+    kb = b0[:, 1].astype(np.int64) * w + b0[:, 0].astype(np.int64)
+    _, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    return np.stack([a0[ia], a1[ia], b2[ib]]).astype(np.float32)
+
+
+def triplet_points(samples: Sequence, num_points: int = 128, seed: int = 0) -> tuple[Tensor, Tensor, Tensor]:
+    """Seeded subsample of every triplet's correspondences: ``pts (N, 3, M, 2)`` float32, ``valid (N, M)``
+    bool (False for padding), ``count (N,)`` int64 (how many the triplet had before subsampling)."""
+    pts = np.zeros((len(samples), 3, num_points, 2), np.float32)
+    valid = np.zeros((len(samples), num_points), bool)
+    count = np.zeros(len(samples), np.int64)
+    for k, s in enumerate(samples):
+        c = triplet_correspondences(s)
+        count[k] = c.shape[1]
+        idx = np.random.default_rng([seed, k]).choice(c.shape[1], min(num_points, c.shape[1]), replace=False)
+        pts[k, :, :len(idx)] = c[:, idx]          # random order: any prefix is a random subsample
+        valid[k, :len(idx)] = True
+    return torch.as_tensor(pts), torch.as_tensor(valid), torch.as_tensor(count)
+
+
+# ============================================================================ probe targets and loss
+@dataclass
+class TripletTargets:
+    """What the trifocal loss needs for N triplets, in normalised coordinates (float32)."""
+
+    x0: Tensor      # (N, M, 3) homogeneous normalised points of view 0
+    x1: Tensor      # (N, M, 3) view 1
+    x2: Tensor      # (N, M, 2) view 2 (euclidean)
+    l1: Tensor      # (N, M, 3) lines through x1 perpendicular to the ground-truth epipolar lines of x0
+    w: Tensor       # (N, M) 1 for real correspondences, 0 for padding
+    s: Tensor       # (N,) pixel -> normalised scale; a distance d_n is d_n / s pixels
+    cap: Tensor     # (N,) max(H, W) px: a transfer error is capped here when reported
+    T: Tensor       # (N, 27) ground-truth T_n (unit norm)
+    Nm: Tensor      # (N, 3, 3) pixel -> normalised map
+
+    def __len__(self) -> int:
+        return self.x0.shape[0]
+
+    def index(self, idx: Tensor) -> "TripletTargets":
+        return TripletTargets(*(getattr(self, k)[idx] for k in self.__dataclass_fields__))
+
+    def to(self, device) -> "TripletTargets":
+        return TripletTargets(*(getattr(self, k).to(device) for k in self.__dataclass_fields__))
+
+
+def make_triplet_targets(fs: P.FeatureSet, pts: Tensor, valid: Tensor) -> TripletTargets:
+    """Targets of N triplets from their FeatureSet (cameras, image size, ground-truth F of views 0-1) and
+    their triple correspondences ``pts (N, 3, M, 2)`` pixels, ``valid (N, M)`` (:func:`triplet_points`)."""
+    if fs.K.shape[1] != 3 or (0, 1) not in fs.pairs:
+        raise ValueError(f"make_triplet_targets needs triplet features (3 views, pair (0, 1)); got "
+                         f"{fs.K.shape[1]} views, pairs {fs.pairs}")
+    if len(pts) != len(fs):
+        raise ValueError(f"pts has {len(pts)} triplets, the FeatureSet {len(fs)}: compute both from the same samples")
+    pt = P.make_targets(fs, fs.pairs.index((0, 1)))             # the normalisation of chapter 4
+    Nm = pt.Nm.double()
+    hom = torch.cat([pts.double(), torch.ones_like(pts[..., :1]).double()], -1) @ Nm[:, None].transpose(-1, -2)
+    Ninv = torch.linalg.inv(Nm)
+    F01n = Ninv.transpose(-1, -2) @ fs.F[:, fs.pairs.index((0, 1))].double() @ Ninv
+    l1 = perpendicular_lines(hom[:, 0], hom[:, 1, ..., :2], F01n)
+    Ps = geo.projection_matrix(fs.K.double(), fs.extrinsics.double())     # (N, 3, 3, 4)
+    Tn = transform_trifocal(trifocal_from_cameras(Ps[:, 0], Ps[:, 1], Ps[:, 2]), Nm, Nm, Nm)
+    return TripletTargets(hom[:, 0].float(), hom[:, 1].float(), hom[:, 2, ..., :2].float(), l1.float(),
+                          valid.float(), pt.s.float(), fs.image_hw.max(-1).values.float(), Tn.flatten(1).float(),
+                          pt.Nm.float())
+
+
+def _transfer_px(out: Tensor, tg: TripletTargets) -> Tensor:
+    """``out (G, B, 27)`` -> transfer error ``(G, B, M)`` in pixels."""
+    T = out.reshape(*out.shape[:-1], 3, 3, 3)
+    xh = torch.einsum("bmi,bmj,gbijk->gbmk", tg.x0, tg.l1, T)
+    return (_dehomogenise(xh) - tg.x2[None]).norm(dim=-1) / tg.s[None, :, None]
+
+
+def _robust(d: Tensor, tg: TripletTargets) -> Tensor:
+    """``(G, B, M)`` px -> ``(G, B)``: per triplet, the mean over its correspondences of the pseudo-Huber
+    penalty ``sqrt(d^2 + c^2) - c`` (px; ``c = ROBUST * cap``) of the transfer error clamped at ``cap``:
+    quadratic near 0, linear beyond ``c`` (a point far off still pulls, with a bounded gradient), and flat
+    beyond the image size (a point sent to infinity by a near-degenerate tensor does not dominate)."""
+    c = (ROBUST * tg.cap)[None, :, None]
+    dc = torch.minimum(d, tg.cap[None, :, None])
+    rho = (dc ** 2 + c ** 2).sqrt() - c
+    return (rho * tg.w).sum(-1) / tg.w.sum(-1).clamp_min(1)
+
+
+def _triplet_loss(probe: nn.Module, X: Tensor, tg: TripletTargets, gauge: float = 0.0) -> Tensor:
+    """(G, B) per-triplet robust transfer loss (px, :func:`_robust`), plus the scale gauge."""
+    out = probe(X)
+    loss = _robust(_transfer_px(out, tg), tg)
+    if gauge:
+        loss = loss + gauge * (out.pow(2).sum(-1) - 1).pow(2)
+    return loss
+
+
+# ============================================================================ training and evaluation
+def constant_tensor_probe(T: Tensor) -> P.StackedProbe:
+    """A one-probe linear probe of a 1-d zero input whose bias is ``T`` (27): score a constant like any probe
+    (feed ``torch.zeros(1, N, 1)``)."""
+    p = P.StackedProbe(1, 1, hidden=0, out=27)
+    with torch.no_grad():
+        p.weights[0].zero_()
+        p.biases[0].copy_(torch.as_tensor(T, dtype=torch.float32).reshape(1, 1, 27))
+    return p.eval()
+
+
+def fit_constant_T(targets: TripletTargets, val_targets: TripletTargets | None = None, *, candidates: int = 48,
+                   keep: int = 4, steps: int = 400, lr: float = 0.03, max_points: int = 64,
+                   seed: int = 0) -> Tensor:
+    """Control: the single ``T_n`` that minimises the loss on ``targets``. The loss is far from convex
+    (transfer sends points to infinity near degenerate tensors), so the starts are the ground-truth
+    tensors of ``candidates`` training triplets; the ``keep`` best are refined with full-batch Adam
+    (``steps``, ``lr``, on the first ``max_points`` correspondences of each triplet, a random subsample)
+    and the best on ``val_targets`` (or the training set) is returned (unit norm, ``(27,)``)."""
+    gen = torch.Generator().manual_seed(seed)
+    fit = targets.index(torch.arange(len(targets)))
+    fit = TripletTargets(*(v[:, :max_points] if k in ("x0", "x1", "x2", "l1", "w") else v
+                           for k, v in fit.__dict__.items()))
+    pick = torch.randperm(len(targets), generator=gen)[:candidates]
+    start = targets.T[pick]                                          # (C, 27)
+
+    def loss_of(Tc: Tensor, tg: TripletTargets) -> Tensor:
+        return _robust(_transfer_px(Tc[:, None].expand(len(Tc), len(tg), 27), tg), tg).mean(1)
+
+    with torch.no_grad():
+        best = loss_of(start, fit).argsort()[:keep]
+    Tc = nn.Parameter(start[best].clone())
+    opt = torch.optim.Adam([Tc], lr=lr)
+    for _ in range(steps):
+        opt.zero_grad(set_to_none=True)
+        loss_of(Tc, fit).sum().backward()
+        opt.step()
+    with torch.no_grad():
+        k = int(loss_of(Tc, val_targets if val_targets is not None else fit).argmin())
+        return (Tc[k] / Tc[k].norm()).detach().clone()
+
+
+def train_trifocal_probes(X: Tensor, targets: TripletTargets, X_val: Tensor, val_targets: TripletTargets, *,
+                          kind: str = "mlp", epochs: int = 30, lr: float = 1e-4, step_size: int = 10,
+                          gamma: float = 0.5, batch_size: int = 32, hidden: int = 512, gauge: float = 1.0,
+                          init_T: Tensor | None = None, init_scale: float = 0.1, seed: int = 0,
+                          device: str | torch.device = "cpu") -> P.TrainedProbes:
+    """G probes at once (one per layer, or per layer x control) to the trifocal tensor: chapter 4's
+    :func:`helpers.probing.train_probes` recipe (Adam + StepLR per epoch, early stopping per probe on the
+    validation loss, standardised inputs, the scale gauge, start at ``init_T`` with the last layer
+    scaled by ``init_scale``) with 27 outputs and the robust pixel transfer loss.
+
+    Args:
+        X: ``(G, N, D)`` inputs (e.g. ``probing.probe_inputs(fs, 0, "all")``); X_val ``(G, N_val, D)``.
+    Returns:
+        :class:`helpers.probing.TrainedProbes` (``head="trifocal"``; history in px of the robust loss).
+    """
+    if kind not in ("mlp", "linear"):
+        raise ValueError(f"kind must be 'mlp' or 'linear'; got {kind!r}")
+    if X.dim() != 3 or X.shape[1] != len(targets):
+        raise ValueError(f"X must be (G, N, D) with N = {len(targets)} training triplets; got {tuple(X.shape)}")
+    t0 = time.perf_counter()
+    G, N, D = X.shape
+    probe = P.StackedProbe(G, D, hidden if kind == "mlp" else 0, 27, seed).to(device)
+    X, X_val = X.float().to(device), X_val.float().to(device)
+    targets, val_targets = targets.to(device), val_targets.to(device)
+    if init_T is not None:
+        with torch.no_grad():
+            probe.weights[-1].mul_(init_scale)
+            probe.biases[-1].copy_(init_T.reshape(1, 1, 27).float().to(device))
+    probe.mean.copy_(X.mean(1, keepdim=True))
+    probe.std.copy_(X.std(1, keepdim=True).clamp_min(1e-6) if N > 1 else torch.ones_like(probe.std))
+    opt = torch.optim.Adam(probe.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_size, gamma=gamma)
+    gen = torch.Generator().manual_seed(seed)
+    best = {k: v.detach().clone() for k, v in probe.state_dict().items()}
+    best_val = torch.full((G,), float("inf"), device=device)
+    best_epoch = torch.zeros(G, dtype=torch.long)
+    hist_train, hist_val = [], []
+    for epoch in range(epochs):
+        perm = torch.randperm(N, generator=gen).to(device)
+        total = torch.zeros(G, device=device)
+        for b in range(0, N, batch_size):
+            idx = perm[b:b + batch_size]
+            loss = _triplet_loss(probe, X[:, idx], targets.index(idx), gauge)
+            opt.zero_grad(set_to_none=True)
+            loss.mean(1).sum().backward()       # sum over probes: each gets its own gradient
+            opt.step()
+            total += loss.detach().sum(1)
+        sched.step()
+        with torch.no_grad():
+            val = _triplet_loss(probe, X_val, val_targets).mean(1)
+        hist_train.append((total / N).cpu())
+        hist_val.append(val.cpu())
+        better = val < best_val
+        if better.any():
+            best_val = torch.where(better, val, best_val)
+            best_epoch[better.cpu()] = epoch
+            for k, v in probe.state_dict().items():
+                best[k][better] = v.detach()[better]
+    probe.load_state_dict(best)
+    return P.TrainedProbes(probe.eval(), "trifocal", {"train": torch.stack(hist_train), "val": torch.stack(hist_val)},
+                           best_epoch, time.perf_counter() - t0)
+
+
+@torch.no_grad()
+def evaluate_trifocal_probes(trained: P.TrainedProbes | P.StackedProbe, X: Tensor, targets: TripletTargets,
+                             pair_targets: dict[tuple[int, int], P.Targets] | None = None) -> dict[str, Any]:
+    """Test metrics of each probe's tensor.
+
+    Returns:
+        ``error (G, N)``: per triplet, the mean over its correspondences of the transfer error (px) capped
+        at ``max(H, W)``; ``median``, ``mean (G,)`` over triplets; ``consistency (G, N)``
+        (:func:`trifocal_consistency` of the predicted tensor); ``tensor (G, N, 27)`` the predicted ``T_n``;
+        and with ``pair_targets`` (``{(i, j): probing.make_targets(fs, q)}``), ``F_error``: ``{(i, j): (G, N)}``
+        the mean root Sampson distance (px) of the F's recovered from the predicted tensor.
+    """
+    probe = trained.probe if isinstance(trained, P.TrainedProbes) else trained
+    device = probe.mean.device
+    out = probe(X.float().to(device)).cpu()
+    tg = targets
+    d = torch.minimum(_transfer_px(out.double(), TripletTargets(*(v.double() for v in tg.__dict__.values()))),
+                      tg.cap.double()[None, :, None])
+    err = ((d * tg.w).sum(-1) / tg.w.sum(-1).clamp_min(1)).float()
+    T = out.double().reshape(*out.shape[:-1], 3, 3, 3)
+    res: dict[str, Any] = {"error": err, "median": err.median(1).values, "mean": err.mean(1),
+                           "consistency": trifocal_consistency(T).float(), "tensor": normalize_trifocal(T).flatten(-3)}
+    if pair_targets:
+        Fs = fundamentals_from_trifocal(T)
+        res["F_error"] = {}
+        for ij, pt in pair_targets.items():
+            e = P.sampson_px(Fs[ij], pt.x1[None].double(), pt.x2[None].double(), pt.s[None].double()).clamp_min(0).sqrt()
+            res["F_error"][ij] = ((e * pt.w).sum(-1) / pt.w.sum(-1).clamp_min(1)).float()
+    return res
+
+
+# ============================================================================ summaries and the claim
+def drop_layer(curves: np.ndarray) -> np.ndarray:
+    """``(B, L)`` median-error curves -> ``(B,)`` the layer of the largest drop from the previous layer
+    (chapter 4's transition rule, :func:`helpers.probing.transition_layer`)."""
+    c = np.asarray(curves, float)
+    return np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1
+
+
+def layer_bands(per_unit, groups=None, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> np.ndarray:
+    """Per layer, the percentile interval of the median over units (bootstrap over ``groups``, e.g. scenes):
+    ``(L, N)`` -> ``(L, 2)``."""
+    v = np.asarray(per_unit, float)
+    out = np.empty((len(v), 2))
+    for layer, row in enumerate(v):
+        reps = stats.bootstrap(lambda i: np.median(row[i], axis=1), len(row), n_boot, seed, groups)
+        out[layer] = stats.percentile_interval(reps, level)
+    return out
+
+
+TRIFOCAL = {
+    "readable": Claim("ch12.readable", "the trifocal tensor is readable: the best trifocal probe beats the best "
+                      "constant tensor", "future work", "median transfer error (px), MLP probe at its best layer "
+                      "on validation", "the best constant tensor (fitted on train)", Exceeds(lower_is_better=True, unit=" px")),
+    "learned": Claim("ch12.learned", "... and beats the same probe on the random-weights twin (same layer)",
+                     "future work", "median transfer error (px), same layer", "random-weights twin",
+                     Exceeds(lower_is_better=True, unit=" px")),
+    "pair_readable": Claim("ch12.pair_readable", "on the same triplets, F of views 0-1 is readable: the best F "
+                           "probe beats the best constant F", "ch. 4", "median root Sampson (px), MLP at its best "
+                           "layer on validation", "the best constant F", Exceeds(lower_is_better=True, unit=" px")),
+    "pair_learned": Claim("ch12.pair_learned", "... and beats the random-weights twin", "ch. 4",
+                          "median root Sampson (px), same layer", "random-weights twin",
+                          Exceeds(lower_is_better=True, unit=" px")),
+    "same_layers": Claim("ch12.same_layers", "three-view information appears where two-view information does: "
+                         "the trifocal probe's largest drop is within one layer of the pairwise F probe's",
+                         "future work", "layer of the largest drop of each median-error curve (same resamples)",
+                         "each other, ±1 layer", Near(1),
+                         requires=("ch12.readable", "ch12.learned", "ch12.pair_readable", "ch12.pair_learned")),
+}
+
+
+def trifocal_claims(tri, tri_constant, tri_twin, pair, pair_constant, pair_twin, best: dict[str, int],
+                    groups=None, seed: int = 0) -> list[Evidence]:
+    """The chapter's claims, decided as one family (Holm). ``tri``, ``tri_twin``: ``(L, N)`` per-triplet
+    transfer errors; ``pair``, ``pair_twin``: ``(L, N)`` per-triplet root Sampson of F01 on the same
+    triplets; ``*_constant``: ``(N,)``; ``best``: ``{"tri": layer, "pair": layer}`` chosen on validation;
+    ``groups``: one scene label per triplet (scenes are resampled)."""
+    tri, tri_twin, pair, pair_twin = (np.asarray(x, float) for x in (tri, tri_twin, pair, pair_twin))
+    if tri.shape != pair.shape:
+        raise ValueError(f"the two curves must be on the same triplets and layers: {tri.shape} vs {pair.shape}")
+    L, n = tri.shape
+    bt, bp = best["tri"], best["pair"]
+    ta, reps_a = stats.location_replicates(tri, drop_layer, seed=seed, groups=groups)
+    tb, reps_b = stats.location_replicates(pair, drop_layer, seed=seed, groups=groups)
+    kw = dict(groups=groups, seed=seed)
+    c = TRIFOCAL
+    ev = [c["readable"].test(tri[bt], tri_constant, label_a=f"layer {bt}", label_b="constant T", **kw),
+          c["learned"].test(tri[bt], tri_twin[bt], label_a="trained", label_b="random weights", **kw),
+          c["pair_readable"].test(pair[bp], pair_constant, label_a=f"layer {bp}", label_b="constant F", **kw),
+          c["pair_learned"].test(pair[bp], pair_twin[bp], label_a="trained", label_b="random weights", **kw),
+          c["same_layers"].test(ta, tb, reps_a, reps_b, n, label="trifocal vs pairwise drop:")]
+    return decide(ev)
