@@ -87,7 +87,7 @@ if SCALE not in ("ci", "medium", "full"):
 #   other than the epipolar line of $\mathbf x$; the best-conditioned choice is the line through
 #   $\mathbf x'$ perpendicular to the epipolar line $\mathbf F_{21}\mathbf x$ (H&Z sec. 15.3).
 #
-# `helpers.trifocal` writes each of these out. We render one triplet, build $\mathcal T$ from its
+# `helpers.geometry.trifocal` writes each of these out. We render one triplet, build $\mathcal T$ from its
 # three cameras and transfer its ground-truth correspondences (points of view 0 that are seen,
 # unoccluded, in views 1 and 2) into view 2. Point transfer is what triangulating the point from
 # views 0 and 1 and projecting it into view 2 gives, so OpenCV's `cv2.triangulatePoints` followed
@@ -96,10 +96,10 @@ if SCALE not in ("ci", "medium", "full"):
 # %%
 demo = render_triplet_spec(triplet_specs("test", "ci", seed=SEED, resolution=96)[1])
 Ps = G.projection_matrix(torch.as_tensor(demo.K), torch.as_tensor(demo.extrinsics))       # (3, 3, 4)
-T_demo = TF.trifocal_from_cameras(Ps[0], Ps[1], Ps[2])                                       # (3, 3, 3)
+T_demo = G.trifocal_from_cameras(Ps[0], Ps[1], Ps[2])                                       # (3, 3, 3)
 x0, x1, x2 = (torch.as_tensor(p, dtype=torch.float64) for p in TF.triplet_correspondences(demo))
 F01 = torch.as_tensor(G.fundamental_from_cameras(demo.K[0], demo.extrinsics[0], demo.K[1], demo.extrinsics[1]))
-moved = TF.transfer_point(T_demo, x0, x1, F01)
+moved = G.transfer_point(T_demo, x0, x1, F01)
 moved = moved[:, :2] / moved[:, 2:]
 Xh = cv2.triangulatePoints(Ps[0].numpy(), Ps[1].numpy(), x0.numpy().T, x1.numpy().T)
 x2_cv = Ps[2].numpy() @ Xh
@@ -110,9 +110,9 @@ print(f"triplet {demo.meta['triplet_id']}: {len(x0)} correspondences seen in all
 print(f"T: shape {tuple(T_demo.shape)}, unit norm {float(T_demo.norm()):.3f}")
 print(f"transfer into view 2 vs the true points: max {float((moved - x2).norm(dim=1).max()):.1e} px")
 print(f"transfer vs OpenCV triangulation + projection: max {np.abs(moved.numpy() - x2_cv).max():.1e} px")
-ppp = TF.point_point_point(T_demo, x0, x1, x2).abs().amax((-1, -2))
+ppp = G.point_point_point(T_demo, x0, x1, x2).abs().amax((-1, -2))
 print(f"point-point-point residual: max {float(ppp.max()):.1e} (true triples), "
-      f"median {float(TF.point_point_point(T_demo, x0, x1, x2.roll(1, 0)).abs().amax((-1, -2)).median()):.1e} "
+      f"median {float(G.point_point_point(T_demo, x0, x1, x2.roll(1, 0)).abs().amax((-1, -2)).median()):.1e} "
       f"(view 2 points shuffled)")
 
 # %% [markdown]
@@ -142,13 +142,13 @@ gt_F = {(i, j): torch.as_tensor(G.fundamental_from_cameras(demo.K[i], demo.extri
 bad_T = T_demo + 0.02 * torch.randn(3, 3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(SEED))
 pts = {0: x0, 1: x1, 2: x2}
 for name, T_ in (("true T", T_demo), ("perturbed T", bad_T)):
-    Fs = TF.fundamentals_from_trifocal(T_)
+    Fs = G.fundamentals_from_trifocal(T_)
     fit = ", ".join(f"F{i}{j} {float(G.sampson_distance(pts[i], pts[j], Fs[(i, j)], squared=False).mean()):.1e} px"
                     for i, j in TF.PAIRS)
-    comp = TF.epipolar_compatibility(Fs[(0, 1)], Fs[(0, 2)], gt_F[(1, 2)]).max()
-    print(f"{name:12s} consistency {float(TF.trifocal_consistency(T_)):.1e}; Sampson of its F's: {fit}; "
+    comp = G.epipolar_compatibility(Fs[(0, 1)], Fs[(0, 2)], gt_F[(1, 2)]).max()
+    print(f"{name:12s} consistency {float(G.trifocal_consistency(T_)):.1e}; Sampson of its F's: {fit}; "
           f"compatibility of its F01, F02 with the true F12 {float(comp):.1e}")
-print(f"true F's: compatibility {float(TF.epipolar_compatibility(gt_F[(0, 1)], gt_F[(0, 2)], gt_F[(1, 2)]).max()):.1e}")
+print(f"true F's: compatibility {float(G.epipolar_compatibility(gt_F[(0, 1)], gt_F[(0, 2)], gt_F[(1, 2)]).max()):.1e}")
 
 # %% [markdown]
 # The F's recovered from the true tensor put the correspondences on their epipolar lines, and
@@ -311,9 +311,9 @@ print("layer  consistency   F01 from T   F02 from T   F12 from T   (median; F's:
 for layer in range(L):
     print(f"{layer:5d} {float(tri['consistency'][layer].median()):12.2e} "
           + " ".join(f"{float(tri['F_error'][ij][layer].median()):12.2f}" for ij in TF.PAIRS))
-gt_cons = TF.trifocal_consistency(te["tg"].T.double().reshape(-1, 3, 3, 3))
+gt_cons = G.trifocal_consistency(te["tg"].T.double().reshape(-1, 3, 3, 3))
 print(f"true tensors: consistency median {float(gt_cons.median()):.1e}; constant tensor: "
-      f"{float(TF.trifocal_consistency(T_const.double().reshape(3, 3, 3))):.2e}; direct F01 probe at its best layer: "
+      f"{float(G.trifocal_consistency(T_const.double().reshape(3, 3, 3))):.2e}; direct F01 probe at its best layer: "
       f"{float(pair['mlp']['median'][best_pair]):.2f} px")
 
 # %% [markdown]
@@ -328,7 +328,7 @@ print(f"true tensors: consistency median {float(gt_cons.median()):.1e}; constant
 k = int(np.argsort(tri["error"][best_tri].numpy())[len(te["tg"]) // 2])       # a median triplet
 tg = te["tg"]
 Ninv = torch.linalg.inv(tg.Nm[k].double())
-to_px = lambda Tn: TF.transform_trifocal(Tn.double().reshape(3, 3, 3), Ninv, Ninv, Ninv)
+to_px = lambda Tn: G.transform_trifocal(Tn.double().reshape(3, 3, 3), Ninv, Ninv, Ninv)
 ok = tg.w[k] > 0
 xp = [(torch.cat([tg.x0[k], tg.x1[k]], -1).double().reshape(-1, 2, 3)[:, v, :] @ Ninv.T)[:, :2] for v in (0, 1)]
 xp.append((torch.cat([tg.x2[k].double(), torch.ones(len(tg.x2[k]), 1, dtype=torch.float64)], -1) @ Ninv.T)[:, :2])
@@ -343,7 +343,7 @@ for v, ax in enumerate(axes):
 cols = [f"C{c}" for c in range(len(xp[0]))]
 axes[0].scatter(xp[0][:, 0], xp[0][:, 1], c=cols, s=30, edgecolors="w")
 axes[1].scatter(xp[1][:, 0], xp[1][:, 1], c=cols, s=30, edgecolors="w")
-lines = TF.perpendicular_lines(xp[0], xp[1], F01k)
+lines = G.perpendicular_lines(xp[0], xp[1], F01k)
 W_img = img.shape[2]
 for c, (a, b, cc) in zip(cols, lines.numpy()):
     if abs(b) > 1e-9:
@@ -351,7 +351,7 @@ for c, (a, b, cc) in zip(cols, lines.numpy()):
 handles = []
 for lab, Tn, mk in (("true T", tg.T[k], "x"), (f"probe, layer {best_tri}", tri["tensor"][best_tri, k], "+"),
                     ("constant T", T_const, "^")):
-    h = TF.transfer_point(to_px(Tn), xp[0], xp[1], F01k)
+    h = G.transfer_point(to_px(Tn), xp[0], xp[1], F01k)
     h = (h[:, :2] / h[:, 2:]).numpy()
     axes[2].scatter(h[:, 0], h[:, 1], c=cols, marker=mk, s=45 if mk != "^" else 20)
     handles.append(plt.Line2D([], [], color="0.3", marker=mk, ls="", label=lab))
@@ -406,7 +406,7 @@ print(f"- F01 probe at layer {best_pair}: {med(pair['mlp']['error'][best_pair]):
 print(f"- F's recovered from the probed tensor at layer {best_tri}: "
       + ", ".join(f"F{i}{j} {med(tri['F_error'][(i, j)][best_tri]):.2f} px" for i, j in TF.PAIRS)
       + f" (direct F01 probe {med(pair['mlp']['error'][best_pair]):.2f} px); its consistency "
-      f"{med(tri['consistency'][best_tri]):.2f} (0 for a true tensor, {float(TF.trifocal_consistency(T_const.double().reshape(3, 3, 3))):.2f} for the constant)")
+      f"{med(tri['consistency'][best_tri]):.2f} (0 for a true tensor, {float(G.trifocal_consistency(T_const.double().reshape(3, 3, 3))):.2f} for the constant)")
 s_tri, s_pair, s_all = (share(med(e[0]), c) for e, c in ((tri["error"], tri_const["error"][0]),
                         (pair["mlp"]["error"], pair["constant"]["error"][0]), (pair_all["mlp"]["error"], pair["constant"]["error"][0])))
 print(f"- already at layer 0 the trifocal probe removes {s_tri:.0%} of the constant's error, the F01 probe on view 1's "

@@ -51,18 +51,18 @@ def _same_up_to_scale(A, B) -> float:
 def test_transfer_is_exact_and_incidences_vanish():
     K, T, pts, _ = toy_triplet(0)
     P0, P1, P2 = _cameras(K, T)
-    Tt = tf.trifocal_from_cameras(P0, P1, P2)
+    Tt = geo.trifocal_from_cameras(P0, P1, P2)
     F01 = geo.fundamental_from_cameras(K[0], T[0], K[1], T[1])
     x0, x1, x2 = (torch.as_tensor(p) for p in pts)
-    err = tf.transfer_error(Tt, x0, x1, x2, F01)
+    err = geo.transfer_error(Tt, x0, x1, x2, F01)
     assert err.max() < 1e-6
-    l1 = tf.perpendicular_lines(x0, x1, F01)
-    l2 = tf.perpendicular_lines(x0, x2, geo.fundamental_from_cameras(K[0], T[0], K[2], T[2]))
-    assert tf.point_line_line(Tt, x0, l1, l2).abs().max() < 1e-9
-    assert tf.point_point_point(Tt, x0, x1, x2).abs().max() < 1e-9
+    l1 = geo.perpendicular_lines(x0, x1, F01)
+    l2 = geo.perpendicular_lines(x0, x2, geo.fundamental_from_cameras(K[0], T[0], K[2], T[2]))
+    assert geo.point_line_line(Tt, x0, l1, l2).abs().max() < 1e-9
+    assert geo.point_point_point(Tt, x0, x1, x2).abs().max() < 1e-9
     # a wrong third point breaks both the incidence and the transfer
-    assert tf.point_point_point(Tt, x0, x1, x2 + 2.0).abs().amax((-1, -2)).min() > 1e-6
-    assert tf.transfer_error(Tt, x0, x1, x2 + 2.0, F01).min() > 2.0
+    assert geo.point_point_point(Tt, x0, x1, x2 + 2.0).abs().amax((-1, -2)).min() > 1e-6
+    assert geo.transfer_error(Tt, x0, x1, x2 + 2.0, F01).min() > 2.0
 
 
 def test_transfer_matches_opencv_triangulation_and_projection():
@@ -71,8 +71,8 @@ def test_transfer_matches_opencv_triangulation_and_projection():
     Xh = cv2.triangulatePoints(P0, P1, pts[0].T.astype(np.float64), pts[1].T.astype(np.float64))
     x2_cv = (P2 @ Xh)
     x2_cv = (x2_cv[:2] / x2_cv[2]).T
-    Tt = tf.trifocal_from_cameras(P0, P1, P2)
-    x2_t = tf.transfer_point(Tt, pts[0], pts[1], geo.fundamental_from_cameras(K[0], T[0], K[1], T[1]))
+    Tt = geo.trifocal_from_cameras(P0, P1, P2)
+    x2_t = geo.transfer_point(Tt, pts[0], pts[1], geo.fundamental_from_cameras(K[0], T[0], K[1], T[1]))
     x2_t = (x2_t[:, :2] / x2_t[:, 2:]).numpy()
     assert np.abs(x2_t - x2_cv).max() < 1e-6
     assert np.abs(x2_t - pts[2]).max() < 1e-6
@@ -80,7 +80,7 @@ def test_transfer_matches_opencv_triangulation_and_projection():
 
 def test_fundamentals_from_T_equal_those_from_cameras():
     K, T, pts, _ = toy_triplet(2)
-    Fs = tf.fundamentals_from_trifocal(tf.trifocal_from_cameras(*_cameras(K, T)))
+    Fs = geo.fundamentals_from_trifocal(geo.trifocal_from_cameras(*_cameras(K, T)))
     for (i, j), F in Fs.items():
         assert _same_up_to_scale(F, geo.fundamental_from_cameras(K[i], T[i], K[j], T[j])) > 1 - 1e-10
         assert geo.sampson_distance(pts[i], pts[j], F, squared=False).max() < 1e-6
@@ -90,52 +90,52 @@ def test_fundamentals_from_T_equal_those_from_cameras():
 
 def test_transfer_error_is_invariant_to_the_scale_of_T():
     K, T, pts, _ = toy_triplet(3)
-    Tt = tf.trifocal_from_cameras(*_cameras(K, T))
+    Tt = geo.trifocal_from_cameras(*_cameras(K, T))
     noisy = Tt + 1e-3 * torch.randn(3, 3, 3, dtype=torch.float64)      # a non-zero error to compare
     F01 = geo.fundamental_from_cameras(K[0], T[0], K[1], T[1])
-    e = tf.transfer_error(noisy, pts[0], pts[1], pts[2], F01)
+    e = geo.transfer_error(noisy, pts[0], pts[1], pts[2], F01)
     assert e.mean() > 1e-3
     for c in (-3.7, 1e-4, 250.0):
-        assert torch.allclose(tf.transfer_error(c * noisy, pts[0], pts[1], pts[2], F01), e, atol=1e-9)
+        assert torch.allclose(geo.transfer_error(c * noisy, pts[0], pts[1], pts[2], F01), e, atol=1e-9)
 
 
 def test_consistency_and_compatibility_pass_for_a_tensor_and_fail_when_perturbed():
     K, T, _, _ = toy_triplet(4)
-    Tt = tf.trifocal_from_cameras(*_cameras(K, T))
+    Tt = geo.trifocal_from_cameras(*_cameras(K, T))
     gt = {(i, j): geo.fundamental_from_cameras(K[i], T[i], K[j], T[j]) for i, j in tf.PAIRS}
-    assert float(tf.trifocal_consistency(Tt)) < 1e-9
-    assert tf.epipolar_compatibility(gt[(0, 1)], gt[(0, 2)], gt[(1, 2)]).max() < 1e-9
-    Fs = tf.fundamentals_from_trifocal(Tt)
-    assert tf.epipolar_compatibility(Fs[(0, 1)], Fs[(0, 2)], gt[(1, 2)]).max() < 1e-9
+    assert float(geo.trifocal_consistency(Tt)) < 1e-9
+    assert geo.epipolar_compatibility(gt[(0, 1)], gt[(0, 2)], gt[(1, 2)]).max() < 1e-9
+    Fs = geo.fundamentals_from_trifocal(Tt)
+    assert geo.epipolar_compatibility(Fs[(0, 1)], Fs[(0, 2)], gt[(1, 2)]).max() < 1e-9
     bad = Tt + 0.02 * torch.randn(3, 3, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    assert float(tf.trifocal_consistency(bad)) > 1e-3
-    Fb = tf.fundamentals_from_trifocal(bad)
-    assert tf.epipolar_compatibility(Fb[(0, 1)], Fb[(0, 2)], gt[(1, 2)]).max() > 1e-4
+    assert float(geo.trifocal_consistency(bad)) > 1e-3
+    Fb = geo.fundamentals_from_trifocal(bad)
+    assert geo.epipolar_compatibility(Fb[(0, 1)], Fb[(0, 2)], gt[(1, 2)]).max() > 1e-4
     # F's of another triplet's cameras are not compatible with this one's F12
     K2, T2, _, _ = toy_triplet(5)
     other = {(i, j): geo.fundamental_from_cameras(K2[i], T2[i], K2[j], T2[j]) for i, j in tf.PAIRS}
-    assert tf.epipolar_compatibility(other[(0, 1)], other[(0, 2)], gt[(1, 2)]).max() > 1e-3
+    assert geo.epipolar_compatibility(other[(0, 1)], other[(0, 2)], gt[(1, 2)]).max() > 1e-3
 
 
 def test_normalised_coordinates_give_the_same_pixel_error():
     K, T, pts, _ = toy_triplet(6)
-    Tt = tf.trifocal_from_cameras(*_cameras(K, T))
+    Tt = geo.trifocal_from_cameras(*_cameras(K, T))
     noisy = Tt + 1e-3 * torch.randn(3, 3, 3, dtype=torch.float64)
     s = 2.0 / max(H, W)
     N = torch.tensor([[s, 0, -s * (W - 1) / 2], [0, s, -s * (H - 1) / 2], [0, 0, 1]], dtype=torch.float64)
     F01 = torch.as_tensor(geo.fundamental_from_cameras(K[0], T[0], K[1], T[1]))
     Ninv = torch.linalg.inv(N)
     xn = [(torch.cat([torch.as_tensor(p), torch.ones(len(p), 1, dtype=torch.float64)], 1) @ N.T)[:, :2] for p in pts]
-    e_px = tf.transfer_error(noisy, pts[0], pts[1], pts[2], F01)
-    e_n = tf.transfer_error(tf.transform_trifocal(noisy, N, N, N), *xn, Ninv.T @ F01 @ Ninv) / s
+    e_px = geo.transfer_error(noisy, pts[0], pts[1], pts[2], F01)
+    e_n = geo.transfer_error(geo.transform_trifocal(noisy, N, N, N), *xn, Ninv.T @ F01 @ Ninv) / s
     assert torch.allclose(e_px, e_n, rtol=1e-6, atol=1e-9)
 
 
 def test_bad_input_names_the_problem():
     with pytest.raises(ValueError, match="P2 must have shape"):
-        tf.trifocal_from_cameras(torch.eye(3, 4), torch.eye(3), torch.eye(3, 4))
+        geo.trifocal_from_cameras(torch.eye(3, 4), torch.eye(3), torch.eye(3, 4))
     with pytest.raises(ValueError, match="T must have shape"):
-        tf.transfer_point(torch.zeros(3, 9), np.zeros((2, 2)), np.zeros((2, 2)), np.eye(3))
+        geo.transfer_point(torch.zeros(3, 9), np.zeros((2, 2)), np.zeros((2, 2)), np.eye(3))
 
 
 @pytest.fixture(scope="module")

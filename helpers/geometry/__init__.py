@@ -16,7 +16,7 @@ Conventions (CONTRIBUTING.md): pixels in the OpenCV convention (centre of the to
 The package, in the order its modules import each other: ``_core`` (input checks, numpy in /
 numpy out, Hartley normalisation), ``cameras``, ``epipolar`` (E, F and their errors),
 ``solvers`` (8-point, RANSAC, 7-point), ``reconstruction`` (E -> (R, t), triangulation,
-cheirality), ``homography``, ``rectification``, ``bundle``. Chapters and modules import the
+cheirality), ``homography``, ``rectification``, ``bundle``, ``trifocal`` (three views). Chapters and modules import the
 package: ``from helpers import geometry as G; G.eight_point(pts1, pts2)``.
 """
 
@@ -34,6 +34,12 @@ from .reconstruction import decompose_essential, triangulate_points, pose_from_e
 from .homography import homography_dlt, homography_from_plane
 from .rectification import rectify_calibrated
 from .bundle import bundle_adjust
+from .trifocal import (
+    TRIFOCAL_PAIRS, cameras_from_trifocal, epipolar_compatibility, epipoles_from_trifocal,
+    fundamental_from_projections, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
+    point_line_line, point_point_point, transfer_error, transfer_point, transform_trifocal,
+    trifocal_consistency, trifocal_from_cameras,
+)
 from .solvers import _smallest_eigenvector  # noqa: F401  (tested directly)
 
 __all__ = [
@@ -67,4 +73,8 @@ __all__ = [
     "homography_from_plane",
     "rectify_calibrated",
     "bundle_adjust",
+    "TRIFOCAL_PAIRS", "trifocal_from_cameras", "transform_trifocal", "normalize_trifocal",
+    "perpendicular_lines", "transfer_point", "transfer_error", "point_line_line", "point_point_point",
+    "epipoles_from_trifocal", "cameras_from_trifocal", "fundamental_from_projections",
+    "fundamentals_from_trifocal", "trifocal_consistency", "epipolar_compatibility",
 ]
