@@ -64,6 +64,7 @@ DEVICE = "cpu"
 SEED = 0
 FEATURES = None         # a folder written by data_scripts/cache_features.py (ROOT/{train,val,test}, ...)
 EPOCHS = None           # None: the study's 30
+PROBE_SEEDS = 3         # probe training runs (initial weights, batch order) the claims are decided over
 DATA = None             # a pair-format folder: make_synthetic.py's splits or real pairs (convert_*.py); None renders here
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
@@ -396,17 +397,24 @@ for line in measurements():
 # (`claims.MIDDLE`). A location claim (where the drop is, where the rank-2 minimum is) presupposes
 # that there is something to locate, so it is inconclusive unless the probe beats its controls.
 
+# %% [markdown]
+# A probe's curve also depends on its own training run (initial weights, batch order), not only on
+# the pairs. So the claims are decided over `PROBE_SEEDS` runs of the MLP, linear and 1-epoch
+# probes on the same features: the per-pair errors are averaged over the runs, the location of the
+# drop is bootstrapped over pairs *and* runs, and a difference is supported only when every run
+# puts it on the claimed side.
+
 # %% tags=["nbval-check-output"]
 from helpers import claims, verdicts
 
-ev = verdicts.probing_claims(
-    mlp=results["mlp"]["error"].numpy(), constant=results["constant"]["error"][0].numpy(),
-    linear=results["linear"]["error"].numpy(), one_epoch=results["mlp_1epoch"]["error"].numpy(),
-    sv_ratio=results["mlp"]["sv_ratio"].numpy(),
-    best={"mlp": best_layer, "linear": int(results["linear"]["val_loss"].argmin()),
-          "one_epoch": int(results["mlp_1epoch"]["val_loss"].argmin())},
-    random_weights=results["random_weights"]["error"].numpy() if "random_weights" in results else None,
-    groups=verdicts.scene_groups(feats["test"].meta), model=MODEL, seed=SEED)
+more_runs = P.run_probe_seeds(feats["train"], feats["val"], feats["test"],
+                              seeds=[SEED + k for k in range(1, PROBE_SEEDS)], epochs=EPOCHS, batch_size=BATCH,
+                              random_weights=None if not rand else (rand["train"], rand["val"], rand["test"]),
+                              variants=("mlp", "linear", "mlp_1epoch"), device=DEVICE) if PROBE_SEEDS > 1 else []
+print(f"{1 + len(more_runs)} probe runs; best MLP layer (on validation) per run:",
+      [best_layer] + [int(r["mlp"]["val_loss"].argmin()) for r in more_runs])
+ev = verdicts.probing_claims(**P.claim_inputs([results] + more_runs), groups=verdicts.scene_groups(feats["test"].meta),
+                             model=MODEL, seed=SEED)
 CKPT_TAG = (claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT)) if features_root is None
             else feats["train"].info.get("checkpoint_sha", "features-" + features_root.name))
 claims.record("04", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)

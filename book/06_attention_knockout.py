@@ -117,7 +117,8 @@ fig = ko.show_localities(pairs[0], patch_size)
 # * **matching (spread)**: fewer heads, the best head of each of the best layers;
 # * **random early / random late**: as many random heads as the one-layer set, drawn (seeded)
 #   from the first / last third of the layers (leaving out the matching heads and the model's best
-#   heads overall).
+#   heads overall). One random set is a single draw, and a single draw can be lucky or unlucky, so
+#   we draw ten (five early, five late) and judge the matching sets against all of them.
 #
 # One structural fact to keep in mind: the cameras are read from the camera token after the last
 # layer. An edit in the last layer that only touches the rows of *patch* queries (image map, block,
@@ -135,6 +136,9 @@ n_heads = max(2, min(4, n_heads_per_layer - 1))  # the study knocks out 4 of VGG
 last = max(acc.layers)
 exclude = (last,) if MODEL in ("organism", "vggt", "da3") else ()
 head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED, exclude_layers=exclude)
+# one random set is one draw: ten (five early, five late; the first two are the sets above) give the
+# random-head effect as a distribution, against which the matching sets are judged below
+draws = ko.random_head_draws(acc, 10, n_heads=n_heads, seed=SEED, exclude_layers=exclude)
 print(f"chance {float(acc.chance.mean()):.3f}; best heads (layer, head, accuracy 1->2 / 2->1):")
 for layer, head in acc.top(5):
     i = acc.layers.index(layer)
@@ -180,7 +184,21 @@ print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
 
 # %% tags=["nbval-check-output"]
 tables = ko.knockout_grid(model, pairs, head_sets, clean=clean, batch_size=BATCH)
+extra = {n: hs for n, hs in draws.items() if n not in head_sets}  # the draws beyond the two above
+# (view 1 -> view 2 edits only, to keep the run short: the draws' spread, not their mean, is what they add)
+draw_tables = ko.knockout_grid(model, pairs, extra, directions=("12",), clean=clean, batch_size=BATCH)
 ko.format_effects(tables)
+
+# %% [markdown]
+# The ten random draws, per locality (view 1 -> view 2 edits): the spread of their median changes is
+# how much "random heads" vary, the yardstick for the matching sets' rows above.
+
+# %% tags=["nbval-check-output"]
+every_draw = [t for t in tables if t.head_set in draws and t.direction == "12"] + draw_tables
+for loc in ko.LOCALITIES:
+    deltas = [t.median_delta for t in every_draw if t.locality == loc]
+    print(f"{ko.LOCALITY_TITLES[loc]:<12} {len(deltas)} random draws (1->2): median change "
+          f"{np.nanmin(deltas):+.3g} to {np.nanmax(deltas):+.3g} px")
 
 # %% [markdown]
 # A positive control for the metric: the same localities applied to *every* head of every layer.
@@ -224,7 +242,8 @@ for t in tables:
 #    them no knockout can show anything, so the claims below presuppose both;
 # 1. knocking out the one-layer matching set hurts more than as many random early/late heads, by more
 #    than 5 % of the clean median error, at each locality; the spread set is tested separately at the
-#    whole-head locality;
+#    whole-head locality. The random baseline is the mean of the ten draws, and the matching set must
+#    also beat the *worst* draw by that margin (one unlucky draw may not decide it);
 # 2. whole heads and image maps hurt more than the finer block and patch knockouts;
 # 3. random early / late knockouts barely matter (their effect below 10 % of the clean error);
 # 4. (DUSt3R) whole-head / image-map knockouts mostly give invalid cameras.
@@ -246,6 +265,16 @@ kinds = {"matching (one layer)": [n for n in head_sets if n.startswith("matching
          "matching (spread)": [n for n in head_sets if n.startswith("matching (spread")],
          "random": [n for n in head_sets if n.startswith("random")]}
 errors = {(k, loc): per_pair(names, loc) for k, names in kinds.items() if names for loc in ko.LOCALITIES}
+all_tables = tables + draw_tables
+
+
+def draw_errors(name, loc):
+    """Per-pair error after knocking out random draw ``name`` at ``loc`` (view 1 -> view 2)."""
+    t = next(t for t in all_tables if t.head_set == name and t.locality == loc and t.direction == "12")
+    return np.where(t.valid_intervened, t.intervened, np.nan)
+
+
+random_draws = {loc: np.stack([draw_errors(n, loc) for n in draws]) for loc in ko.LOCALITIES}
 every_ko = all_heads["image_map", "21"]
 coarse_fail = [t for t in tables if t.head_set.startswith("matching") and t.locality in ("whole_head", "image_map")]
 ev = verdicts.knockout_claims(
@@ -253,7 +282,8 @@ ev = verdicts.knockout_claims(
     corrupted=np.where(corrupt.valid, corrupt.errors, np.nan),
     all_heads=np.where(every_ko.valid_intervened, every_ko.intervened, np.nan),
     groups=verdicts.scene_groups([p.meta for p in pairs]),
-    failures=(sum(t.failures for t in coarse_fail), sum(len(t.clean) for t in coarse_fail)), model=MODEL, seed=SEED)
+    failures=(sum(t.failures for t in coarse_fail), sum(len(t.clean) for t in coarse_fail)), model=MODEL, seed=SEED,
+    random_draws=random_draws)
 CKPT_TAG = claims.checkpoint_tag(getattr(model, "checkpoint_path", CHECKPOINT))
 claims.record("06", ev, RESULTS, MODEL, CKPT_TAG, Path(DATA).name if DATA else "synthetic", SCALE)
 claims.format_table([{"chapter": "06", **e.as_dict()} for e in ev])

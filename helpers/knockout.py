@@ -33,7 +33,8 @@ Public API
 ``locality_mask(corr, locality, grid, block_size=5)`` -> bool ``(*, P_src, P_dst)``
 ``knockout_edits(sites, head_set, locality, direction, corr=None, block_size=5)`` -> ``list[Knockout]``
 ``select_head_sets(acc, n_heads, seed, n_spread=None, direction=None, subset="all", exclude_layers=())``
--> ``dict[name, list[(layer, head)]]``; ``random_head_set(acc, size, seed)``
+-> ``dict[name, list[(layer, head)]]``; ``random_head_set(acc, size, seed)``;
+``random_head_draws(acc, n_draws=10, n_heads, seed)`` (many random baselines)
 ``views_from_samples(samples)``, ``correspondence_maps(samples, patch_size, direction)``
 ``pair_errors(pred, samples)`` -> ``(errors (B,), valid (B,))``
 ``clean_run(model, samples)``, ``corrupted_run(model, samples)`` -> :class:`CleanRun`
@@ -235,6 +236,26 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
 
     return {"random early": draw(range(third)), "matching (one layer)": sorted(one_layer),
             "matching (spread)": sorted(spread), "random late": draw(range(n_layers - third, n_layers))}
+
+
+def random_head_draws(acc, n_draws: int = 10, n_heads: int = 4, seed: int = 0,
+                      **select_kw) -> dict[str, list[tuple[int, int]]]:
+    """``n_draws`` random baselines of :func:`select_head_sets`, alternating early and late.
+
+    Draws 0 and 1 are ``select_head_sets(acc, n_heads, seed)``'s ``"random early"`` / ``"random late"``
+    (same names); draw k >= 2 is the early (k even) or late (k odd) set of seed ``seed + k // 2``,
+    named ``"random early #2"``, ``"random late #2"``, ... Many draws give the random-head effect as a
+    distribution, against which one matching set is judged (:func:`helpers.verdicts.knockout_claims`
+    ``random_draws``). ``select_kw``: ``n_spread``, ``direction``, ``subset``, ``exclude_layers``.
+    """
+    if n_draws < 1:
+        raise ValueError(f"n_draws must be >= 1, got {n_draws}")
+    out: dict[str, list[tuple[int, int]]] = {}
+    for k in range(n_draws):
+        where = "early" if k % 2 == 0 else "late"
+        sets = select_head_sets(acc, n_heads, seed + k // 2, **select_kw)
+        out[f"random {where}" + ("" if k < 2 else f" #{k // 2 + 1}")] = sets[f"random {where}"]
+    return out
 
 
 def random_head_set(acc_or_shape, size: int, seed: int) -> list[tuple[int, int]]:
@@ -714,7 +735,7 @@ def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
 
 
 __all__ = ["LOCALITIES", "DIRECTIONS", "HEAD_SET_ORDER", "LOCALITY_TITLES", "locality_mask", "knockout_edits",
-           "select_head_sets", "random_head_set", "views_from_samples", "correspondence_maps", "pair_errors",
+           "select_head_sets", "random_head_set", "random_head_draws", "views_from_samples", "correspondence_maps", "pair_errors",
            "CleanRun", "clean_run", "corrupted_run", "EffectTable", "knockout_effect", "knockout_grid", "format_effects",
            "plot_effects", "corrupt_partners", "corrupted_views", "HeadPatch", "PatchingResult", "patching_effect", "patching_effects",
            "format_patching", "show_localities"]

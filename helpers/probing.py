@@ -104,6 +104,7 @@ __all__ = [
     "probe_inputs", "make_targets", "sampson_px", "decode_F", "rotation_6d",
     "train_probes", "evaluate_probes", "shuffled_inputs", "fit_constant_F", "reinitialize",
     "transition_layer", "summarize", "run_probes", "constant_probe", "paired_bootstrap", "weights_fingerprint",
+    "run_probe_seeds", "claim_inputs",
 ]
 
 
@@ -971,4 +972,40 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
         t = train_probes(X[0], T[0], X[1], T[1], kind="mlp", head="pose", epochs=epochs, init_F=init_pose, **kw)
         out["pose"] = evaluate_probes(t, X[2], T[2]) | {"best_epoch": t.best_epoch, "seconds": t.seconds,
                                                        "val_loss": t.history["val"].min(0).values}
+    return out
+
+
+# ============================================================================ probe seeds
+def run_probe_seeds(train: FeatureSet, val: FeatureSet, test: FeatureSet, seeds: Sequence[int] = (0, 1, 2),
+                    **kwargs) -> list[dict]:
+    """:func:`run_probes` once per probe seed (other initial weights, batch orders and constant-F
+    restarts; the same features and pairs): how much a probe's curve depends on its training run.
+    ``kwargs`` are :func:`run_probes`'s. Returns one result dict per seed, in order."""
+    if len(seeds) < 1:
+        raise ValueError("run_probe_seeds needs at least one seed")
+    return [run_probes(train, val, test, seed=int(s), **kwargs) for s in seeds]
+
+
+def claim_inputs(runs: Sequence[dict]) -> dict:
+    """The probe arrays of :func:`helpers.verdicts.probing_claims` from one or more :func:`run_probes`
+    results (one per seed): ``mlp``, ``linear``, ``one_epoch``, ``sv_ratio`` (and ``random_weights``
+    where the runs have it) as ``(S, L, N)``, ``best`` as per-seed lists of the layer each probe chose
+    on validation, ``constant (N,)`` from the first run."""
+    runs = list(runs)
+    if not runs:
+        raise ValueError("claim_inputs needs at least one run_probes result")
+    missing = [k for k in ("mlp", "linear", "mlp_1epoch", "constant") if k not in runs[0]]
+    if missing:
+        raise ValueError(f"the runs lack {missing}: run run_probes with variants including "
+                         "'mlp', 'linear' and 'mlp_1epoch'")
+
+    def stack(name: str, key: str = "error") -> np.ndarray:
+        return np.stack([r[name][key].numpy() for r in runs])
+
+    out = {"mlp": stack("mlp"), "constant": runs[0]["constant"]["error"][0].numpy(), "linear": stack("linear"),
+           "one_epoch": stack("mlp_1epoch"), "sv_ratio": stack("mlp", "sv_ratio"),
+           "best": {k: [int(r[n]["val_loss"].argmin()) for r in runs]
+                    for k, n in (("mlp", "mlp"), ("linear", "linear"), ("one_epoch", "mlp_1epoch"))}}
+    if all("random_weights" in r for r in runs):
+        out["random_weights"] = stack("random_weights")
     return out

@@ -13,6 +13,7 @@ one scene label per pair (pairs of one scene are resampled together).
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -60,26 +61,77 @@ PROBING = {
 }
 
 
-def probing_claims(mlp, constant, linear, one_epoch, sv_ratio, best: Mapping[str, int], random_weights=None,
-                   groups=None, model: str = "organism", seed: int = 0) -> list[Evidence]:
+def _per_seed(x) -> np.ndarray:
+    """``(L, N)`` or ``(S, L, N)`` per-seed probe errors -> ``(S, L, N)``."""
+    x = np.asarray(x, float)
+    if x.ndim == 2:
+        return x[None]
+    if x.ndim != 3:
+        raise ValueError(f"probe errors must be (layers, pairs) or (seeds, layers, pairs); got shape {x.shape}")
+    return x
+
+
+def _seed_layers(best, n_seeds: int) -> list[int]:
+    """One layer per seed from an int (the same for every seed) or a sequence of ``n_seeds`` ints."""
+    layers = [int(best)] * n_seeds if np.isscalar(best) else [int(b) for b in best]
+    if len(layers) != n_seeds:
+        raise ValueError(f"best layers {layers} must give one layer per probe seed ({n_seeds})")
+    return layers
+
+
+def probing_claims(mlp, constant, linear, one_epoch, sv_ratio, best: Mapping[str, int | Sequence[int]],
+                   random_weights=None, groups=None, model: str = "organism", seed: int = 0) -> list[Evidence]:
     """Chapter 4. ``mlp``, ``linear``, ``one_epoch``, ``random_weights``: ``(L, N)`` per-pair root Sampson
     errors (px) of each probe per layer; ``constant``: ``(N,)`` of the best constant F; ``sv_ratio``:
     ``(L, N)`` σ3/σ1 of the MLP probe's F; ``best``: the layer each probe chose on *validation*
-    (``{"mlp": i, "linear": j, "one_epoch": k}``)."""
-    mlp, lin, one, sv = (np.asarray(x, float) for x in (mlp, linear, one_epoch, sv_ratio))
-    L, n = mlp.shape
-    b = best["mlp"]
-    t_full, t_reps = stats.location_replicates(mlp, _drop_at, seed=seed, groups=groups)
-    s_full, s_reps = stats.location_replicates(sv, lambda c: c.argmin(1), seed=seed, groups=groups)
+    (``{"mlp": i, "linear": j, "one_epoch": k}``).
+
+    Probe seeds: every per-layer array may instead be ``(S, L, N)``, one row per probe seed (the same
+    pairs), and each ``best`` value a list of S layers (one per seed). Then a probe's per-pair error is
+    the mean over seeds of each seed's error at its own best layer, the location replicates of the
+    drop and of the σ3/σ1 minimum are pooled over the seeds' bootstraps (so they vary with the seed
+    as well as the pairs), and a difference claim is supported only if every seed's median difference
+    lies on the claimed side (the spread over seeds may not straddle it).
+    """
+    mlp, lin, one, sv = (_per_seed(x) for x in (mlp, linear, one_epoch, sv_ratio))
+    S, L, n = mlp.shape
+    if any(x.shape[0] != S for x in (lin, one, sv)):
+        raise ValueError(f"every probe needs the same number of seeds: {[x.shape for x in (mlp, lin, one, sv)]}")
+    rnd = None if random_weights is None else _per_seed(random_weights)
+    bm, bl, bo = (_seed_layers(best[k], S) for k in ("mlp", "linear", "one_epoch"))
+    at = lambda x, layers: x[np.arange(S), layers]  # noqa: E731  (S, N): each seed at its layer
     kw = dict(groups=groups, seed=seed)
     c = PROBING
+
+    def located(values, locate):
+        full = int(np.asarray(locate(np.median(values.mean(0), axis=1)[None]))[0])
+        reps = np.concatenate([stats.location_replicates(v, locate, seed=seed + k, groups=groups)[1]
+                               for k, v in enumerate(values)])
+        return full, reps
+
+    t_full, t_reps = located(mlp, _drop_at)
+    s_full, s_reps = located(sv, lambda cv: cv.argmin(1))
+
+    def paired(claim, a, b, **labels):
+        """``a``, ``b``: ``(S, N)`` per seed; the test on the seed means, gated on every seed's sign."""
+        ev = claim.test(a.mean(0), b.mean(0), **labels, **kw)
+        if S > 1:
+            both = [np.isfinite(ai) & np.isfinite(bi) for ai, bi in zip(a, b)]  # the rule's statistic, per seed
+            diffs = [float(np.median(bi[k]) - np.median(ai[k])) for ai, bi, k in zip(a, b, both)]  # b - a > 0
+            ev = replace(ev, number=ev.number + f"; per seed {min(diffs):+.3g} to {max(diffs):+.3g}, {S} seeds")
+            if min(diffs) <= 0:
+                ev = replace(ev, supports=False, caveat=f"the {S} probe seeds disagree (a seed's difference "
+                             f"{min(diffs):+.3g} is on the other side)")
+        return ev
+
+    const = np.broadcast_to(np.asarray(constant, float), (S, n))
     ev = [
-        c["readable"].test(mlp[b], constant, label_a=f"layer {b}", label_b="constant F", **kw),
-        c["learned"].test(mlp[b], np.asarray(random_weights, float)[b], label_a="trained", label_b="random weights",
-                          **kw) if random_weights is not None else c["learned"].not_testable("no random-weights features"),
+        paired(c["readable"], at(mlp, bm), const, label_a=f"layer {bm[0]}", label_b="constant F"),
+        paired(c["learned"], at(mlp, bm), at(rnd, bm), label_a="trained", label_b="random weights")
+        if rnd is not None else c["learned"].not_testable("no random-weights features"),
         c["middle"].test(t_full, t_reps, L, n, label="largest drop at"),
-        c["mlp_vs_linear"].test(mlp[b], lin[best["linear"]], label_a="MLP", label_b="linear", **kw),
-        c["one_epoch"].test(mlp[b], one[best["one_epoch"]], label_a="30 epochs", label_b="1 epoch", **kw),
+        paired(c["mlp_vs_linear"], at(mlp, bm), at(lin, bl), label_a="MLP", label_b="linear"),
+        paired(c["one_epoch"], at(mlp, bm), at(one, bo), label_a="30 epochs", label_b="1 epoch"),
         c["rank2"].test(s_full, t_full, s_reps, t_reps, n, label="σ3/σ1 minimum vs drop:"),
         c["dust3r"].test(t_full, t_reps, L, n, label="largest drop at") if model == "dust3r"
         else c["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"),
@@ -198,13 +250,21 @@ def _knockout_claims(scale: float) -> dict[str, Claim]:
 
 
 def knockout_claims(errors: Mapping[tuple[str, str], np.ndarray], clean, corrupted, all_heads, groups=None,
-                    failures: tuple[int, int] | None = None, model: str = "organism", seed: int = 0) -> list[Evidence]:
+                    failures: tuple[int, int] | None = None, model: str = "organism", seed: int = 0,
+                    random_draws: Mapping[str, np.ndarray] | None = None) -> list[Evidence]:
     """Chapter 6. ``errors[(head_set, locality)]``: ``(N,)`` per-pair Sampson error after the knockout
     (NaN where invalid; a pair's two directions averaged), with head sets ``"matching (one layer)"``,
     ``"matching (spread)"`` (optional) and ``"random"`` (the random sets averaged); ``clean``,
     ``corrupted`` (view 2 replaced by an unrelated view) and ``all_heads`` (every head's image map
     knocked out): ``(N,)``. ``failures``: (invalid, total) of the matching whole-head / image-map
-    knockouts, for DUSt3R's claim."""
+    knockouts, for DUSt3R's claim.
+
+    ``random_draws[locality]``: ``(D, N)`` per-pair errors of D independent random head sets (each
+    averaged over its directions), D >= 10 recommended. The random baseline is then their per-pair
+    mean, and a matching set's claim is supported only if its median error also exceeds the
+    *largest* of the D draws' median errors by the claim's margin: one lucky draw of random heads
+    may not decide it, and a random draw that hurts as much as the matching set refutes the
+    specificity. Without it, ``errors[("random", locality)]`` (one baseline) is used alone."""
     clean = np.asarray(clean, float)
     scale = float(np.nanmedian(clean))
     c = _knockout_claims(scale)
@@ -218,14 +278,32 @@ def knockout_claims(errors: Mapping[tuple[str, str], np.ndarray], clean, corrupt
     coarse, fine = ("whole_head", "image_map"), ("block", "patch")
     ev = [c["view2"].test(corrupted, clean, label_a="unrelated view 2", label_b="clean", **kw),
           c["all_heads"].test(all_heads, clean, label_a="all heads", label_b="clean", **kw)]
-    ev += [c[loc].test(errors[(one, loc)], errors[(rnd, loc)], label_a="matching", label_b="random", **kw)
-           for loc in LOCALITY_TITLES]
-    ev.append(c["spread"].test(errors[(spread, "whole_head")], errors[(rnd, "whole_head")], label_a="spread",
-                               label_b="random", **kw) if (spread, "whole_head") in errors
-              else c["spread"].not_testable("no spread set"))
+    draws = {loc: np.atleast_2d(np.asarray(v, float)) for loc, v in (random_draws or {}).items()}
+    baseline = {loc: np.nanmean(draws[loc], 0) if loc in draws else np.asarray(errors[(rnd, loc)], float)
+                for loc in LOCALITY_TITLES}
+
+    def against_draws(claim, a, loc, label_a):
+        ev = claim.test(a, baseline[loc], label_a=label_a, label_b="random" if loc not in draws
+                        else f"random (mean of {len(draws[loc])} draws)", **kw)
+        if loc not in draws:
+            return ev
+        ok = np.isfinite(np.asarray(a, float))
+        meds = np.array([np.nanmedian(np.where(ok, d, np.nan)) for d in draws[loc]])
+        worst, m = float(np.nanmax(meds)), float(np.nanmedian(np.asarray(a, float)))
+        ev = replace(ev, number=ev.number + f"; {len(meds)} random draws: medians {np.nanmin(meds):.3g} to "
+                     f"{worst:.3g} px")
+        if not m - worst > claim.rule.margin:
+            ev = replace(ev, supports=False, caveat=f"a random draw hurts about as much (median {worst:.3g} vs "
+                         f"{m:.3g} px)")
+        return ev
+
+    ev += [against_draws(c[loc], errors[(one, loc)], loc, "matching") for loc in LOCALITY_TITLES]
+    ev.append(against_draws(c["spread"], errors[(spread, "whole_head")], "whole_head", "spread")
+              if (spread, "whole_head") in errors else c["spread"].not_testable("no spread set"))
     ev.append(c["coarse"].test(mean_of([one], coarse), mean_of([one], fine), label_a="whole/image map",
                                label_b="block/patch", **kw))
-    ev.append(c["random"].test(mean_of([rnd], LOCALITY_TITLES), clean, label_a="random", label_b="clean", **kw))
+    rnd_all = np.nanmean(np.stack([baseline[loc] for loc in LOCALITY_TITLES]), 0)
+    ev.append(c["random"].test(rnd_all, clean, label_a="random", label_b="clean", **kw))
     ev.append(c["dust3r"].test(*failures, label="invalid") if model == "dust3r" and failures
               else c["dust3r"].not_testable("needs MODEL='dust3r' and a checkpoint"))
     return decide(ev)

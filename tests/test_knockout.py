@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from helpers.knockout import (DIRECTIONS, LOCALITIES, corrupt_partners, knockout_edits, locality_mask,
-                              random_head_set, select_head_sets)
+                              random_head_draws, random_head_set, select_head_sets)
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Prediction, attention
 
 torch.set_num_threads(1)
@@ -351,3 +351,14 @@ def test_corrupted_run_swaps_view_2_only():
     for i, j in enumerate(partners):
         assert torch.equal(v[i, 0], torch.from_numpy(pairs[i].images[0]).permute(2, 0, 1).float() / 255)
         assert torch.equal(v[i, 1], torch.from_numpy(pairs[j].images[1]).permute(2, 0, 1).float() / 255)
+
+
+def test_random_head_draws_extend_the_chapter_sets():
+    acc = np.random.default_rng(0).random((6, 4, 2))
+    sets = select_head_sets(acc, n_heads=2, seed=3, exclude_layers=(5,))
+    draws = random_head_draws(acc, 10, n_heads=2, seed=3, exclude_layers=(5,))
+    assert list(draws)[:4] == ["random early", "random late", "random early #2", "random late #2"]
+    assert draws["random early"] == sets["random early"] and draws["random late"] == sets["random late"]
+    matching = set(sets["matching (one layer)"]) | set(sets["matching (spread)"])
+    assert all(len(v) == 2 and not matching & set(v) for v in draws.values())
+    assert all(layer <= 1 for n, v in draws.items() if "early" in n for layer, _ in v)  # first third: layers 0-1

@@ -290,3 +290,23 @@ def test_cache_features_of_real_hooked_models(tmp_path, name, kind):
     X = pr.probe_inputs(fs)
     width = fs.feats.shape[-1] * (1 if kind == "camera_token" else 2)   # DUSt3R: both views concatenated
     assert X.shape == (model.num_layers, 3, width) and torch.isfinite(X).all()
+
+
+def test_claim_inputs_stacks_seeds_and_names_what_is_missing():
+    L, N = 3, 5
+    g = torch.Generator().manual_seed(0)
+
+    def run(seed):
+        res = lambda: {"error": torch.rand(L, N, generator=g), "sv_ratio": torch.rand(L, N, generator=g),  # noqa: E731
+                       "val_loss": torch.tensor([3.0, 1.0 + seed, 2.0])}
+        return {"mlp": res(), "linear": res(), "mlp_1epoch": res(), "constant": {"error": torch.rand(1, N, generator=g)}}
+
+    runs = [run(0), run(5)]
+    got = pr.claim_inputs(runs)
+    assert got["mlp"].shape == (2, L, N) and got["constant"].shape == (N,)
+    assert got["best"]["mlp"] == [1, 2] and "random_weights" not in got
+    assert np.array_equal(got["mlp"][1], runs[1]["mlp"]["error"].numpy())
+    with pytest.raises(ValueError, match="mlp_1epoch"):
+        pr.claim_inputs([{k: v for k, v in runs[0].items() if k != "mlp_1epoch"}])
+    with pytest.raises(ValueError, match="at least one"):
+        pr.claim_inputs([])

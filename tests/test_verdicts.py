@@ -178,3 +178,35 @@ def test_priors_planted_is_reproduced_and_a_failing_model_reproduces_nothing():
     got = by_key(verdicts.priors_claims(**priors_sample(True, 0)))
     assert all(v == REPRODUCED for v in got.values()), got
     assert_null(verdicts.priors_claims(**priors_sample(True, 0, model_works=False)))
+
+
+# ------------------------------------------------------------------------------------------ uncertainty
+def test_probing_accepts_probe_seeds_and_a_disagreeing_seed_blocks_the_claim():
+    """(S, L, N) per-seed errors: three planted seeds reproduce; if one seed's probe is no better than
+    the constant F, 'readable' may not be reproduced (the seeds' spread straddles the claim)."""
+    samples = [probing_sample(True, k) for k in range(3)]
+    base = samples[0]
+    per_seed = {k: np.stack([s[k] for s in samples]) for k in ("mlp", "linear", "one_epoch", "sv_ratio",
+                                                                  "random_weights")}
+    best = {k: [s["best"][k] for s in samples] for k in ("mlp", "linear", "one_epoch")}
+    got = by_key(verdicts.probing_claims(**per_seed, constant=base["constant"], best=best, groups=GROUPS))
+    for key in ("ch4.readable", "ch4.learned", "ch4.middle"):
+        assert got[key] == REPRODUCED, (key, got)
+    bad = dict(per_seed, mlp=per_seed["mlp"].copy())
+    bad["mlp"][2] = base["constant"][None] + 1.0  # seed 2's probe is worse than the constant everywhere
+    ev = {e.key: e for e in verdicts.probing_claims(**bad, constant=base["constant"], best=best, groups=GROUPS)}
+    assert ev["ch4.readable"].verdict != REPRODUCED and "seeds disagree" in ev["ch4.readable"].note
+    with pytest.raises(ValueError, match="one layer per probe seed"):
+        verdicts.probing_claims(**per_seed, constant=base["constant"], best=dict(best, mlp=[1, 2]), groups=GROUPS)
+
+
+def test_knockout_random_draws_a_draw_as_bad_as_the_matching_set_blocks_the_claim():
+    s = knockout_sample(True, 0)
+    rng = np.random.default_rng(5)
+    draws = {loc: s["clean"] * 1.02 + rng.normal(0, 0.1, (10, N)) for loc in verdicts.LOCALITY_TITLES}
+    got = by_key(verdicts.knockout_claims(**s, random_draws=draws))
+    assert got["ch6.whole_head"] == REPRODUCED and got["ch6.patch"] == REPRODUCED, got
+    draws["whole_head"][3] = s["errors"][("matching (one layer)", "whole_head")]  # one draw hurts as much
+    ev = {e.key: e for e in verdicts.knockout_claims(**s, random_draws=draws)}
+    assert ev["ch6.whole_head"].verdict != REPRODUCED and "random draw hurts" in ev["ch6.whole_head"].note
+    assert ev["ch6.patch"].verdict == REPRODUCED
