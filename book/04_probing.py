@@ -424,6 +424,32 @@ if DATA_KIND == "pairs":
 claims.format_table([{"chapter": "04", **e.as_dict()} for e in ev])
 
 # %% [markdown]
+# The curve behind those claims: the MLP probe's median error per layer for each training run
+# (thin lines), and the 95 % bootstrap band (whole scenes resampled) of their per-pair mean, beside
+# the best constant $F$ on the same pairs.
+
+# %%
+from helpers import stats
+
+runs = [results] + more_runs
+per_pair = np.stack([r["mlp"]["error"].numpy() for r in runs]).mean(0)   # (L, N): mean over the runs
+groups = verdicts.scene_groups(feats["test"].meta)
+band = np.array([stats.percentile_interval(stats.bootstrap(
+    lambda idx, e=per_pair[layer]: np.nanmedian(e[idx], axis=1), per_pair.shape[1], n_boot=1000, seed=SEED,
+    groups=groups)) for layer in range(L)])
+fig, ax = plt.subplots(figsize=(6.5, 3.8))
+for k, r in enumerate(runs):
+    ax.plot(range(L), r["mlp"]["median"].numpy(), color="tab:blue", lw=0.8, alpha=0.6,
+            label="one probe run" if k == 0 else None)
+ax.fill_between(range(L), band[:, 0], band[:, 1], color="tab:blue", alpha=0.2,
+                label=f"95% band of the mean over {len(runs)} runs ({len(set(groups))} scenes)")
+ax.axhline(float(np.median(results["constant"]["error"][0].numpy())), color="k", ls="--", lw=1, label="best constant F")
+ax.set(xlabel="layer", ylabel="median root Sampson (px)", title=f"{MODEL}: MLP probe per layer, test split")
+ax.legend(fontsize=9)
+plt.tight_layout()
+plt.show()
+
+# %% [markdown]
 # **What reproduces and what does not.** The table above is the summary of this run; read it with
 # the scale in mind. At `SCALE="ci"` the probes see 40 training pairs and are scored on 40 test pairs
 # from a handful of scenes, so the intervals are wide and a location claim (which layer) is rarely

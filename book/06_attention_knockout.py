@@ -54,6 +54,7 @@ RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the 
 # %%
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
@@ -217,6 +218,15 @@ for loc, d in (("image_map", "12"), ("image_map", "21"), ("patch", "21")):
 
 # %%
 fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
+
+# %% [markdown]
+# The whiskers are 95 % bootstrap intervals over the pairs. A median hides how the pairs move; per
+# pair, the whole-head knockout (every point is one pair, the dashed line is "no change"):
+
+# %%
+ko.plot_pair_scatter(tables, "whole_head", "12")
+plt.tight_layout()
+plt.show()
 
 # %% [markdown]
 # The medians pool the four camera configurations. Per configuration, for the one-layer matching

@@ -214,11 +214,14 @@ if not REAL:
         keys = [("three_point", "sym")] + [(v, mode) for v in variants]
         x = np.arange(len(keys))
         for k, m in enumerate(methods):
-            ax.bar(x + (k - (len(methods) - 1) / 2) * 0.25, [lighting_results[key][m]["failure_rate"] for key in keys],
-                   0.25, label=m)
+            res = [lighting_results[key][m] for key in keys]
+            xs = x + (k - (len(methods) - 1) / 2) * 0.25
+            ax.bar(xs, [r["failure_rate"] for r in res], 0.25, label=m)
+            ax.errorbar(xs, [r["failure_rate"] for r in res], yerr=priors.failure_whiskers(res), fmt="none",
+                        ecolor="k", elinewidth=0.8, capsize=2)
         ax.set_xticks(x, ["normal"] + variants, rotation=30)
-        ax.set_title(f"{'one view' if mode == 'asym' else 'both views'} relit")
-    axes[0].set_ylabel("failure rate"); axes[0].legend()
+        ax.set_title(f"{'one view' if mode == 'asym' else 'both views'} relit (n = {res[0]['n']} pairs each)")
+    axes[0].set_ylabel("failure rate (95% Clopper-Pearson)"); axes[0].legend()
     plt.tight_layout(); plt.show()
 
 # %% [markdown]
@@ -280,9 +283,11 @@ if not REAL:
     fig, axes = plt.subplots(1, len(CONFIGS), figsize=(13, 3.2), sharey=True)
     for ax, cfg in zip(axes, CONFIGS):
         for m in methods:
-            ax.plot(focals, [focal_results[(cfg, f)][m]["failure_rate"] for f in focals], "o-", label=m)
-        ax.set_title(cfg); ax.set_xlabel("focal length (mm)")
-    axes[0].set_ylabel("failure rate"); axes[0].legend()
+            res = [focal_results[(cfg, f)][m] for f in focals]
+            ax.errorbar(focals, [r["failure_rate"] for r in res], yerr=priors.failure_whiskers(res), fmt="o-",
+                        capsize=2, label=m)
+        ax.set_title(f"{cfg} (n = {res[0]['n']} per focal length)"); ax.set_xlabel("focal length (mm)")
+    axes[0].set_ylabel("failure rate (95% Clopper-Pearson)"); axes[0].legend()
     plt.tight_layout(); plt.show()
 
 # %% [markdown]

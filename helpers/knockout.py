@@ -56,6 +56,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from . import stats
 from .models.hooks import AttentionSite, HookedModel, Knockout, Prediction
 from .datasets.pairs import views_from_samples
 from .tables import Table
@@ -413,6 +414,15 @@ class EffectTable:
         ok = self.both_valid
         return float(np.median(self.delta[ok])) if ok.any() else float("nan")
 
+    def median_delta_interval(self, n_boot: int = 1000, seed: int = 0, level: float = 0.95) -> tuple[float, float]:
+        """Percentile bootstrap interval of :attr:`median_delta` over the pairs valid in both runs
+        (NaN, NaN with fewer than 2 such pairs)."""
+        d = self.delta[self.both_valid]
+        if len(d) < 2:
+            return float("nan"), float("nan")
+        reps = stats.bootstrap(lambda idx: np.median(d[idx], axis=1), len(d), n_boot=n_boot, seed=seed)
+        return stats.percentile_interval(reps, level)
+
     @property
     def median_clean(self) -> float:
         ok = self.both_valid
@@ -535,37 +545,76 @@ def format_effects(tables: Sequence[EffectTable], digits: int = 3, max_rows: int
 
 
 def plot_effects(tables: Sequence[EffectTable], title: str = "", axes=None):
-    """Bar plots like the study's figure: one panel per locality, bars per head set, one colour per direction."""
+    """Bar plots like the study's figure: one panel per locality, bars per head set, one colour per
+    direction; the whiskers are 95 % pair-bootstrap intervals of each median increase."""
     import matplotlib.pyplot as plt
 
     locs = [loc for loc in LOCALITIES if any(t.locality == loc for t in tables)]
     names = [n for n in HEAD_SET_ORDER if any(t.head_set == n for t in tables)]
     names += sorted({t.head_set for t in tables} - set(names))
     dirs = [d for d in DIRECTIONS if any(t.direction == d for t in tables)]
-    if axes is None:
-        fig, axes = plt.subplots(1, len(locs), figsize=(3.2 * len(locs), 3.2), squeeze=False)
-        axes = axes[0]
+    if axes is None:  # two panels a row: legible in the book's column
+        cols = min(2, len(locs))
+        rows = -(-len(locs) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.6 * rows), squeeze=False)
+        for ax in axes.flat[len(locs):]:
+            ax.axis("off")
+        axes = list(axes.flat)
     else:
         fig = axes[0].figure
     width = 0.8 / max(1, len(dirs))
     for ax, loc in zip(axes, locs):
         for k, d in enumerate(dirs):
-            vals = []
+            vals, lo, hi = [], [], []
             for n in names:
                 t = next((t for t in tables if t.locality == loc and t.direction == d and t.head_set == n), None)
                 vals.append(np.nan if t is None else t.median_delta)
+                a, b = (np.nan, np.nan) if t is None else t.median_delta_interval()
+                lo.append(vals[-1] - a)
+                hi.append(b - vals[-1])
             x = np.arange(len(names)) + (k - (len(dirs) - 1) / 2) * width
             ax.bar(x, vals, width, label=f"{d[0]}->{d[1]}")
+            ax.errorbar(x, vals, yerr=np.nan_to_num([lo, hi]), fmt="none", ecolor="k", elinewidth=0.8, capsize=2)
         ax.axhline(0, color="k", lw=0.6)
         ax.set_xticks(np.arange(len(names)))
         ax.set_xticklabels([n.replace(" (", "\n(") for n in names], rotation=45, ha="right", fontsize=9)
         ax.set_title(LOCALITY_TITLES[loc])
-    axes[0].set_ylabel("median Sampson error increase (px)")
+    for ax in axes[::2]:
+        ax.set_ylabel("median Sampson error increase (px)")
     axes[0].legend(fontsize=9)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def plot_pair_scatter(tables: Sequence[EffectTable], locality: str = "whole_head", direction: str | None = None,
+                      ax=None):
+    """Per pair: clean against knocked-out Sampson error (px, log axes), one colour per head set, for one
+    locality (and direction: default the first). Points above the diagonal got worse."""
+    import matplotlib.pyplot as plt
+
+    chosen = [t for t in tables if t.locality == locality]
+    if not chosen:
+        raise ValueError(f"no knockout of locality {locality!r}; have {sorted({t.locality for t in tables})}")
+    direction = direction or chosen[0].direction
+    chosen = [t for t in chosen if t.direction == direction]
+    if ax is None:
+        _, ax = plt.subplots(figsize=(5, 4.5))
+    lo, hi = np.inf, 0.0
+    for t in chosen:
+        ok = t.both_valid
+        ax.scatter(t.clean[ok], t.intervened[ok], s=14, alpha=0.75, label=f"{t.head_set} (n={int(ok.sum())})")
+        if ok.any():
+            lo, hi = min(lo, t.clean[ok].min(), t.intervened[ok].min()), max(hi, t.clean[ok].max(), t.intervened[ok].max())
+    if np.isfinite(lo) and hi > 0:
+        lim = (max(lo * 0.8, 1e-3), hi * 1.25)
+        ax.plot(lim, lim, "k--", lw=0.8)
+        ax.set(xscale="log", yscale="log", xlim=lim, ylim=lim)
+    ax.set(xlabel="clean Sampson error (px)", ylabel="after the knockout (px)",
+           title=f"{LOCALITY_TITLES[locality]} knockout, {direction[0]}->{direction[1]}, per pair")
+    ax.legend(fontsize=9)
+    return ax
 
 
 # ----------------------------------------------------------------------------------------------

@@ -22,6 +22,8 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from . import stats
+
 FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error, at its 518 px images
 STUDY_WIDTH_PX = 518
 
@@ -233,6 +235,18 @@ def summarize(errors: np.ndarray, valid: np.ndarray, threshold_px: float = FAILU
                 failure_rate=float(1.0 - success.mean()) if len(errors) else float("nan"),
                 median_px=float(np.median(errors[success])) if success.any() else float("nan"),
                 median_all_valid_px=float(np.median(errors[valid])) if valid.any() else float("nan"))
+
+
+def failure_whiskers(results: Sequence[dict], level: float = 0.95) -> np.ndarray:
+    """``(2, len(results))`` distances below / above each result's failure rate to its Clopper-Pearson
+    interval (matplotlib's ``yerr``), from the per-pair ``failed`` flags of :func:`compare_methods`."""
+    out = np.zeros((2, len(results)))
+    for j, r in enumerate(results):
+        k, n = int(np.sum(r["failed"])), int(len(r["failed"]))
+        if n:
+            lo, hi = stats.binomial_interval(k, n, level)
+            out[:, j] = (k / n - lo, hi - k / n)
+    return out
 
 
 def compare_methods(model, samples: Sequence, *, sift_upsample: int = 1, matcher: LoFTRMatcher | None = None,
