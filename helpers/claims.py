@@ -290,7 +290,8 @@ def decide(evidence: Sequence[Evidence], alpha: float = ALPHA) -> list[Evidence]
     for i, e in enumerate(out):
         missing = [r for r in e.requires if verdicts.get(r) != REPRODUCED]
         if missing and e.verdict in (REPRODUCED, NOT_REPRODUCED):
-            out[i] = replace(e, verdict=INCONCLUSIVE, note=f"presupposes {', '.join(missing)}, not reproduced")
+            which = ", ".join(f"{r} ({verdicts.get(r, 'not recorded')})" for r in missing)
+            out[i] = replace(e, verdict=INCONCLUSIVE, note=f"presupposes {which}, which is not reproduced here")
     return out
 
 
