@@ -32,8 +32,12 @@
 # The study answers with four kinds of experiment, and so does this book, one chapter each:
 # **probing** intermediate representations for the fundamental matrix, reading the **attention
 # maps as correspondences**, **knocking out** the attention heads that match, and **perturbing the
-# input** (occlusion, lighting, symmetry, focal length) to see where learned priors take over.
-# On the way it teaches the multi-view geometry the experiments need.
+# input** (occlusion, lighting, symmetry, focal length) to see where learned priors take over
+# (chapters 4-7). Chapter 8 runs the same code on the real models. Chapters 9-12 go beyond the
+# study, with experiments its models cannot offer or it left for future work: how the geometry
+# appears over the organism's training run, a ladder of causal interventions on the matching
+# heads, the heads read as a matcher and compared with SIFT, and probing for the trifocal tensor
+# of three views. On the way the book teaches the multi-view geometry the experiments need.
 
 # %% tags=["parameters"]
 SCALE = "ci"          # "ci": the reduced scale the book is built at; "full": the study's scale
@@ -110,11 +114,12 @@ plt.show()
 # Every chapter is a notebook (`book/NN_name.ipynb`, paired with the `book/NN_name.py` you can read
 # in a diff) whose first code cell holds its **parameters**. The README's first command executes
 # them all at `SCALE="ci"` and builds this HTML book; to run one chapter yourself, open it in
-# JupyterLab, or execute it with papermill and change parameters on the command line:
+# JupyterLab, or execute it with papermill from the repository's root (`--cwd book` makes the
+# chapter's relative paths resolve as they do in the book) and change parameters on the command line:
 #
 # ```bash
-# papermill book/04_probing.ipynb out.ipynb -p SCALE full
-# papermill book/05_attention_correspondence.ipynb out.ipynb \
+# papermill book/04_probing.ipynb build/04_full.ipynb --cwd book -p SCALE full
+# papermill book/05_attention_correspondence.ipynb build/05_vggt.ipynb --cwd book \
 #     -p MODEL vggt -p CHECKPOINT ~/weights/vggt/model.pt -p DEVICE cuda -p SCALE full
 # ```
 #
