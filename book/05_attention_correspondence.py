@@ -165,18 +165,21 @@ print(acc_rnd.summary(k=3))
 
 # %% [markdown]
 # The heatmaps are the study's figure 4 for our model: rows are layers, columns heads, colour the
-# argmax hit rate; the top row is forward (1→2), the bottom row reverse (2→1). The random-weights
-# twin is drawn on the same colour scale, and the white line on each colour bar marks chance.
+# argmax hit rate; the top row is forward (1→2), the bottom row reverse (2→1), the model on the
+# left and its random-weights twin on the right, all four on one colour scale (the white line on the
+# colour bar marks chance). First every source patch, then only the displaced ones.
 
 # %%
 vmax = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc, acc.disp_acc, acc_rnd.disp_acc]), nan=0).max())
-fig, axes = plt.subplots(2, 4, figsize=(14, 6.5), constrained_layout=True)
-for row, d in enumerate(("12", "21")):
-    acc.heatmap(axes[row, 0], d, vmax=vmax)
-    acc_rnd.heatmap(axes[row, 1], d, vmax=vmax)
-    acc.heatmap(axes[row, 2], d, subset="displaced", vmax=vmax)
-    acc_rnd.heatmap(axes[row, 3], d, subset="displaced", vmax=vmax)
-plt.show()
+for subset in ("all", "displaced"):
+    fig, axes = plt.subplots(2, 2, figsize=(9, 7.5), constrained_layout=True)
+    for row, d in enumerate(("12", "21")):
+        im = acc.heatmap(axes[row, 0], d, subset=subset, vmax=vmax, colorbar=False)
+        acc_rnd.heatmap(axes[row, 1], d, subset=subset, vmax=vmax, colorbar=False)
+    bar = fig.colorbar(im, ax=axes, fraction=0.04, pad=0.02, label="argmax hit rate")
+    bar.ax.axhline(float((acc.chance if subset == "all" else acc.disp_chance).mean()), color="w", lw=1.5)
+    fig.suptitle("every source patch" if subset == "all" else "displaced source patches only")
+    plt.show()
 
 # %% [markdown]
 # Per layer, the best head tells us where matching happens; the dashed lines are the baselines
