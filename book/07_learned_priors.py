@@ -199,10 +199,15 @@ if not REAL:
             lighting_results[(v, mode)] = priors.compare_methods(model, pairs, sift_upsample=SIFT_UPSAMPLE,
                                                                  matcher=matcher, device=DEVICE)
     methods = list(next(iter(lighting_results.values())))
+
+    def failure_cells(res, methods):
+        """One table row: failure rate and median error of each method."""
+        return "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
+
     print(f"{'lighting':18s}" + "".join(f"{m:>22s}" for m in methods))
     print(f"{'':18s}" + "".join(f"{'fail   median px':>22s}" for _ in methods))
     for (v, mode), res in lighting_results.items():
-        row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
+        row = failure_cells(res, methods)
         print(f"{v + ' (' + mode + ')':18s}{row}")
 else:
     print(SKIP.format("lighting"))
@@ -273,7 +278,7 @@ if not REAL:
                                                              matcher=matcher, device=DEVICE)
     print(f"{'config':8s}{'focal':>6s}" + "".join(f"{m:>22s}" for m in methods))
     for (cfg, f), res in focal_results.items():
-        row = "".join(f"{res[m]['failure_rate']:>12.0%}{res[m]['median_px']:>10.2f}" for m in methods)
+        row = failure_cells(res, methods)
         print(f"{cfg:8s}{f:>6d}{row}")
 else:
     print(SKIP.format("focal length"))

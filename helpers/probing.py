@@ -669,6 +669,29 @@ def _eval_loss(probe: nn.Module, X: Tensor, tg: Targets, head: str, batch: int =
     return torch.cat(out, 1).mean(1)
 
 
+class BestPerProbe:
+    """Early stopping for a stack of G probes trained at once: each probe keeps the state of its own
+    lowest validation loss (the stacked parameters are indexed by probe along their first axis)."""
+
+    def __init__(self, probe: nn.Module, num_probes: int, device) -> None:
+        self.state = {k: v.detach().clone() for k, v in probe.state_dict().items()}
+        self.val = torch.full((num_probes,), float("inf"), device=device)
+        self.epoch = torch.zeros(num_probes, dtype=torch.long)
+
+    def update(self, probe: nn.Module, val: Tensor, epoch: int) -> None:
+        """Keep ``probe``'s current parameters for the probes whose validation loss ``val (G,)`` improved."""
+        better = val < self.val
+        if better.any():
+            self.val = torch.where(better, val, self.val)
+            self.epoch[better.cpu()] = epoch
+            for k, v in probe.state_dict().items():
+                self.state[k][better] = v.detach()[better]
+
+    def restore(self, probe: nn.Module) -> nn.Module:
+        probe.load_state_dict(self.state)
+        return probe
+
+
 def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Targets, *,
                  kind: str = "mlp", head: str = "F", epochs: int = 30, lr: float = 1e-4,
                  step_size: int = 10, gamma: float = 0.5, batch_size: int = 32, hidden: int = 512,
@@ -725,9 +748,7 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
     else:
         raise ValueError(f"optimizer must be 'adam' or 'lbfgs'; got {optimizer!r}")
     gen = torch.Generator().manual_seed(seed)
-    best = {k: v.detach().clone() for k, v in probe.state_dict().items()}
-    best_val = torch.full((G,), float("inf"), device=device)
-    best_epoch = torch.zeros(G, dtype=torch.long)
+    keep = BestPerProbe(probe, G, device)
     hist_train, hist_val = [], []
     for epoch in tqdm(range(epochs), disable=not progress, desc=f"{kind} probes x{G}"):
         perm = torch.randperm(N, generator=gen)
@@ -753,15 +774,9 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
         val = _eval_loss(probe, X_val, val_targets, head)
         hist_train.append((total / N).cpu())
         hist_val.append(val.cpu())
-        better = val < best_val
-        if better.any():
-            best_val = torch.where(better, val, best_val)
-            best_epoch[better.cpu()] = epoch
-            for k, v in probe.state_dict().items():
-                best[k][better] = v.detach()[better]
-    probe.load_state_dict(best)
-    return TrainedProbes(probe.eval(), head, {"train": torch.stack(hist_train), "val": torch.stack(hist_val)},
-                         best_epoch, time.perf_counter() - t0)
+        keep.update(probe, val, epoch)
+    return TrainedProbes(keep.restore(probe).eval(), head, {"train": torch.stack(hist_train), "val": torch.stack(hist_val)},
+                         keep.epoch, time.perf_counter() - t0)
 
 
 @torch.no_grad()

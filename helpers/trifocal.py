@@ -219,9 +219,7 @@ def train_trifocal_probes(X: Tensor, targets: TripletTargets, X_val: Tensor, val
     opt = torch.optim.Adam(probe.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_size, gamma=gamma)
     gen = torch.Generator().manual_seed(seed)
-    best = {k: v.detach().clone() for k, v in probe.state_dict().items()}
-    best_val = torch.full((G,), float("inf"), device=device)
-    best_epoch = torch.zeros(G, dtype=torch.long)
+    keep = P.BestPerProbe(probe, G, device)
     hist_train, hist_val = [], []
     for epoch in range(epochs):
         perm = torch.randperm(N, generator=gen).to(device)
@@ -238,15 +236,10 @@ def train_trifocal_probes(X: Tensor, targets: TripletTargets, X_val: Tensor, val
             val = _triplet_loss(probe, X_val, val_targets).mean(1)
         hist_train.append((total / N).cpu())
         hist_val.append(val.cpu())
-        better = val < best_val
-        if better.any():
-            best_val = torch.where(better, val, best_val)
-            best_epoch[better.cpu()] = epoch
-            for k, v in probe.state_dict().items():
-                best[k][better] = v.detach()[better]
-    probe.load_state_dict(best)
-    return P.TrainedProbes(probe.eval(), "trifocal", {"train": torch.stack(hist_train), "val": torch.stack(hist_val)},
-                           best_epoch, time.perf_counter() - t0)
+        keep.update(probe, val, epoch)
+    return P.TrainedProbes(keep.restore(probe).eval(), "trifocal",
+                           {"train": torch.stack(hist_train), "val": torch.stack(hist_val)},
+                           keep.epoch, time.perf_counter() - t0)
 
 
 @torch.no_grad()
