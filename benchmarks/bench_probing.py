@@ -34,7 +34,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from helpers import probing as pr
+    from helpers.experiments import probing as pr
 
     torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(0)

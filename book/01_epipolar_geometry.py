@@ -29,7 +29,7 @@
 #
 # The code the chapter teaches lives in `helpers.geometry` (torch, batched, tested against
 # OpenCV in `tests/test_geometry.py`); the classical baseline that later chapters compare the
-# models against (SIFT + RANSAC, MAGSAC++) is `helpers.matching`. The equations follow Hartley
+# models against (SIFT + RANSAC, MAGSAC++) is `helpers.geometry.matching`. The equations follow Hartley
 # & Zisserman, *Multiple View Geometry in Computer Vision* (2nd ed., "H&Z").
 
 # %% tags=["parameters"]
@@ -46,10 +46,11 @@ import numpy as np
 import torch
 
 from helpers import geometry as G
-from helpers import matching
-from helpers.datasets import middlebury, motorcycle
+from helpers.geometry import matching
+from helpers.data.real import middlebury
+from helpers.data.real import motorcycle
 from helpers.exercises import check, essential_solution_index, triangulation_test
-from helpers.explorers import epipolar_explorer
+from helpers.viz.explorers import epipolar_explorer
 
 torch.manual_seed(SEED)
 torch.set_num_threads(1)

@@ -50,10 +50,12 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from helpers import assets, render, scenes
-from helpers.datasets import (ANGLE_BINS, load_colmap, load_middlebury, pair_angle_histogram,
+from helpers.data.synthetic import assets
+from helpers.data.synthetic import render
+from helpers.data.synthetic import scenes
+from helpers.data import (ANGLE_BINS, load_colmap, load_middlebury, pair_angle_histogram,
                               patch_correspondences, synthetic_split)
-from helpers.datasets.pairs import dense_correspondences, sampson_np
+from helpers.data.pairs import dense_correspondences, sampson_np
 
 RES = 160  # gallery resolution (px)
 
@@ -128,7 +130,7 @@ plt.tight_layout(); plt.show()
 # look the same, so appearance alone cannot tell which point is which. Our stand-ins are built
 # from trimesh primitives; a seed draws the proportions, colours, patterns and optional parts of
 # each instance. A real mesh (a ShapeNet `model_normalized.obj`) can replace any of them through
-# `helpers.assets.load_mesh_asset`.
+# `helpers.data.synthetic.assets.load_mesh_asset`.
 
 # %%
 for group in (assets.UNIQUE[:5], assets.UNIQUE[5:], assets.SYMMETRIC):
@@ -398,7 +400,7 @@ plt.tight_layout(); plt.show()
 # **MipNeRF360** (unbounded scenes reconstructed with COLMAP). Since DTU and MipNeRF360 have many
 # images per scene, the study bins all pairs by their angle (bins up to 15°, 30°, ..., 120°) and
 # samples 75 (DTU) or 100 (MipNeRF360) pairs per bin and scene; ETH3D keeps all pairs.
-# `helpers.datasets` loads a COLMAP model (`load_colmap`), a Middlebury `_par.txt` set
+# `helpers.data` loads a COLMAP model (`load_colmap`), a Middlebury `_par.txt` set
 # (`load_middlebury`) and a DTU scan (`load_dtu`) into the same `PairSample`; the
 # `data_scripts/convert_{dtu,eth3d,mipnerf360}.py` programs convert a downloaded dataset (their
 # `--help` says what to download). Two small real sets sit next to the repository: the

@@ -49,8 +49,8 @@ import numpy as np
 import torch
 import matplotlib.pyplot as plt
 
-from helpers import evaluation as ev
-from helpers.datasets import views_from_samples
+from helpers import scoring as ev
+from helpers.data import views_from_samples
 from helpers.models import Knockout, load
 from helpers.models.organism import WEIGHTS_DIR, available_checkpoints
 
@@ -113,7 +113,7 @@ for r in zoo:
 #
 # * **data** (`data_scripts/render_organism_data.py`): a fixed set of 10,000 pairs at 96 px, rendered
 #   once. Half come from the book's scene generator (chapter 2, *training* instances only), half from
-#   a faster ray caster of textured primitives (`helpers.models.organism_data`). 15 % are stereo pairs;
+#   a faster ray caster of textured primitives (`helpers.data.synthetic.stream`). 15 % are stereo pairs;
 #   the others orbit the scene by **any** angle from 3 to 120 degrees (not only the study's four bins),
 #   **to the left or to the right** with equal probability, and view 1 is always the reference. Both
 #   views have a 50 mm lens and the default lighting: varying focal length and light is left for a
@@ -174,7 +174,7 @@ else:
 # organism's input size.
 
 # %%
-from helpers.datasets import synthetic_split
+from helpers.data import synthetic_split
 
 RES = int(getattr(getattr(model, "cfg", None), "image_size", 128))
 test = synthetic_split("test", SCALE, resolution=RES)
@@ -329,7 +329,7 @@ print(f"rotation error: {e0:.1f} deg as predicted, {e1:.1f} deg with all global 
 # trained organism and for its untrained initial weights.
 
 # %%
-from helpers.correspondence import attention_accuracy
+from helpers.experiments.attention import attention_accuracy
 from helpers.models import untrained_twin
 
 control = untrained_twin(model, MODEL, seed=0)[0].to(DEVICE)
@@ -356,7 +356,7 @@ site = sites[layer]
 sample = test[picks[2]]
 _, tr = model.run_with_trace(views_from_samples([sample]).to(DEVICE), site.name)
 block = site.patch_block(tr[site.name], 0, 1)[0, head]                 # (P1, P2)
-from helpers.datasets import patch_correspondences
+from helpers.data import patch_correspondences
 pm = patch_correspondences(sample, RES // site.grid[0], direction="12")
 rows_with_match = np.flatnonzero(pm.any(1))
 src = int(rows_with_match[len(rows_with_match) // 2])

@@ -52,7 +52,7 @@
 #   $F = K_2^{-\top}[t]_\times R K_1^{-1}$ with the known intrinsics: it cannot game the metric with
 #   a degenerate $F$, and its errors are in degrees.
 #
-# Everything is in `helpers.probing`; the heavy full-scale feature caching and probe training are
+# Everything is in `helpers.experiments.probing`; the heavy full-scale feature caching and probe training are
 # `data_scripts/cache_features.py` and `data_scripts/train_probes.py`, whose output this chapter
 # reads when `FEATURES` points at it.
 
@@ -74,10 +74,10 @@ import torch
 import matplotlib.pyplot as plt
 from pathlib import Path
 
-from helpers import probing as P
-from helpers.correspondence import model_resolution
-from helpers.datasets import synthetic_split, synthetic_triplets
-from helpers.datasets.realpairs import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
+from helpers.experiments import probing as P
+from helpers.experiments.attention import model_resolution
+from helpers.data import synthetic_split, synthetic_triplets
+from helpers.data.real.folders import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
 from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
@@ -109,7 +109,7 @@ if features_root is None:
 # %% [markdown]
 # ## Features and targets
 #
-# For each pair we keep one vector per layer and view (`helpers.probing.extract_layer_features`
+# For each pair we keep one vector per layer and view (`helpers.experiments.probing.extract_layer_features`
 # reads the standard hooks `layers.{i}.hook_camera_token`, or averages `layers.{i}.hook_features`
 # for DUSt3R) and, as targets, 256 ground-truth correspondences subsampled from chapter 2's dense
 # visibility-checked ones, plus $K$, the cameras and the ground-truth $F$. At `SCALE="ci"` the
@@ -182,7 +182,7 @@ print(f"best constant F (fitted on train): test median {const['median'][0]:.2f} 
 #
 # ## All layers' probes in one pass
 #
-# `helpers.probing.train_probes` stacks the weights of all probes on a leading axis and applies
+# `helpers.experiments.probing.train_probes` stacks the weights of all probes on a leading axis and applies
 # them with one batched matrix product, so the 3L MLP probes below (the model's layers, the
 # shuffled-label control and the random-weights control) train together; Adam updates every
 # parameter element-wise, so this is exactly the computation of training each probe alone (a test

@@ -37,7 +37,7 @@
 # 3. **semantic matching**: does the model match *the same part* of two *different* objects?
 #
 # All scores are computed inside the attention hook, one layer at a time
-# (`helpers.correspondence`), so the same cells run on full-size VGGT on a GPU.
+# (`helpers.experiments.attention`), so the same cells run on full-size VGGT on a GPU.
 
 # %% tags=["parameters"]
 MODEL = "organism"      # "organism" | "vggt" | "dust3r" | "da3"
@@ -46,7 +46,7 @@ SCALE = "ci"            # "ci" (minutes on a laptop) | "full" (the study's scale
 DEVICE = "cpu"
 SEED = 0
 DATA = None             # a pair-format folder: make_synthetic.py's splits or real pairs (convert_*.py); None renders here
-SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.datasets.spair)
+SPAIR = None            # the extracted SPair-71k folder (optional; see helpers.data.real.spair)
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
@@ -57,10 +57,10 @@ import torch
 import matplotlib.pyplot as plt
 from IPython.display import display
 
-from helpers import correspondence as C
-from helpers.explorers import attention_explorer
-from helpers.datasets import views_from_samples
-from helpers.datasets.realpairs import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
+from helpers.experiments import attention as C
+from helpers.viz.explorers import attention_explorer
+from helpers.data import views_from_samples
+from helpers.data.real.folders import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
 from helpers.models import load, load_or_untrained, untrained_twin
 
 torch.manual_seed(SEED)
@@ -222,7 +222,7 @@ for config, sub in strata.items():
 # The study finds VGGT's matching heads in its middle layers (roughly 10-16 of 24), *just
 # before* the layers where the probe's Sampson error drops sharply (13-14), and DUSt3R's already
 # in its first decoder blocks. Chapter 4 measures the probing transition of this model with
-# `helpers.probing.transition_layer`; we place the matching heads on the same layer axis here.
+# `helpers.experiments.probing.transition_layer`; we place the matching heads on the same layer axis here.
 
 # %% tags=["nbval-check-output"]
 L = model.num_layers
@@ -373,13 +373,13 @@ plt.show()
 # by construction on the synthetic assets: two instances of one category, the same part defined
 # by the same bounding-box coordinates in the canonical object frame (snapped to each surface),
 # rendered from cameras 30-90° apart and kept where visible in both
-# (`helpers.correspondence.synthetic_semantic_pairs`).
+# (`helpers.experiments.attention.synthetic_semantic_pairs`).
 
 # %%
 n_sem = 2 if SCALE == "ci" else 10
 sem = C.synthetic_semantic_pairs(pairs_per_category=n_sem, size=RES, seed=SEED)
 if SPAIR is not None:
-    from helpers.datasets.spair import load_spair
+    from helpers.data.real.spair import load_spair
     sem = load_spair(SPAIR, "test", size=RES, limit=None if SCALE == "full" else 50)
 print(f"{len(sem)} semantic pairs, {sum(len(p.kps1) for p in sem)} keypoint pairs")
 fig, axes = plt.subplots(1, 4, figsize=(12, 3.2))
@@ -491,7 +491,7 @@ else:
 claims.format_table([{"chapter": "05", **e.as_dict()} for e in ev]) if ev else None
 
 # %% [markdown]
-# Chapter 6 knocks these heads out: `helpers.knockout.select_head_sets(acc)` takes this chapter's
+# Chapter 6 knocks these heads out: `helpers.experiments.knockout.select_head_sets(acc)` takes this chapter's
 # table and returns the matching heads (one layer, or spread) and random early / late sets of
 # the same size.
 #

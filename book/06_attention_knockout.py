@@ -58,8 +58,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from helpers import knockout as ko
-from helpers.correspondence import attention_accuracy, model_resolution, study_pairs
+from helpers.experiments import knockout as ko
+from helpers.experiments.attention import attention_accuracy, model_resolution, study_pairs
 from helpers.models import load
 
 if DEVICE == "cpu" and MODEL == "organism":
@@ -419,7 +419,7 @@ assert (block == ko.locality_mask(torch.as_tensor(toy_corr), "block", toy_grid, 
 # suggest about the patch rows of the knockout table?
 
 # %%
-from helpers.datasets import views_from_samples
+from helpers.data import views_from_samples
 
 layer_b, head_b = acc.top(1)[0]                              # the best matching head
 hw_b = tuple(np.asarray(pairs[0].images).shape[1:3])

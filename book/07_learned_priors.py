@@ -63,11 +63,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
-from helpers import claims, priors
-from helpers.datasets.realpairs import correspondence_kinds, data_kind, load_pairs
-from helpers.assets import SYMMETRIC, UNIQUE
+from helpers import claims
+from helpers.experiments import priors
+from helpers.data.real.folders import correspondence_kinds, data_kind, load_pairs
+from helpers.data.synthetic.assets import SYMMETRIC, UNIQUE
 from helpers.models import load
-from helpers.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, REPETITION_INSTANCES, TEST, TEST_LARGE, render_pair
+from helpers.data.synthetic.scenes import CONFIGS, FOCALS_MM, LIGHTINGS, REPETITION_INSTANCES, TEST, TEST_LARGE, render_pair
 
 torch.manual_seed(SEED)
 torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())  # one thread: faster on shared cores
@@ -84,7 +85,7 @@ SKIP = ("skipped on real pairs ({}): this experiment needs rendered controls (th
         "or refocused with its ground truth unchanged), which a real dataset cannot provide")
 if DATA is not None and not REAL:
     print(f"DATA={DATA} holds synthetic splits: this chapter renders its own perturbed pairs (fixed configurations)")
-# held-out instances only (helpers.scenes.SPLIT_INSTANCES): never trained on, never used to choose a checkpoint
+# held-out instances only (helpers.data.synthetic.scenes.SPLIT_INSTANCES): never trained on, never used to choose a checkpoint
 scenes_occlusion = [(c, i) for c in UNIQUE for i in (TEST_LARGE if full else TEST[:1])]  # 40 at full scale
 scenes_light = [(c, TEST[0]) for c in (UNIQUE if full else UNIQUE[::3])]
 matcher = None

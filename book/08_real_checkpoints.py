@@ -261,9 +261,9 @@ print(f"pose encoding change from knocking out heads 0-2 of all {len(sites)} glo
 # %%
 import time
 
-from helpers import correspondence as corr
-from helpers import knockout as ko
-from helpers import scenes
+from helpers.experiments import attention as corr
+from helpers.experiments import knockout as ko
+from helpers.data.synthetic import scenes
 from helpers.tables import Table
 
 

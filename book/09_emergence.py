@@ -35,7 +35,7 @@
 # 4. chapter 6's **knockout** of each snapshot's own matching heads against random heads.
 #
 # Then we put the events in order. "When does a quantity appear" needs a rule, and a rule chosen
-# after looking at the curves can say anything, so it is written down in `helpers.emergence` before
+# after looking at the curves can say anything, so it is written down in `helpers.experiments.emergence` before
 # any run and applied to every quantity alike:
 #
 # > The **onset** of a quantity is the first snapshot from which its statistic stays beyond its
@@ -61,11 +61,11 @@ import torch
 import matplotlib.pyplot as plt
 from IPython.display import display
 
-from helpers import emergence as E
-from helpers import evaluation as ev
+from helpers.experiments import emergence as E
+from helpers import scoring as ev
 from helpers.claims import format_table
-from helpers.correspondence import model_resolution, study_pairs
-from helpers.datasets import synthetic_split
+from helpers.experiments.attention import model_resolution, study_pairs
+from helpers.data import synthetic_split
 from helpers.models import load
 from helpers.models.organism import WEIGHTS_DIR
 from helpers.tables import Table
@@ -148,7 +148,7 @@ if RUN:
 # ## Measuring every snapshot
 #
 # `E.measure_all` loads each snapshot and runs chapter 3's camera scoring
-# (`helpers.evaluation`), chapter 5's `attention_accuracy` and, on the snapshots chosen for it,
+# (`helpers.scoring`), chapter 5's `attention_accuracy` and, on the snapshots chosen for it,
 # chapter 6's whole-head knockout of the snapshot's own one-layer matching set and of two random
 # sets (early and late layers); it reads the camera token of every layer once per snapshot. Then
 # all the probes are trained together: one MLP probe per layer *and* snapshot, stacked as chapter

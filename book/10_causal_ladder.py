@@ -56,9 +56,10 @@ import time
 import numpy as np
 import torch
 
-from helpers import claims, ladder, verdicts
-from helpers import knockout as ko
-from helpers.correspondence import attention_accuracy, model_resolution, study_pairs
+from helpers import claims, verdicts
+from helpers.experiments import ladder
+from helpers.experiments import knockout as ko
+from helpers.experiments.attention import attention_accuracy, model_resolution, study_pairs
 from helpers.models import load
 
 T0 = time.time()

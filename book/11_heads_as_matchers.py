@@ -33,7 +33,7 @@
 #    volume, take its mutual nearest patches as point matches, fit $F$ by RANSAC, and compare the
 #    result with SIFT + ratio test + RANSAC on the same pairs.
 #
-# The reusable code is in `helpers.head_matching`; every statistic is reduced inside the attention
+# The reusable code is in `helpers.experiments.head_matching`; every statistic is reduced inside the attention
 # hooks, so the same cells run on VGGT or DUSt3R on a GPU.
 
 # %% tags=["parameters"]
@@ -53,10 +53,10 @@ import numpy as np
 import torch
 import matplotlib.pyplot as plt
 
-from helpers import correspondence as C
-from helpers import head_matching as HM
+from helpers.experiments import attention as C
+from helpers.experiments import head_matching as HM
 from helpers.claims import Claim, Exceeds
-from helpers.datasets import views_from_samples
+from helpers.data import views_from_samples
 from helpers.models import load
 from helpers.tables import Table
 

@@ -48,14 +48,14 @@ import matplotlib.pyplot as plt
 import cv2
 
 from helpers import geometry as G
-from helpers import probing as P
-from helpers import trifocal as TF
+from helpers.experiments import probing as P
+from helpers.experiments import trifocal as TF
 from helpers import claims, verdicts
-from helpers.correspondence import model_resolution
-from helpers.datasets import synthetic_triplets
-from helpers.datasets.synthetic import render_triplet_spec
+from helpers.experiments.attention import model_resolution
+from helpers.data import synthetic_triplets
+from helpers.data.synthetic.splits import render_triplet_spec
 from helpers.models import load_or_untrained, untrained_twin
-from helpers.scenes import triplet_specs
+from helpers.data.synthetic.scenes import triplet_specs
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
@@ -219,7 +219,7 @@ print(f"{MODEL} at {RES} px: {L} layers, camera tokens {tuple(data['train']['fs'
 # size, and a triplet's reported error is the mean over its correspondences of the transfer error
 # capped at the image size.
 #
-# Everything else is chapter 4's recipe, in `helpers.trifocal.train_trifocal_probes`: a two-layer
+# Everything else is chapter 4's recipe, in `helpers.experiments.trifocal.train_trifocal_probes`: a two-layer
 # MLP (hidden 512) per layer, all layers trained at once, Adam with StepLR (×0.5 every 10
 # epochs), early stopping on the validation split, inputs standardised, and every probe starting
 # at the best constant tensor (fitted with the same loss, from the true tensors of training

@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", default="organism", help="organism | vggt | dust3r | da3")
     ap.add_argument("--checkpoint", default=None, help="local weights (None: the model's default)")
-    ap.add_argument("--split", default="test", help="a helpers.scenes split: train, val, test, ...")
+    ap.add_argument("--split", default="test", help="a helpers.data.synthetic.scenes split: train, val, test, ...")
     ap.add_argument("--scale", default="ci", choices=("ci", "full"))
     ap.add_argument("--data-root", default=None,
                     help="synthetic dataset folder (data_scripts/make_synthetic.py --out); None renders in memory")
@@ -63,8 +63,8 @@ def main(argv=None) -> int:
 
     import torch
 
-    from helpers import probing
-    from helpers.datasets import synthetic_split, synthetic_triplets
+    from helpers.experiments import probing
+    from helpers.data import synthetic_split, synthetic_triplets
     from helpers.models import load
 
     torch.set_num_threads(args.threads)

@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.real import (ANGLE_BINS, DTU_TEST, DTU_VAL, PAIRS_PER_BIN, export_pairs,  # noqa: E402
+from helpers.data.real.views import (ANGLE_BINS, DTU_TEST, DTU_VAL, PAIRS_PER_BIN, export_pairs,  # noqa: E402
                                    load_dtu)
 
 

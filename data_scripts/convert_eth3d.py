@@ -22,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.real import export_pairs, load_colmap  # noqa: E402
+from helpers.data.real.views import export_pairs, load_colmap  # noqa: E402
 
 
 def main(argv=None):

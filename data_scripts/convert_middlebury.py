@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.realpairs import motorcycle_pairs, temple_ring_pairs, write_pairs  # noqa: E402
+from helpers.data.real.folders import motorcycle_pairs, temple_ring_pairs, write_pairs  # noqa: E402
 
 
 def main(argv=None):

@@ -21,7 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.real import ANGLE_BINS, PAIRS_PER_BIN, export_pairs, load_colmap  # noqa: E402
+from helpers.data.real.views import ANGLE_BINS, PAIRS_PER_BIN, export_pairs, load_colmap  # noqa: E402
 
 SPLITS = {"train": ["bicycle", "bonsai", "counter", "garden", "kitchen", "room", "stump"],
           "val": ["flowers"], "test": ["treehill"]}

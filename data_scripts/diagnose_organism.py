@@ -29,7 +29,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from helpers import evaluation as ev  # noqa: E402
+from helpers import scoring as ev
 
 _spec = importlib.util.spec_from_file_location("train_organism", ROOT / "data_scripts" / "train_organism.py")
 T = importlib.util.module_from_spec(_spec)

@@ -1,6 +1,6 @@
 """Evaluate the model organism on held-out pairs, as chapter 3 does.
 
-On a test split (``--data scenes``: helpers.datasets.synthetic_split, rendered at the organism's
+On a test split (``--data scenes``: helpers.data.synthetic_split, rendered at the organism's
 resolution; ``--data own``: organism_data's primitive scenes, unseen seeds), per camera
 configuration, medians with 95% bootstrap intervals: rotation and translation-direction error (deg)
 of the predicted relative pose; Sampson error (px) of the F from the predicted cameras against the
@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers import evaluation as ev  # noqa: E402
+from helpers import scoring as ev
 from helpers.models import load  # noqa: E402
 
 
@@ -40,7 +40,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--resolution", type=int, default=None, help="default: the organism's training size")
     ap.add_argument("--split", default="test")
     ap.add_argument("--data", default="scenes", choices=["scenes", "own"],
-                    help="scenes: helpers.scenes splits; own: organism_data's primitive scenes")
+                    help="scenes: helpers.data.synthetic.scenes splits; own: organism_data's primitive scenes")
     ap.add_argument("--own-per-config", type=int, default=10)
     ap.add_argument("--own-focal-mm", type=float, default=50.0,
                     help="--data own: both views at this focal length (the organism's training set); 0 = random")
@@ -55,11 +55,11 @@ def main(argv=None) -> dict:
     control = untrained_twin(model, "organism", seed=0)[0]
     res = a.resolution or model.cfg.image_size
     if a.data == "scenes":
-        from helpers.datasets import synthetic_split
+        from helpers.data import synthetic_split
         test = synthetic_split(a.split, a.scale, resolution=res)
         train = synthetic_split("train", a.scale, resolution=res)
     else:
-        from helpers.models import organism_data as od
+        from helpers.data.synthetic import stream as od
         f = a.own_focal_mm or None
         test = [p.to_sample() for p in od.split("test", a.own_per_config, size=res, focal_mm=f)]
         train = [p.to_sample() for p in od.split("train", a.own_per_config, size=res, focal_mm=f)]

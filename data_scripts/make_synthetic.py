@@ -3,11 +3,11 @@
     .venv/bin/python data_scripts/make_synthetic.py --out data/synthetic --scale ci
     .venv/bin/python data_scripts/make_synthetic.py --out data/synthetic --scale full --split train --workers 2
 
-Writes ``OUT/<split>/<pair_id>.npz`` (one helpers.datasets.PairSample each: images, K, extrinsics,
+Writes ``OUT/<split>/<pair_id>.npz`` (one helpers.data.PairSample each: images, K, extrinsics,
 depth, F, dense visibility-checked correspondences, normals, ids, meta) and
 ``OUT/<split>/manifest.json`` with the sha256 of every file. Files are written atomically
 (temporary file + os.replace); re-running resumes where an interrupted run stopped; the same
---seed gives byte-identical files. Read them back with helpers.datasets.synthetic_split(split,
+--seed gives byte-identical files. Read them back with helpers.data.synthetic_split(split,
 scale, root=OUT).
 """
 
@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.datasets.synthetic import write_split  # noqa: E402
-from helpers.scenes import SCALES, SPLITS, split_specs, triplet_specs  # noqa: E402
+from helpers.data.synthetic.splits import write_split  # noqa: E402
+from helpers.data.synthetic.scenes import SCALES, SPLITS, split_specs, triplet_specs  # noqa: E402
 
 
 def main(argv=None):

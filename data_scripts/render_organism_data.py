@@ -24,7 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from helpers.models import organism_data as od  # noqa: E402
+from helpers.data.synthetic import stream as od
 
 
 def pair_seed(seed: int, i: int) -> int:
@@ -64,7 +64,7 @@ def main(argv=None) -> None:
     ap.add_argument("--size", type=int, default=96)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chunk", type=int, default=500)
-    ap.add_argument("--scenes-frac", type=float, default=0.5, help="fraction from helpers.scenes (rest: primitives)")
+    ap.add_argument("--scenes-frac", type=float, default=0.5, help="fraction from helpers.data.synthetic.scenes (rest: primitives)")
     ap.add_argument("--focal-mm", type=float, default=50.0, help="both views' focal length; 0 = random per pair")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)

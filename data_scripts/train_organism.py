@@ -36,8 +36,8 @@ import torch.nn.functional as F
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from helpers import evaluation as ev  # noqa: E402
-from helpers.models import organism_data as od  # noqa: E402
+from helpers import scoring as ev
+from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, extri_intri_to_pose_encoding,  # noqa: E402
                                      save_checkpoint)
 
@@ -161,11 +161,11 @@ def load_val(size: int, patch: int, cache: Path, n_per_config: int = 10, tiny: b
     pairs = [od.pair(od.SPLIT_SEEDS["val"] + 1000 * k + i, config=c, size=size, focal_mm=50.0)
              for k, c in enumerate(od.CONFIGS) for i in range(n_per_config)]
     if not tiny:
-        from helpers.datasets import synthetic_split
+        from helpers.data import synthetic_split
         pairs += [od.from_sample(s) for s in synthetic_split("val", "ci", resolution=size)]
     b = od.collate(pairs, patch=patch)
     b["configs"] = [p.meta["config"] for p in pairs]
-    b["source"] = [p.meta.get("source", "helpers.scenes") for p in pairs]
+    b["source"] = [p.meta.get("source", "helpers.data.synthetic.scenes") for p in pairs]
     tmp = cache.with_suffix(".tmp")
     torch.save(b, tmp)
     os.replace(tmp, cache)

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def report(results: dict) -> dict:
-    from helpers import probing
+    from helpers.experiments import probing
 
     out = {}
     for name, res in results.items():
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from helpers import probing
+    from helpers.experiments import probing
 
     torch.set_num_threads(args.threads)
     root = Path(args.features)

@@ -30,8 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
-from . import stats
-from .tables import Table
+from helpers import stats
+from helpers.tables import Table
 
 REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, NOT_TESTABLE = ("reproduced", "not reproduced", "inconclusive",
                                                           "not testable here")

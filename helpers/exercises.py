@@ -207,7 +207,7 @@ def knockout_masks_test(corr: Any, grid: tuple[int, int], block_size: int = 3) -
     that the image-map and the block (``block_size`` x ``block_size``) knockouts zero for the
     correspondence map ``corr (P, P)`` on a target ``grid``. A wrong mask is told how many of its
     entries differ, never which."""
-    from helpers.knockout import locality_mask
+    from helpers.experiments.knockout import locality_mask
 
     c = np.asarray(corr, dtype=bool)
     expected = {loc: locality_mask(c, loc, tuple(grid), block_size).numpy()
@@ -284,7 +284,7 @@ def patch_map_statistics(patch_map: Any, grid: tuple[int, int], min_distance: in
     """Chapter 5, exercise 1: for a bool ``(P1, P2)`` patch map, the number of sources with a valid
     target, the chance level of the argmax rule (mean of ``|targets| / P2`` over them) and the number
     of *displaced* sources (every target at least ``min_distance`` patches away, Chebyshev)."""
-    from . import correspondence as C
+    from helpers.experiments import attention as C
     import torch
 
     m = torch.as_tensor(np.asarray(patch_map, bool))
@@ -303,7 +303,7 @@ def symmetry_of(acc_table: Any) -> float:
 
 def held_out_gap(acc_table: Any, select: Any, held: Any) -> tuple[float, float]:
     """Chapter 5, exercise 3: the best head's accuracy on the pairs it was chosen on, and on held-out
-    pairs. ``acc_table`` is a :class:`helpers.correspondence.HeadAccuracy` with per-pair tallies."""
+    pairs. ``acc_table`` is a :class:`helpers.experiments.attention.HeadAccuracy` with per-pair tallies."""
     chosen = acc_table.subset_pairs(select)
     (layer, head), = chosen.top(1, "12", "displaced")
     return (chosen.value(layer, head, "12", "displaced"),

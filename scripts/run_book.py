@@ -197,7 +197,7 @@ class _PageScan(HTMLParser):
             self.raw_tex.append(data.strip()[:60])
 
 
-# The interactive explorers of helpers.explorers: root elements of this class, with ``data-explorer`` (the
+# The interactive explorers of helpers.viz.explorers: root elements of this class, with ``data-explorer`` (the
 # kind), ``data-state`` ("idle" until a click; then JSON), ``data-view1-size`` / ``data-view2-size`` ("W,H");
 # the attention explorer adds ``data-grid``, ``data-patch-size``, ``data-layers``, ``data-heads``.
 EXPLORER_CLASS = "book-explorer"
@@ -363,7 +363,7 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
 
 def browser_check(site: Path, screenshot: Path | None, src: Path | None) -> None:
     """Open every chapter page in headless Chromium and check it rendered with its figures; load each
-    page with an explorer (helpers.explorers) again with a simulated click and check the widget responded."""
+    page with an explorer (helpers.viz.explorers) again with a simulated click and check the widget responded."""
     chromium = find_chromium()
     if chromium is None:
         raise SystemExit("the browser check needs Chromium: on Debian/Ubuntu `apt-get install chromium` "

@@ -1,4 +1,4 @@
-"""Correspondence scores (helpers.correspondence) on constructed attention maps with known argmax."""
+"""Correspondence scores (helpers.experiments.attention) on constructed attention maps with known argmax."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from helpers import correspondence as C
+from helpers.experiments import attention as C
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction
 
 torch.set_num_threads(1)
@@ -238,7 +238,7 @@ def write_tiny_spair(root):
 
 
 def test_spair_loader_on_a_tiny_tree(tmp_path):
-    from helpers.datasets.spair import load_spair
+    from helpers.data.real.spair import load_spair
 
     write_tiny_spair(tmp_path)
     (pair,) = load_spair(tmp_path, "test", size=16, crop=False)

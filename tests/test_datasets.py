@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import scenes
-from helpers.datasets import (ANGLE_BINS, PairSample, bin_pairs_by_angle, load_colmap, load_dtu,
+from helpers.data.synthetic import scenes
+from helpers.data import (ANGLE_BINS, PairSample, bin_pairs_by_angle, load_colmap, load_dtu,
                               load_middlebury, pair_angle_histogram, sample_pairs_by_angle,
                               synthetic_split)
-from helpers.datasets.pairs import sampson_np
-from helpers.datasets.real import read_dtu_cam, read_pfm, write_dtu_cam, write_pfm
+from helpers.data.pairs import sampson_np
+from helpers.data.real.views import read_dtu_cam, read_pfm, write_dtu_cam, write_pfm
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,8 +43,8 @@ def test_make_synthetic_is_byte_identical_and_resumes(tmp_path, monkeypatch):
     sys.path.insert(0, str(ROOT / "data_scripts"))
     import make_synthetic
 
-    monkeypatch.setattr("helpers.scenes.SCALES", dict(scenes.SCALES, ci=dict(scenes.SCALES["ci"], resolution=24)))
-    monkeypatch.setattr("helpers.scenes.SMALL_TEST_CATEGORIES", ("cap",))
+    monkeypatch.setattr("helpers.data.synthetic.scenes.SCALES", dict(scenes.SCALES, ci=dict(scenes.SCALES["ci"], resolution=24)))
+    monkeypatch.setattr("helpers.data.synthetic.scenes.SMALL_TEST_CATEGORIES", ("cap",))
     args = ["--scale", "ci", "--split", "test_small", "--seed", "3"]
     assert make_synthetic.main(["--out", str(tmp_path / "a"), *args]) == 0
     assert make_synthetic.main(["--out", str(tmp_path / "b"), *args]) == 0
@@ -69,10 +69,10 @@ def test_make_synthetic_is_byte_identical_and_resumes(tmp_path, monkeypatch):
 
 
 def test_triplets_on_disk(tmp_path, monkeypatch):
-    from helpers.datasets import synthetic_triplets
+    from helpers.data import synthetic_triplets
 
-    monkeypatch.setattr("helpers.scenes.SCALES", dict(scenes.SCALES, ci=dict(scenes.SCALES["ci"], resolution=24)))
-    monkeypatch.setattr("helpers.scenes.SMALL_TEST_CATEGORIES", ("cap",))
+    monkeypatch.setattr("helpers.data.synthetic.scenes.SCALES", dict(scenes.SCALES, ci=dict(scenes.SCALES["ci"], resolution=24)))
+    monkeypatch.setattr("helpers.data.synthetic.scenes.SMALL_TEST_CATEGORIES", ("cap",))
     sys.path.insert(0, str(ROOT / "data_scripts"))
     import make_synthetic
 

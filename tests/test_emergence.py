@@ -1,4 +1,4 @@
-"""helpers.emergence: the onset rule on planted and null series, snapshot ordering, the record's JSON
+"""helpers.experiments.emergence: the onset rule on planted and null series, snapshot ordering, the record's JSON
 round trip, the order claims, and the one-pass features + cameras against the functions they stand for."""
 
 from __future__ import annotations
@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import emergence as E
-from helpers import evaluation as ev
-from helpers import probing as P
+from helpers.experiments import emergence as E
+from helpers import scoring as ev
+from helpers.experiments import probing as P
 from helpers.claims import INCONCLUSIVE, NOT_REPRODUCED, REPRODUCED
-from helpers.datasets import views_from_samples
+from helpers.data import views_from_samples
 from helpers.models.organism import OrganismConfig, load_organism
 
 torch.set_num_threads(1)
@@ -131,7 +131,7 @@ def test_save_and_load_records(tmp_path):
 
 @pytest.fixture(scope="module")
 def tiny_pairs():
-    from helpers.scenes import render_pair
+    from helpers.data.synthetic.scenes import render_pair
     return [render_pair("mug", 0, c, resolution=32, pair_index=k) for k, c in enumerate(("small", "medium", "stereo"))]
 
 

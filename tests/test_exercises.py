@@ -90,7 +90,7 @@ def test_attention_size_counts_vggt_tokens():
 
 
 def test_relative_rotation_error_is_the_evaluation_metric():
-    from helpers import evaluation as ev
+    from helpers import scoring as ev
     from helpers.exercises import relative_rotation_error_deg
 
     G, K, T1, T2, X, x1, x2 = _two_cameras()
@@ -144,7 +144,7 @@ def test_pixel_singular_value_ratio():
 
 
 def test_largest_drop_layer_is_the_transition_rule():
-    from helpers import probing
+    from helpers.experiments import probing
     from helpers.exercises import largest_drop_layer
 
     toy = [7.1, 7.0, 6.9, 5.2, 5.0, 4.1, 4.0, 4.05]
@@ -202,7 +202,7 @@ def test_paired_and_unpaired_medians():
 
 # ------------------------------------------------------------------------------------ chapter 7
 def test_scaled_threshold_px():
-    from helpers import priors
+    from helpers.experiments import priors
     from helpers.exercises import scaled_threshold_px
 
     for w in (96, 224, 518, 1024):
@@ -238,7 +238,7 @@ def test_chapter5_exercise_helpers():
     import torch
 
     from helpers import exercises as X
-    from helpers.correspondence import HeadAccuracy
+    from helpers.experiments.attention import HeadAccuracy
 
     # 2x2 grid: source 0 matches patch 3 (distance 1, not displaced at 2), source 1 matches 1 and 2,
     # source 2 has no target, source 3 matches 0 (diagonal: Chebyshev 1)

@@ -1,4 +1,4 @@
-"""helpers.explorers: the HTML is self-contained, its data decodes back to the inputs, it stays small,
+"""helpers.viz.explorers: the HTML is self-contained, its data decodes back to the inputs, it stays small,
 bad shapes are refused with a clear message; the script's geometry (under node, when installed)
 agrees with the Python reference."""
 
@@ -15,7 +15,7 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from helpers import explorers as X
+from helpers.viz import explorers as X
 
 RECTIFIED_F = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 

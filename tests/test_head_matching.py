@@ -1,4 +1,4 @@
-"""Heads as matchers (helpers.head_matching): pre/post softmax, reciprocity, the cost-volume matcher."""
+"""Heads as matchers (helpers.experiments.head_matching): pre/post softmax, reciprocity, the cost-volume matcher."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import correspondence as C
-from helpers import head_matching as HM
+from helpers.experiments import attention as C
+from helpers.experiments import head_matching as HM
 from helpers.models.hooks import AttentionSite
 from helpers.models.organism import Organism, OrganismConfig
 

@@ -1,4 +1,4 @@
-"""Attention knockout (helpers.knockout): each locality zeroes exactly the intended entries.
+"""Attention knockout (helpers.experiments.knockout): each locality zeroes exactly the intended entries.
 
 Everything runs on a constructed site / pattern and on a tiny two-layer global-attention model
 written here, so the tests need neither the organism's weights nor the synthetic data.
@@ -13,7 +13,7 @@ import pytest
 import torch
 from torch import nn
 
-from helpers.knockout import (DIRECTIONS, LOCALITIES, corrupt_partners, knockout_edits, locality_mask,
+from helpers.experiments.knockout import (DIRECTIONS, LOCALITIES, corrupt_partners, knockout_edits, locality_mask,
                               random_head_draws, random_head_set, select_head_sets)
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Prediction, attention
 
@@ -274,7 +274,7 @@ def _pairs(n: int = 3):
 
 
 def test_knockout_effect_table(tiny):
-    from helpers.knockout import clean_run, knockout_effect
+    from helpers.experiments.knockout import clean_run, knockout_effect
 
     model, _ = tiny
     pairs = _pairs()
@@ -288,7 +288,7 @@ def test_knockout_effect_table(tiny):
 
 
 def test_patching_without_heads_leaves_the_corrupted_run(tiny):
-    from helpers.knockout import patching_effect
+    from helpers.experiments.knockout import patching_effect
 
     model, _ = tiny
     pairs = _pairs()
@@ -300,7 +300,7 @@ def test_patching_without_heads_leaves_the_corrupted_run(tiny):
 
 
 def test_head_patch_equals_patch_with_head_selector():
-    from helpers.knockout import HeadPatch
+    from helpers.experiments.knockout import HeadPatch
     from helpers.models.hooks import Patch
 
     clean, bad = torch.rand(2, 4, 9, 9), torch.rand(2, 4, 9, 9)
@@ -312,7 +312,7 @@ def test_head_patch_equals_patch_with_head_selector():
 
 
 def test_patching_effects_share_runs(tiny):
-    from helpers.knockout import patching_effect, patching_effects
+    from helpers.experiments.knockout import patching_effect, patching_effects
 
     model, _ = tiny
     pairs = _pairs()
@@ -324,7 +324,7 @@ def test_patching_effects_share_runs(tiny):
 
 
 def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
-    from helpers.knockout import pair_errors
+    from helpers.experiments.knockout import pair_errors
 
     rng = np.random.default_rng(0)
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 15.5], [0, 0, 1]])
@@ -343,7 +343,7 @@ def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
 
 
 def test_corrupted_run_swaps_view_2_only():
-    from helpers.knockout import corrupt_partners, corrupted_views
+    from helpers.experiments.knockout import corrupt_partners, corrupted_views
 
     pairs = _pairs(4)
     partners = corrupt_partners(pairs)

@@ -1,4 +1,4 @@
-"""The causal ladder (helpers.ladder): every rung edits exactly what it says, and its no-op cases are no-ops.
+"""The causal ladder (helpers.experiments.ladder): every rung edits exactly what it says, and its no-op cases are no-ops.
 
 A tiny randomly initialised organism (OrganismConfig.tiny(): 2 layers, 2 heads, 32 px images, 2x2
 patches) on random pairs with random ground truth; no weights or data needed.
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import knockout as ko
-from helpers import ladder
+from helpers.experiments import knockout as ko
+from helpers.experiments import ladder
 from helpers.models.organism import Organism, OrganismConfig
 
 torch.set_num_threads(1)

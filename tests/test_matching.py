@@ -1,4 +1,4 @@
-"""helpers.matching: SIFT matches and the OpenCV F baselines."""
+"""helpers.geometry.matching: SIFT matches and the OpenCV F baselines."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from skimage import data
 
 from helpers import geometry as g
-from helpers import matching as m
+from helpers.geometry import matching as m
 
 from test_geometry import random_scenes
 

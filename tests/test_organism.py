@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import evaluation as ev
+from helpers import scoring as ev
 from helpers.models import load
-from helpers.models import organism_data as od
+from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, available_checkpoints,
                                      extri_intri_to_pose_encoding, load_organism,
                                      pose_encoding_to_extri_intri, save_checkpoint)

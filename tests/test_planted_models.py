@@ -19,12 +19,12 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import knockout as ko
-from helpers import probing as P
+from helpers.experiments import knockout as ko
+from helpers.experiments import probing as P
 from helpers import verdicts
 from helpers.claims import INCONCLUSIVE, NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
-from helpers.correspondence import attention_accuracy, study_pairs
-from helpers.datasets import synthetic_split, views_from_samples
+from helpers.experiments.attention import attention_accuracy, study_pairs
+from helpers.data import synthetic_split, views_from_samples
 from helpers.models import load, random_weights_like
 from helpers.models.planted import IgnoresViewTwo, PlantedModel
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import priors
-from helpers.datasets import patch_correspondences
-from helpers.scenes import render_pair
+from helpers.experiments import priors
+from helpers.data import patch_correspondences
+from helpers.data.synthetic.scenes import render_pair
 
 PATCH = 8
 
@@ -116,7 +116,7 @@ def test_matched_heads_counts_per_layer_and_head(pair):
     hits = priors.matched_heads(model, small, occ.sources, occ.targets)
     assert hits.shape == (cfg.depth, cfg.num_heads, len(occ.sources)) and hits.dtype == bool
     # the reducer path agrees with reading the full pattern
-    from helpers.knockout import views_from_samples
+    from helpers.experiments.knockout import views_from_samples
 
     views = views_from_samples([small])
     site = [s for s in model.attention_sites(2, (32, 32)) if s.covers(0, 1)][0]

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from helpers import geometry as geo
-from helpers import probing as pr
+from helpers.experiments import probing as pr
 
 torch.set_num_threads(1)
 

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from helpers import geometry as g
-from helpers import matching as m
-from helpers.datasets import middlebury, motorcycle
+from helpers.geometry import matching as m
+from helpers.data.real import middlebury
+from helpers.data.real import motorcycle
 
 
 def median_sampson_on_sift(images, F_gt):
@@ -80,10 +81,10 @@ def test_temple_ring_order(shared_dir):
 
 
 # ---------------------------------------------------------------------------------------------
-# real pairs at a model's input size (helpers.datasets.realpairs, data_scripts/convert_middlebury.py)
+# real pairs at a model's input size (helpers.data.real.folders, data_scripts/convert_middlebury.py)
 # ---------------------------------------------------------------------------------------------
 
-from helpers.datasets import realpairs as rp  # noqa: E402
+from helpers.data.real import folders as rp
 
 
 def test_square_window_keeps_the_epipolar_geometry():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from helpers import render
-from helpers.render import Material, Part, Scene, lighting_preset, render_view
-from helpers.scenes import intrinsics, look_at_np
+from helpers.data.synthetic import render
+from helpers.data.synthetic.render import Material, Part, Scene, lighting_preset, render_view
+from helpers.data.synthetic.scenes import intrinsics, look_at_np
 
 
 def _floor_and_box():

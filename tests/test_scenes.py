@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from helpers import assets, scenes
-from helpers.datasets import patch_correspondences
-from helpers.datasets.pairs import camera_angle_np, sampson_np
+from helpers.data.synthetic import assets
+from helpers.data.synthetic import scenes
+from helpers.data import patch_correspondences
+from helpers.data.pairs import camera_angle_np, sampson_np
 
 RES = 48
 
@@ -107,7 +108,7 @@ def test_occluded_points_are_excluded():
     d2 = s.depth[1][yi, xi]
     assert (z2 <= d2 * 1.01 + 1e-6).all()
     # and the occluded ones are those with something in front of them in view 2
-    from helpers.datasets.pairs import dense_correspondences
+    from helpers.data.pairs import dense_correspondences
     _, _, occ = dense_correspondences(s.depth[0], K1, T1, s.depth[1], K2, T2, return_occluded=True)
     assert len(occ) > 0
     kept = {tuple(p) for p in s.pts1.astype(int).tolist()}
@@ -203,7 +204,7 @@ def test_every_split_is_disjoint_from_the_others_by_instance(scale):
 
 
 def test_organism_trains_on_train_instances_only(monkeypatch):
-    from helpers.models import organism_data as od
+    from helpers.data.synthetic import stream as od
 
     class Drawn(Exception):
         pass
@@ -239,7 +240,7 @@ def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
 def test_cameras_circle_both_ways():
     """The second camera moves left or right of the first with equal probability (and within the
     configuration's range of angles), so no constant relative rotation is a good blind guess."""
-    from helpers.scenes import CONFIGS, camera_angle_np, sample_pair_cameras
+    from helpers.data.synthetic.scenes import CONFIGS, camera_angle_np, sample_pair_cameras
 
     rng = np.random.default_rng(0)
     side = []

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from helpers import geometry as geo
-from helpers import probing as pr
-from helpers import trifocal as tf
+from helpers.experiments import probing as pr
+from helpers.experiments import trifocal as tf
 
 torch.set_num_threads(1)
 H = W = 64
@@ -140,7 +140,7 @@ def test_bad_input_names_the_problem():
 
 @pytest.fixture(scope="module")
 def rendered():
-    from helpers.scenes import render_triplet
+    from helpers.data.synthetic.scenes import render_triplet
 
     return [render_triplet("mug", 0, "medium", "middle", resolution=40), render_triplet("chair", 1, "small", "left",
                                                                                        resolution=40)]

@@ -20,27 +20,27 @@ cheirality), ``homography``, ``rectification``, ``bundle``, ``trifocal`` (three 
 package: ``from helpers import geometry as G; G.eight_point(pts1, pts2)``.
 """
 
-from .cameras import (
+from helpers.geometry.cameras import (
     intrinsics_from_focal, look_at, relative_pose, project, camera_angle_deg, rotation_angle_deg,
     projection_matrix,
 )
-from .epipolar import (
+from helpers.geometry.epipolar import (
     skew, essential_from_pose, fundamental_from_essential, fundamental_from_cameras,
     rank2_projection, algebraic_error, sampson_distance, symmetric_epipolar_distance,
     singular_value_ratio, epipolar_lines, epipoles, normalize_fundamental,
 )
-from .solvers import eight_point, ransac_fundamental, seven_point, fundamental_nullity
-from .reconstruction import decompose_essential, triangulate_points, pose_from_essential
-from .homography import homography_dlt, homography_from_plane
-from .rectification import rectify_calibrated
-from .bundle import bundle_adjust
-from .trifocal import (
+from helpers.geometry.solvers import eight_point, ransac_fundamental, seven_point, fundamental_nullity
+from helpers.geometry.reconstruction import decompose_essential, triangulate_points, pose_from_essential
+from helpers.geometry.homography import homography_dlt, homography_from_plane
+from helpers.geometry.rectification import rectify_calibrated
+from helpers.geometry.bundle import bundle_adjust
+from helpers.geometry.trifocal import (
     TRIFOCAL_PAIRS, cameras_from_trifocal, epipolar_compatibility, epipoles_from_trifocal,
     fundamental_from_projections, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
     point_line_line, point_point_point, transfer_error, transfer_point, transform_trifocal,
     trifocal_consistency, trifocal_from_cameras,
 )
-from .solvers import _smallest_eigenvector  # noqa: F401  (tested directly)
+from helpers.geometry.solvers import _smallest_eigenvector  # noqa: F401  (tested directly)
 
 __all__ = [
     "intrinsics_from_focal",

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from torch import Tensor
 
-from ._core import _to_numpy
+from helpers.geometry._core import _to_numpy
 
 
 def _float64(x: Any, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:

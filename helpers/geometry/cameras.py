@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._core import _as_tensor, _check_matrix, _check_tensor, _constructor, numpy_io
+from helpers.geometry._core import _as_tensor, _check_matrix, _check_tensor, _constructor, numpy_io
 
 
 @_constructor

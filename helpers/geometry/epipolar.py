@@ -8,8 +8,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._core import _check_matrix, _check_pair, _check_tensor, _homogeneous, numpy_io
-from .cameras import relative_pose
+from helpers.geometry._core import _check_matrix, _check_pair, _check_tensor, _homogeneous, numpy_io
+from helpers.geometry.cameras import relative_pose
 
 
 @numpy_io

@@ -6,11 +6,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._core import (
+from helpers.geometry._core import (
     _apply_similarity, _as_tensor, _check_matches, _check_matrix, _hartley_normalisation,
     _right_singular, _vec3, numpy_io,
 )
-from .cameras import relative_pose
+from helpers.geometry.cameras import relative_pose
 
 
 def _normalize_homography(H: Tensor) -> Tensor:

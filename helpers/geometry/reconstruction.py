@@ -7,7 +7,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._core import _check_finite, _check_matches, _check_matrix, numpy_io
+from helpers.geometry._core import _check_finite, _check_matches, _check_matrix, numpy_io
 
 
 @numpy_io

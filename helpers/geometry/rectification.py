@@ -6,8 +6,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ._core import _check_finite, _check_matrix, _vec3, numpy_io
-from .epipolar import skew
+from helpers.geometry._core import _check_finite, _check_matrix, _vec3, numpy_io
+from helpers.geometry.epipolar import skew
 
 
 def _quaternion_from_matrix(R: Tensor) -> Tensor:

@@ -11,11 +11,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._core import (
+from helpers.geometry._core import (
     _apply_similarity, _check_finite, _check_matches, _check_pair, _check_tensor, _epipolar_design,
     _euclidean, _hartley_normalisation, _right_singular, _to_numpy, _to_torch, numpy_io,
 )
-from .epipolar import normalize_fundamental, rank2_projection, sampson_distance
+from helpers.geometry.epipolar import normalize_fundamental, rank2_projection, sampson_distance
 
 
 def eight_point(pts1, pts2, weights=None, normalize: bool = True) -> Any:

@@ -32,7 +32,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .epipolar import epipoles, normalize_fundamental, skew
+from helpers.geometry.epipolar import epipoles, normalize_fundamental, skew
 
 TRIFOCAL_PAIRS = ((0, 1), (0, 2), (1, 2))
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, Knockout, Patch, Prediction, Trace
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Patch, Prediction, Trace
 
 # name -> "module:function"; each loader takes (checkpoint: Path | None, **config).
 _LOADERS = {
@@ -79,7 +79,7 @@ def load_or_untrained(name: str, checkpoint: str | Path | None = None) -> tuple[
     except FileNotFoundError as err:
         if name != "organism":
             raise
-        from .organism import load_organism
+        from helpers.models.organism import load_organism
 
         return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
 

@@ -37,8 +37,8 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from .vggt import CheckpointError, _relative_to_first, load_state_dict_checked, read_checkpoint
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
+from helpers.models.vggt import CheckpointError, _relative_to_first, load_state_dict_checked, read_checkpoint
 
 __all__ = ["DA3", "load_da3", "build_da3_net", "infer_da3_preset", "DA3_PRESETS", "DOWNLOAD_HINT", "CheckpointError"]
 
@@ -250,7 +250,7 @@ def load_da3(checkpoint: Path | str | None = None, preset: str | None = None, wi
     preset = preset or "da3-small"
     net = build_da3_net(preset, device="meta")  # no memory until the weights are assigned (it has no buffers)
     if checkpoint is None:
-        from ._fixture_weights import rule_state_dict
+        from helpers.models._fixture_weights import rule_state_dict
         net.load_state_dict(rule_state_dict(net), strict=True, assign=True)
     else:
         load_state_dict_checked(net, sd, Path(checkpoint), what=f"DA3 ({preset})",

@@ -66,7 +66,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, Prediction, attention, check_views
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Prediction, attention, check_views
 
 PATCH = 16
 DOWNLOAD_HINT = (

@@ -46,10 +46,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from .vggt import Block, patch_positions, quat_to_mat, mat_to_quat  # noqa: F401  (re-exported)
-from .vggt import extri_intri_to_pose_encoding as _vggt_cams_to_enc
-from .vggt import pose_encoding_to_extri_intri as _vggt_enc_to_cams
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
+from helpers.models.vggt import Block, patch_positions, quat_to_mat, mat_to_quat  # noqa: F401  (re-exported)
+from helpers.models.vggt import extri_intri_to_pose_encoding as _vggt_cams_to_enc
+from helpers.models.vggt import pose_encoding_to_extri_intri as _vggt_enc_to_cams
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 FINAL = "final"

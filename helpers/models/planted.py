@@ -40,10 +40,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .. import geometry
-from ..datasets.pairs import patch_correspondences
-from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from .vggt import mat_to_quat, quat_to_mat
+from helpers import geometry
+from helpers.data.pairs import patch_correspondences
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
+from helpers.models.vggt import mat_to_quat, quat_to_mat
 
 __all__ = ["PlantedModel", "IgnoresViewTwo", "load_planted"]
 

@@ -59,7 +59,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
 
 __all__ = [
     "VGGTConfig", "PRESETS", "rope_2d", "patch_positions", "Attention", "Mlp", "LayerScale", "Block",
@@ -776,7 +776,7 @@ def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, *
         raise TypeError(f"unknown VGGT config fields {sorted(set(config) - known)}; known: {sorted(known)}")
     cfg = replace(PRESETS[preset], **config)
     if checkpoint is None:
-        from ._fixture_weights import rule_state_dict
+        from helpers.models._fixture_weights import rule_state_dict
         with torch.device("meta"):
             model = VGGT(cfg)
         model.load_state_dict(rule_state_dict(model), strict=True, assign=True)

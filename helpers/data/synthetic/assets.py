@@ -1,6 +1,6 @@
 """Procedural stand-ins for the study's ShapeNet categories, built from trimesh primitives.
 
-``make_asset(category, seed)`` returns a list of :class:`helpers.render.Part` in the asset's own
+``make_asset(category, seed)`` returns a list of :class:`helpers.data.synthetic.render.Part` in the asset's own
 frame: z up, resting on ``z = 0``, centred on the z axis, scaled to a bounding sphere of radius 1
 (about its bounding-box centre). Each seed gives a different instance (proportions, colours,
 patterns, optional parts).
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .render import Material, Part
+from helpers.data.synthetic.render import Material, Part
 
 __all__ = ["UNIQUE", "SYMMETRIC", "CATEGORIES", "make_asset", "load_mesh_asset",
            "shapenet_models", "instance_seed"]

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
+from helpers.data.pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
 
 __all__ = ["ANGLE_BINS", "PAIRS_PER_BIN", "Views", "pair_angles", "bin_pairs_by_angle",
            "sample_pairs_by_angle", "load_colmap", "load_middlebury", "read_dtu_cam", "write_dtu_cam",
@@ -222,14 +222,14 @@ def load_colmap(model_dir, image_dir=None, name: str | None = None) -> Views:
 
 
 # --------------------------------------------------------------------------------------------
-# Middlebury multi-view (*_par.txt), on top of helpers.datasets.middlebury
+# Middlebury multi-view (*_par.txt), on top of helpers.data.real.middlebury
 # --------------------------------------------------------------------------------------------
 
 def load_middlebury(path) -> Views:
     """A Middlebury multi-view set (folder with ``*_par.txt`` and the PNGs) as Views.
     Views sharing a camera centre (templeSparseRing's first and last) are kept; pair them with
     care (no baseline: F is undefined)."""
-    from .middlebury import _par_file, read_middlebury_par
+    from helpers.data.real.middlebury import _par_file, read_middlebury_par
 
     par = _par_file(path)
     cams = read_middlebury_par(par)
@@ -362,7 +362,7 @@ def export_pairs(views: Views, pairs, out_dir, max_side: int | None = None, prog
     import json
     import os
 
-    from .synthetic import sha256
+    from helpers.data.synthetic.splits import sha256
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -572,7 +572,7 @@ def attention_explorer(image1: Any, image2: Any, attention: Any, grid: Sequence[
         grid: ``(rows, cols)`` of the patch grid (both views). patch_size: pixels per patch side.
         layers, heads: the labels of the attention's first two axes (the model's layer and head indices).
         gt_targets: bool ``(P1, P2)``: source patch i's ground-truth match falls in target patch j
-            (:func:`helpers.datasets.patch_correspondences`), outlined in white.
+            (:func:`helpers.data.patch_correspondences`), outlined in white.
         F: ``(3, 3)`` with ``x2^T F x1 = 0``: draws the epipolar line of the source patch's centre.
         scores: ``(layers, heads)`` per-head score for the heatmap (e.g. QK accuracy; NaN allowed).
         score_label: its name. title: the line above the widget.

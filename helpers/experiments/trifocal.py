@@ -4,14 +4,14 @@ Probes (the study's future work)
 --------------------------------
 A probe reads all three views' camera tokens of one layer concatenated (``(L, N, 3C)``) and outputs
 27 numbers, read as the tensor ``T_n`` in the same normalised image coordinates as
-:mod:`helpers.probing` (``x_n = N x``, ``N`` from :func:`helpers.probing.make_targets`; ``T_n`` is
+:mod:`helpers.experiments.probing` (``x_n = N x``, ``N`` from :func:`helpers.experiments.probing.make_targets`; ``T_n`` is
 ``T_px`` transformed by :func:`transform_trifocal`). The loss is in **pixels**: the point-point-point
 transfer error ``|x''_transferred - x''|`` of ground-truth triple correspondences, under a pseudo-Huber
 penalty with scale ``ROBUST`` times the image size and clamped at the image size (a bad tensor sends
 some points to infinity).
 A triplet's reported error is the mean over its correspondences of the transfer error capped at the
 image size (a point sent off the image counts as lost, not as infinitely wrong). Training reuses
-:class:`helpers.probing.StackedProbe` (all layers at once) and chapter 4's recipe (Adam, StepLR, early
+:class:`helpers.experiments.probing.StackedProbe` (all layers at once) and chapter 4's recipe (Adam, StepLR, early
 stopping on validation, start at the best constant output, scale gauge): :func:`train_trifocal_probes`.
 """
 
@@ -25,14 +25,14 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from . import geometry as geo
-from .geometry.trifocal import (
+from helpers import geometry as geo
+from helpers.geometry.trifocal import (
     TRIFOCAL_PAIRS, _dehomogenise, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
     transform_trifocal, trifocal_consistency, trifocal_from_cameras,
 )
-from . import probing as P
-from . import stats
-from .claims import Claim, Evidence, Exceeds, Near, decide
+from helpers.experiments import probing as P
+from helpers import stats
+from helpers.claims import Claim, Evidence, Exceeds, Near, decide
 
 ROBUST = 0.05          # pseudo-Huber scale of the training loss, as a fraction of max(H, W) (4.8 px at 96 px)
 PAIRS = TRIFOCAL_PAIRS  # the three view pairs (i, j) of a triplet
@@ -43,7 +43,7 @@ __all__ = ["ROBUST", "PAIRS", "triplet_correspondences", "triplet_points", "Trip
 # ============================================================================ triplet correspondences
 def triplet_correspondences(sample: Any, rel_tol: float = 0.01) -> np.ndarray:
     """Pixels of view 0 that see a surface visible in views 1 and 2, with their matches: ``(3, N, 2)``
-    float32 (depth-checked by :func:`helpers.probing.correspondences_from_depth`, view 0 pixel centres)."""
+    float32 (depth-checked by :func:`helpers.experiments.probing.correspondences_from_depth`, view 0 pixel centres)."""
     d, K, T = (np.asarray(getattr(sample, k)) for k in ("depth", "K", "extrinsics"))
     if len(K) != 3:
         raise ValueError(f"a triplet has 3 views; this sample has {len(K)}")
@@ -192,14 +192,14 @@ def train_trifocal_probes(X: Tensor, targets: TripletTargets, X_val: Tensor, val
                           init_T: Tensor | None = None, init_scale: float = 0.1, seed: int = 0,
                           device: str | torch.device = "cpu") -> P.TrainedProbes:
     """G probes at once (one per layer, or per layer x control) to the trifocal tensor: chapter 4's
-    :func:`helpers.probing.train_probes` recipe (Adam + StepLR per epoch, early stopping per probe on the
+    :func:`helpers.experiments.probing.train_probes` recipe (Adam + StepLR per epoch, early stopping per probe on the
     validation loss, standardised inputs, the scale gauge, start at ``init_T`` with the last layer
     scaled by ``init_scale``) with 27 outputs and the robust pixel transfer loss.
 
     Args:
         X: ``(G, N, D)`` inputs (e.g. ``probing.probe_inputs(fs, 0, "all")``); X_val ``(G, N_val, D)``.
     Returns:
-        :class:`helpers.probing.TrainedProbes` (``head="trifocal"``; history in px of the robust loss).
+        :class:`helpers.experiments.probing.TrainedProbes` (``head="trifocal"``; history in px of the robust loss).
     """
     if kind not in ("mlp", "linear"):
         raise ValueError(f"kind must be 'mlp' or 'linear'; got {kind!r}")
@@ -276,7 +276,7 @@ def evaluate_trifocal_probes(trained: P.TrainedProbes | P.StackedProbe, X: Tenso
 # ============================================================================ summaries and the claim
 def drop_layer(curves: np.ndarray) -> np.ndarray:
     """``(B, L)`` median-error curves -> ``(B,)`` the layer of the largest drop from the previous layer
-    (chapter 4's transition rule, :func:`helpers.probing.transition_layer`)."""
+    (chapter 4's transition rule, :func:`helpers.experiments.probing.transition_layer`)."""
     c = np.asarray(curves, float)
     return np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1
 

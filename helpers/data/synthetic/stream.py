@@ -1,6 +1,6 @@
 """The organism's own training data: a fast analytic ray caster of textured primitives (numpy).
 
-Why a separate source from :mod:`helpers.scenes`: training on 2 CPU cores needs tens of thousands
+Why a separate source from :mod:`helpers.data.synthetic.scenes`: training on 2 CPU cores needs tens of thousands
 of pairs rendered on the fly in a few milliseconds each, with the exact ground truth the losses
 need (cameras, depth, dense visible correspondences). Scenes are a textured ground disc with 2-5
 boxes, spheres and cylinders near the origin; every surface carries a *solid* 3D texture
@@ -9,7 +9,7 @@ view-independent and every visible point is matchable. Cameras follow the study'
 ``stereo`` (parallel, horizontal baseline), ``small`` (10-25 deg between optical axes), ``medium``
 (45-75), ``large`` (90-120), focal lengths 24-100 mm on a 36 mm sensor.
 
-Samples are :class:`helpers.datasets.PairSample`-shaped (a small dataclass of numpy arrays here
+Samples are :class:`helpers.data.PairSample`-shaped (a small dataclass of numpy arrays here
 so this module needs nothing else); :func:`pair` is deterministic given its seed.
 """
 
@@ -46,8 +46,8 @@ class Pair:
                           self.extrinsics[b], stride)
 
     def to_sample(self):
-        """This pair as a :class:`helpers.datasets.PairSample` (what the book's scoring code takes)."""
-        from helpers.datasets import PairSample
+        """This pair as a :class:`helpers.data.PairSample` (what the book's scoring code takes)."""
+        from helpers.data import PairSample
 
         p1, p2 = self.correspondences()
         return PairSample(self.images, self.K, self.extrinsics, self.depth, self.F.astype(np.float32),
@@ -403,11 +403,11 @@ def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
 
 
 # ----------------------------------------------------------------------------------------------
-# The book's synthetic scenes (helpers.scenes) as a second training source
+# The book's synthetic scenes (helpers.data.synthetic.scenes) as a second training source
 
 
 def from_sample(sample) -> Pair:
-    """A :class:`helpers.datasets.PairSample` as a :class:`Pair` (depth 0 -> inf)."""
+    """A :class:`helpers.data.PairSample` as a :class:`Pair` (depth 0 -> inf)."""
     depth = np.asarray(sample.depth, dtype=np.float32).copy()
     depth[~(depth > 0)] = np.inf
     return Pair(images=np.asarray(sample.images), K=np.asarray(sample.K, dtype=np.float64),
@@ -416,12 +416,13 @@ def from_sample(sample) -> Pair:
 
 def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None, focal_mm: float | None = None,
                 vary_lighting: bool = True) -> Pair:
-    """A random *train-split* pair of :mod:`helpers.scenes` (train instances only, random category,
+    """A random *train-split* pair of :mod:`helpers.data.synthetic.scenes` (train instances only, random category,
     configuration, focal lengths, lighting and scene seed). ``config_probs`` may name ``"orbit"``
     (any angle in :data:`ORBIT_ANGLES`); ``focal_mm`` fixes both focal lengths; ``vary_lighting=False``
     keeps the default three-point lighting."""
-    from helpers import assets, scenes
-    from helpers.render import LIGHTINGS
+    from helpers.data.synthetic import assets
+    from helpers.data.synthetic import scenes
+    from helpers.data.synthetic.render import LIGHTINGS
 
     rng = np.random.default_rng([seed, 7])
     probs = config_probs or {c: 0.25 for c in CONFIGS}
@@ -438,7 +439,7 @@ def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None, fo
                            seed=int(rng.integers(1000, 10**6)), pair_index=int(rng.integers(0, 5)),
                            angle_range=ORBIT_ANGLES if orbit else None)
     p = from_sample(s)
-    p.meta.update(source="helpers.scenes", config=config, overlap=len(s.pts1) / size ** 2,
+    p.meta.update(source="helpers.data.synthetic.scenes", config=config, overlap=len(s.pts1) / size ** 2,
                   angle_deg=angle_between(p.extrinsics[0], p.extrinsics[1]))
     return p
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from . import geometry
+from helpers import geometry
 
 __all__ = ["sift_matches", "estimate_fundamental", "METHODS"]
 

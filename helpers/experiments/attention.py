@@ -6,7 +6,7 @@ Three ways to ask whether a two-view transformer matches patches across views:
   :func:`attention_accuracy`. For every source patch of view 1 that has a visible ground-truth
   match, take the view-2 patch that receives the highest post-softmax attention; it is a *hit* if
   it is *any* of the view-2 patches containing the match (discretisation can split one patch's
-  points over several target patches; the patch-level map of :func:`helpers.datasets.patch_correspondences`).
+  points over several target patches; the patch-level map of :func:`helpers.data.patch_correspondences`).
   Forward is view 1 -> view 2 (``"12"``), reverse view 2 -> view 1 (``"21"``). The score is computed
   inside the attention hook, one layer at a time, so full-size VGGT (a ~0.5 GB pattern per layer for
   two 518 px views) never holds more than one layer's attention.
@@ -16,7 +16,7 @@ Three ways to ask whether a two-view transformer matches patches across views:
   **Chebyshev** (``max(|drow|, |dcol|)``, a 7x7 block around each target) by default;
   ``metric="euclidean"`` uses ``sqrt(drow^2 + dcol^2) <= radius`` instead.
 * **Semantic matching** -- the same rules on keypoint pairs between two *instances* of a
-  category (:class:`SemanticPair`): SPair-71k through :mod:`helpers.datasets.spair`, or synthetic
+  category (:class:`SemanticPair`): SPair-71k through :mod:`helpers.data.real.spair`, or synthetic
   pairs built here by :func:`synthetic_semantic_pairs`.
 
 Chance levels are exact: a uniformly random target patch hits source ``i`` with probability
@@ -48,8 +48,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from .datasets.pairs import views_from_samples
-from .models import random_weights_like  # noqa: F401  (the random-weights control; lives with the models)
+from helpers.data.pairs import views_from_samples
+from helpers.models import random_weights_like  # noqa: F401  (the random-weights control; lives with the models)
 
 #: direction name -> (source view, target view)
 DIRECTIONS: dict[str, tuple[int, int]] = {"12": (0, 1), "21": (1, 0)}
@@ -305,9 +305,9 @@ def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, 
         m = keypoint_patch_map(sample.kps1, sample.kps2, patch_size, grid)
         return {"12": m, "21": keypoint_patch_map(sample.kps2, sample.kps1, patch_size, grid)}
     try:
-        from helpers.datasets import patch_correspondences
+        from helpers.data import patch_correspondences
     except ImportError:  # older layouts export it from the pairs module only
-        from helpers.datasets.pairs import patch_correspondences
+        from helpers.data.pairs import patch_correspondences
 
     return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
                                dtype=torch.bool) for d in DIRECTIONS}
@@ -549,7 +549,7 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
 
     Args:
         model: a :class:`~helpers.models.hooks.HookedModel` (its ``attention_sites`` are scored).
-        samples: PairSamples (dense GT, :func:`helpers.datasets.patch_correspondences`) or
+        samples: PairSamples (dense GT, :func:`helpers.data.patch_correspondences`) or
             :class:`SemanticPair` s, at the model's input resolution.
         patch_size: pixels per patch; default ``model.patch_size`` or image height / grid rows.
         batch_size: pairs per forward pass.
@@ -693,7 +693,7 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
 def _instance_mesh(category: str, instance: int):
     import trimesh
 
-    from helpers.assets import instance_seed, make_asset
+    from helpers.data.synthetic.assets import instance_seed, make_asset
 
     parts = make_asset(category, instance_seed(category, instance))
     return parts, trimesh.util.concatenate([p.mesh for p in parts])
@@ -707,7 +707,7 @@ def synthetic_semantic_pairs(categories: Sequence[str] = ("chair", "car", "mug",
                              lighting: str = "three_point", seed: int = 0) -> list[SemanticPair]:
     """Semantic keypoint pairs between two *instances* of one synthetic category, by construction.
 
-    The procedural assets (:mod:`helpers.assets`) expose no part labels, so "the same part" is
+    The procedural assets (:mod:`helpers.data.synthetic.assets`) expose no part labels, so "the same part" is
     defined geometrically in the canonical asset frame (z up, resting on z = 0, bounding sphere of
     radius 1): a point ``X_a`` on instance A's surface, with bounding-box coordinates
     ``u = (X_a - lo_a) / (hi_a - lo_a)``, corresponds to the point of instance B's surface nearest to
@@ -718,13 +718,13 @@ def synthetic_semantic_pairs(categories: Sequence[str] = ("chair", "car", "mug",
     an angle in ``view_change_deg`` (``(0, 0)``: the very same camera). The keypoints are the
     projections of the surface points visible (depth test) in both renders.
 
-    Instances ``first_instance, first_instance + 1, ...`` (seeds via :func:`helpers.assets.instance_seed`),
+    Instances ``first_instance, first_instance + 1, ...`` (seeds via :func:`helpers.data.synthetic.assets.instance_seed`),
     far from the indices a training split uses. Returns pairs at ``size x size`` pixels.
     """
     from scipy.spatial import cKDTree
 
     from helpers.geometry import intrinsics_from_focal, look_at
-    from helpers.render import Scene, render_view
+    from helpers.data.synthetic.render import Scene, render_view
 
     rng = np.random.default_rng(seed)
     K = np.asarray(intrinsics_from_focal(focal_mm, size, size), np.float64).reshape(3, 3)
@@ -937,14 +937,14 @@ def study_pairs(scale: str = "ci", resolution: int = 128, root=None, focal_mm: f
     camera configuration, at ``focal_mm`` = 50 mm, rendered at the model's ``resolution``.
 
     ``root``: a folder to read the split from, or to cache it to (``data_scripts/make_synthetic``
-    layout, through :func:`helpers.datasets.synthetic_split`); that split's focal lengths (drawn
+    layout, through :func:`helpers.data.synthetic_split`); that split's focal lengths (drawn
     per pair from 24-100 mm) are kept, not replaced by 50 mm.
     """
     if root is not None:
-        from helpers.datasets import synthetic_split
+        from helpers.data import synthetic_split
 
         return list(synthetic_split(split, scale=scale, root=root, resolution=resolution, seed=seed))
-    from helpers.scenes import render_pair, split_specs
+    from helpers.data.synthetic.scenes import render_pair, split_specs
 
     out = []
     for spec in split_specs(split, scale, seed=seed, resolution=resolution):

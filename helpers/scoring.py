@@ -8,7 +8,7 @@
   split, no image information; what any image-based method has to beat.
 * :func:`camera_rows`, :func:`sift_rows`, :func:`fixed_pose_rows`, :func:`summarize`,
   :func:`format_table`: the chapter-3 table (per camera configuration) for any hooked model.
-* :func:`head_summary`: headline numbers of :func:`helpers.correspondence.attention_accuracy`
+* :func:`head_summary`: headline numbers of :func:`helpers.experiments.attention.attention_accuracy`
   (the study's QK-argmax test; chance, same-position guess, displaced subset).
 
 Numpy or torch in, numpy out; shapes in the docstrings. F maps view-1 points to view-2 lines.
@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from . import geometry
-from .datasets.pairs import views_from_samples
-from .tables import Table
+from helpers import geometry
+from helpers.data.pairs import views_from_samples
+from helpers.tables import Table
 
 
 def _np(x) -> np.ndarray:
@@ -177,10 +177,10 @@ def camera_rows(model, samples, batch_size: int = 8, device="cpu", label: str = 
 
 
 def sift_rows(samples, method: str = "ransac", threshold: float = 1.0, upsample: int = 1) -> list[dict]:
-    """SIFT + RANSAC (``helpers.matching``) on each pair; ``sampson`` NaN where it finds no F."""
+    """SIFT + RANSAC (``helpers.geometry.matching``) on each pair; ``sampson`` NaN where it finds no F."""
     import cv2
 
-    from helpers.matching import estimate_fundamental, sift_matches
+    from helpers.geometry.matching import estimate_fundamental, sift_matches
 
     rows = []
     for s in samples:
@@ -274,7 +274,7 @@ def pnp_rows(model, samples, batch_size: int = 8, device="cpu", threshold_px: fl
 
 def median_interval(values, level: float = 0.95, n_boot: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile-bootstrap interval of the median of ``values`` (NaN, NaN when empty)."""
-    from . import stats
+    from helpers import stats
 
     v = np.asarray(values, dtype=float)
     v = v[np.isfinite(v)]
@@ -332,11 +332,11 @@ def format_table(summary: list[dict], digits: int = 3, max_rows: int = 12) -> Ta
 
 
 # ----------------------------------------------------------------------------------------------
-# Correspondence accuracy of attention heads (the study's QK-argmax test, via helpers.correspondence)
+# Correspondence accuracy of attention heads (the study's QK-argmax test, via helpers.experiments.attention)
 
 
 def head_summary(acc, direction: str = "12") -> dict:
-    """The headline numbers of a :class:`helpers.correspondence.HeadAccuracy`: best head overall and
+    """The headline numbers of a :class:`helpers.experiments.attention.HeadAccuracy`: best head overall and
     on the displaced subset, as multiples of chance, and the same-position guess."""
     k = acc.directions.index(direction)
     a, d = acc.acc[..., k], acc.disp_acc[..., k]
@@ -387,7 +387,7 @@ def evaluate(model, test, train, control=None, sift: bool = True, batch_size: in
     summary = summarize(rows)
     out = {"rows": rows, "summary": summary, "table": format_table(summary), "fixed": base}
     if heads:
-        from helpers.correspondence import attention_accuracy
+        from helpers.experiments.attention import attention_accuracy
 
         acc = attention_accuracy(model, test, batch_size=batch_size, label="trained")
         out.update(heads=acc, heads_summary=head_summary(acc))

@@ -4,7 +4,7 @@ The perturbations:
 
 * :func:`occlude` masks, in view 2, the patches that hold the matches of randomly chosen view-1
   patches, with their 3x3 patch neighbourhoods, in white (the study's occlusion experiment).
-* lighting variants, repetition scenes and focal lengths are rendered by :mod:`helpers.scenes`
+* lighting variants, repetition scenes and focal lengths are rendered by :mod:`helpers.data.synthetic.scenes`
   (``render_pair(..., lighting=(name1, name2), copies=k, focal_mm=f)``).
 
 The methods compared on every perturbation, each scored the same way (:func:`summarize`): the
@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from . import stats
+from helpers import stats
 
 FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error, at its 518 px images
 STUDY_WIDTH_PX = 518
@@ -61,7 +61,7 @@ def occlude(sample, patch_size: int, n_patches: int, rng: np.random.Generator, n
     """Hide the view-2 matches of ``n_patches`` random view-1 patches (and a (2k+1)^2 neighbourhood).
 
     Args:
-        sample: a :class:`~helpers.datasets.PairSample`.
+        sample: a :class:`~helpers.data.PairSample`.
         patch_size: the model's patch size in pixels; the grid is row-major over (H // p, W // p).
         n_patches: how many view-1 patches with known correspondences to pick.
         rng: numpy generator (seeded by the caller).
@@ -69,7 +69,7 @@ def occlude(sample, patch_size: int, n_patches: int, rng: np.random.Generator, n
         on_object: prefer source patches whose pixels see an object rather than the floor
             (``sample.ids`` > 1 where the renderer provides ids).
     """
-    from .datasets import patch_correspondences
+    from helpers.data import patch_correspondences
 
     corr = np.asarray(patch_correspondences(sample, patch_size, "12"))
     candidates = np.flatnonzero(corr.any(1))
@@ -114,7 +114,7 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
     Returns:
         bool ``(layers, heads, n)``; sum over the first two axes for "number of matching heads".
     """
-    from .datasets import views_from_samples
+    from helpers.data import views_from_samples
 
     views = views_from_samples([sample], device)
     sites = [s for s in model.attention_sites(2, tuple(views.shape[-2:])) if s.covers(0, 1)]
@@ -139,8 +139,8 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
 
 def mean_root_sampson(F: np.ndarray, sample) -> float:
     """Mean root Sampson distance (px) of ``F`` on the pair's ground-truth correspondences:
-    :func:`helpers.evaluation.sampson_rms`, the per-pair score every chapter uses."""
-    from .evaluation import sampson_rms
+    :func:`helpers.scoring.sampson_rms`, the per-pair score every chapter uses."""
+    from helpers.scoring import sampson_rms
 
     return sampson_rms(sample.pts1, sample.pts2, F)
 
@@ -148,8 +148,8 @@ def mean_root_sampson(F: np.ndarray, sample) -> float:
 @torch.no_grad()
 def model_errors(model, samples: Sequence, batch_size: int = 8, device="cpu") -> tuple[np.ndarray, np.ndarray]:
     """Sampson error (px) of the F from the model's predicted cameras, and validity, per pair."""
-    from .datasets import views_from_samples
-    from .knockout import pair_errors
+    from helpers.data import views_from_samples
+    from helpers.experiments.knockout import pair_errors
 
     errors, valid = [], []
     for start in range(0, len(samples), batch_size):
@@ -168,12 +168,12 @@ def baseline_errors(samples: Sequence, method: str = "sift_ransac", upsample: in
                     threshold_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """SIFT matches then F by OpenCV: ``"sift_ransac"`` (8-point inside RANSAC) or ``"sift_magsac"``.
 
-    The classical baseline of chapter 3 (:func:`helpers.evaluation.sift_rows`) as arrays.
+    The classical baseline of chapter 3 (:func:`helpers.scoring.sift_rows`) as arrays.
     upsample: SIFT runs on images enlarged by this factor (points scaled back), since it finds
         few keypoints in the small images the organism uses; 1 = the images as the model sees them.
     Returns ``(errors (N,), valid (N,))``; no F (too few matches, RANSAC failure) is invalid.
     """
-    from .evaluation import sift_rows
+    from helpers.scoring import sift_rows
 
     cv_method = {"sift_ransac": "ransac", "sift_magsac": "magsac"}
     if method not in cv_method:
@@ -212,7 +212,7 @@ class LoFTRMatcher:
 
 def matcher_errors(samples: Sequence, matcher: LoFTRMatcher, threshold_px: float = 1.0):
     """Errors and validity of LoFTR matches + MAGSAC, scored as :func:`baseline_errors`."""
-    from .matching import estimate_fundamental
+    from helpers.geometry.matching import estimate_fundamental
 
     errors = np.full(len(samples), np.nan)
     valid = np.zeros(len(samples), bool)

@@ -23,7 +23,7 @@ the reverse. ``whole_head`` edits every site of the layer that covers the direct
 organism, VGGT and DA3 one global site, so both directions are the same edit; for DUSt3R,
 decoder 1's cross-attention for "12" and decoder 2's for "21").
 
-Patch-level masks are built from :func:`helpers.datasets.patch_correspondences` maps ``(P_src,
+Patch-level masks are built from :func:`helpers.data.patch_correspondences` maps ``(P_src,
 P_dst)`` (source = query view) and lifted to token space with
 :meth:`~helpers.models.hooks.AttentionSite.token_mask`.
 
@@ -56,10 +56,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from . import stats
-from .models.hooks import AttentionSite, HookedModel, Knockout, Prediction
-from .datasets.pairs import views_from_samples
-from .tables import Table
+from helpers import stats
+from helpers.models.hooks import AttentionSite, HookedModel, Knockout, Prediction
+from helpers.data.pairs import views_from_samples
+from helpers.tables import Table
 
 LOCALITIES = ("whole_head", "image_map", "block", "patch")
 DIRECTIONS = ("12", "21")
@@ -84,7 +84,7 @@ def locality_mask(corr: Tensor, locality: str, grid: tuple[int, int], block_size
 
     Args:
         corr: bool ``(*, P_src, P_dst)``: source patch i has a match in target patch j
-            (:func:`helpers.datasets.patch_correspondences`), ``P_dst = grid[0] * grid[1]``.
+            (:func:`helpers.data.patch_correspondences`), ``P_dst = grid[0] * grid[1]``.
         locality: ``"image_map"``, ``"block"`` or ``"patch"`` (``"whole_head"`` needs no mask).
         grid: ``(rows, cols)`` of the target view's patch grid (row-major patch order).
         block_size: odd side of the block around each corresponding patch (the study: 5).
@@ -182,7 +182,7 @@ def select_head_sets(acc, n_heads: int = 4, seed: int = 0, n_spread: int | None 
     """Layer-head sets to knock out: the study's two effective kinds and its two random baselines.
 
     Args:
-        acc: chapter 5's :class:`~helpers.correspondence.HeadAccuracy` (``.acc (layers, heads, 2)``,
+        acc: chapter 5's :class:`~helpers.experiments.attention.HeadAccuracy` (``.acc (layers, heads, 2)``,
             optional ``.layers``) or the array itself.
         n_heads: size of the one-layer set and of both random sets.
         seed: seeds the random sets.
@@ -284,8 +284,8 @@ def _patch_size(site: AttentionSite, image_hw: tuple[int, int]) -> int:
 
 
 def correspondence_maps(samples: Sequence, patch_size: int, direction: str) -> Tensor:
-    """bool ``(B, P_src, P_dst)``: :func:`helpers.datasets.patch_correspondences` of each sample."""
-    from .datasets import patch_correspondences
+    """bool ``(B, P_src, P_dst)``: :func:`helpers.data.patch_correspondences` of each sample."""
+    from helpers.data import patch_correspondences
 
     return torch.stack([torch.as_tensor(np.asarray(patch_correspondences(s, patch_size, direction=direction)))
                         .bool() for s in samples])
@@ -294,14 +294,14 @@ def correspondence_maps(samples: Sequence, patch_size: int, direction: str) -> T
 def pair_errors(pred: Prediction, samples: Sequence) -> tuple[np.ndarray, np.ndarray]:
     """Sampson error (px) of the F from the predicted cameras of views 1, 2 on each pair's GT matches.
 
-    The book's score of one pair (:func:`helpers.evaluation.sampson_rms`, as chapter 3): the mean
+    The book's score of one pair (:func:`helpers.scoring.sampson_rms`, as chapter 3): the mean
     root Sampson distance over its ground-truth correspondences (``pts1 -> pts2``), with F from
-    :func:`helpers.evaluation.pose_fundamental`. Returns ``(errors (B,), valid (B,))``; a pair is
+    :func:`helpers.scoring.pose_fundamental`. Returns ``(errors (B,), valid (B,))``; a pair is
     invalid where the model flags its cameras invalid (``pred.valid``; DUSt3R's failed pose
     recovery), where the predicted cameras define no F (coincident centres) or where the error is
     not finite.
     """
-    from .evaluation import pose_fundamental, sampson_rms
+    from helpers.scoring import pose_fundamental, sampson_rms
 
     K = pred.intrinsics.detach().double().cpu().numpy()
     T = pred.extrinsics.detach().double().cpu().numpy()

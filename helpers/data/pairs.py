@@ -29,13 +29,13 @@ __all__ = ["PairSample", "dense_correspondences", "patch_correspondences", "fund
 
 def fundamental_np(K1, T1, K2, T2) -> np.ndarray:
     """F with ``x2^T F x1 = 0`` from two cameras (float64, unit Frobenius norm, sign fixed)."""
-    from .. import geometry
+    from helpers import geometry
     return np.asarray(geometry.fundamental_from_cameras(*(np.asarray(a, np.float64) for a in (K1, T1, K2, T2))))
 
 
 def sampson_np(pts1, pts2, F) -> np.ndarray:
     """Sampson distance (the root, px) of correspondences ``(N, 2)`` under F."""
-    from .. import geometry
+    from helpers import geometry
     if len(pts1) == 0:
         return np.zeros(0)
     d2 = geometry.sampson_distance(np.asarray(pts1, np.float64), np.asarray(pts2, np.float64),
@@ -45,7 +45,7 @@ def sampson_np(pts1, pts2, F) -> np.ndarray:
 
 def camera_angle_np(T1, T2) -> float:
     """Angle in degrees between the optical axes of two cameras."""
-    from .. import geometry
+    from helpers import geometry
     return float(geometry.camera_angle_deg(np.asarray(T1, np.float64), np.asarray(T2, np.float64)))
 
 

@@ -8,8 +8,8 @@
                motorcycle_pairs, temple_ring_pairs, write_pairs (data_scripts/convert_middlebury.py)
 """
 
-from .pairs import PairSample, dense_correspondences, patch_correspondences, views_from_samples  # noqa: F401
-from .real import (ANGLE_BINS, PAIRS_PER_BIN, Views, bin_pairs_by_angle, load_colmap,  # noqa: F401
+from helpers.data.pairs import PairSample, dense_correspondences, patch_correspondences, views_from_samples  # noqa: F401
+from helpers.data.real.views import (ANGLE_BINS, PAIRS_PER_BIN, Views, bin_pairs_by_angle, load_colmap,  # noqa: F401
                    load_dtu, load_middlebury, pair_angle_histogram, sample_pairs_by_angle)
-from .realpairs import angle_bin_label, data_kind, load_pairs  # noqa: F401
-from .synthetic import synthetic_split, synthetic_triplets  # noqa: F401
+from helpers.data.real.folders import angle_bin_label, data_kind, load_pairs  # noqa: F401
+from helpers.data.synthetic.splits import synthetic_split, synthetic_triplets  # noqa: F401

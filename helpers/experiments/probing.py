@@ -92,7 +92,7 @@ import torch
 import torch.nn.functional as Fnn
 from torch import Tensor, nn
 
-from . import geometry as geo
+from helpers import geometry as geo
 
 FORMAT = "probing-features/1"
 STUDY = {"epochs": 30, "lr": 1e-4, "step_size": 10, "gamma": 0.5, "hidden": 512}
@@ -170,7 +170,7 @@ def sample_pairs(sample: Any) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
             if isinstance(given, dict) and (i, j) in given:
                 pi, pj = given[(i, j)]
                 out.append((i, j, _np(pi).astype(np.float32), _np(pj).astype(np.float32)))
-            elif callable(getattr(sample, "pair", None)):        # helpers.scenes.TripletSample
+            elif callable(getattr(sample, "pair", None)):        # helpers.data.synthetic.scenes.TripletSample
                 p = sample.pair(i, j)
                 out.append((i, j, _np(p.pts1).astype(np.float32), _np(p.pts2).astype(np.float32)))
             else:
@@ -888,7 +888,7 @@ def reinitialize(model: nn.Module, seed: int = 0) -> nn.Module:
     """Control: a copy of ``model`` with random weights (same architecture); the book's one
     random-weights control, :func:`helpers.models.random_weights_like`. For the organism prefer its
     own untrained snapshot (:func:`helpers.models.untrained_twin`), which uses the training init."""
-    from .models import random_weights_like
+    from helpers.models import random_weights_like
 
     return random_weights_like(model, seed=seed)
 

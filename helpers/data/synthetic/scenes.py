@@ -24,10 +24,10 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import assets as _assets
-from . import geometry
-from .datasets.pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
-from .render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_view
+from helpers.data.synthetic import assets as _assets
+from helpers import geometry
+from helpers.data.pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
+from helpers.data.synthetic.render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_view
 
 __all__ = ["CONFIGS", "TRIPLET_CONFIGS", "TRIPLET_POSITIONS", "FOCALS_MM", "LIGHTINGS", "SPLITS",
            "SceneSpec", "TripletSample", "build_scene", "sample_pair_cameras", "render_views",
@@ -312,7 +312,7 @@ def render_pair(category: str, instance: int = 0, config: str = "small", focal_m
                 supersample: int = 1, angle_range: tuple[float, float] | None = None) -> PairSample:
     """Render one ground-truth pair.
 
-    category, instance: the asset (``helpers.assets.CATEGORIES``; instance = its seeded variant).
+    category, instance: the asset (``helpers.data.synthetic.assets.CATEGORIES``; instance = its seeded variant).
     config: ``"stereo" | "small" | "medium" | "large"``. focal_mm: one value or ``(f1, f2)``.
     resolution: ``S`` (square) or ``(H, W)``. lighting: a name of ``LIGHTINGS`` for both views
     or ``(name1, name2)`` (a variant on one view only). seed: the scene (object yaw, light
@@ -350,7 +350,7 @@ class TripletSample:
         """Write deterministically and atomically (as :meth:`PairSample.to_npz`)."""
         import json
 
-        from .datasets.pairs import _jsonable, write_npz_deterministic
+        from helpers.data.pairs import _jsonable, write_npz_deterministic
         d = {k: getattr(self, k) for k in ("images", "K", "extrinsics", "depth", "normals", "ids")}
         d["meta"] = np.frombuffer(json.dumps(_jsonable(self.meta), sort_keys=True).encode(), np.uint8)
         return write_npz_deterministic(path, d)
@@ -359,7 +359,7 @@ class TripletSample:
     def from_npz(cls, path) -> "TripletSample":
         import json
 
-        from .datasets.pairs import read_npz
+        from helpers.data.pairs import read_npz
         d = read_npz(path)
         meta = json.loads(bytes(d.pop("meta")).decode())
         return cls(meta=meta, **d)

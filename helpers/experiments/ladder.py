@@ -2,11 +2,11 @@
 
 Every rung edits post-softmax attention patterns through the hook interface
 (:mod:`helpers.models.hooks`) and scores the predicted cameras of each pair with chapter 6's metric
-(:func:`helpers.knockout.pair_errors`: mean root Sampson distance, px) and the relative rotation
+(:func:`helpers.experiments.knockout.pair_errors`: mean root Sampson distance, px) and the relative rotation
 error (deg). Each pair is run three ways that every rung shares (:class:`Baseline`):
 
 * **clean**: (view 1, view 2);
-* **corrupted**: (view 1, view 2 of an unrelated scene, :func:`helpers.knockout.corrupt_partners`),
+* **corrupted**: (view 1, view 2 of an unrelated scene, :func:`helpers.experiments.knockout.corrupt_partners`),
   scored against the clean pair's ground truth;
 * the **intervened** run of the rung.
 
@@ -21,7 +21,7 @@ The rungs
 ====================  ====================================================================  ========
 rung                  edit                                                                  kind
 ====================  ====================================================================  ========
-``zero``              chapter 6's whole-head knockout (:func:`helpers.knockout.knockout_edits`)  damage
+``zero``              chapter 6's whole-head knockout (:func:`helpers.experiments.knockout.knockout_edits`)  damage
 ``mean``              each head's pattern replaced by its mean over the clean pairs of the run  damage
 ``resample``          each head's pattern taken from the clean run of the partner pair      damage
 ``corrupted->clean``  the corrupted run's patterns pasted into the clean run                damage
@@ -52,12 +52,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import claims, stats
-from .datasets.pairs import views_from_samples
-from .evaluation import pose_errors
-from .knockout import HeadPatch, HeadSet, _batches, _group_heads, corrupt_partners, knockout_edits, pair_errors
-from .models.hooks import AttentionSite, HookedModel
-from .tables import Table
+from helpers import claims, stats
+from helpers.data.pairs import views_from_samples
+from helpers.scoring import pose_errors
+from helpers.experiments.knockout import HeadPatch, HeadSet, _batches, _group_heads, corrupt_partners, knockout_edits, pair_errors
+from helpers.models.hooks import AttentionSite, HookedModel
+from helpers.tables import Table
 
 ABLATIONS = ("zero", "mean", "resample")
 PATCH_DIRECTIONS = ("clean->corrupted", "corrupted->clean")
@@ -167,7 +167,7 @@ class Baseline:
 
 def baseline(model: HookedModel, samples: Sequence, partners: Sequence[int] | None = None,
              batch_size: int = 8) -> Baseline:
-    """Clean and corrupted (view 2 from :func:`~helpers.knockout.corrupt_partners`) scores of ``samples``."""
+    """Clean and corrupted (view 2 from :func:`~helpers.experiments.knockout.corrupt_partners`) scores of ``samples``."""
     samples = list(samples)
     partners = corrupt_partners(samples) if partners is None else [int(p) for p in partners]
     if len(partners) != len(samples):
@@ -332,7 +332,7 @@ def rung_runs(model: HookedModel, samples: Sequence, head_sets: Mapping[str, Hea
 def ablation(model: HookedModel, samples: Sequence, heads: HeadSet, method: str, base: Baseline, *,
              label: str = "", batch_size: int = 8) -> RungResult:
     """Ablate the whole pattern of ``heads`` in the clean run: ``"zero"`` (chapter 6's knockout edit,
-    :func:`helpers.knockout.knockout_edits` at ``whole_head``: probabilities set to 0), ``"mean"`` (each
+    :func:`helpers.experiments.knockout.knockout_edits` at ``whole_head``: probabilities set to 0), ``"mean"`` (each
     head's mean pattern over the clean pairs of the run, :func:`mean_patterns`) or ``"resample"`` (the
     head's clean pattern on the partner pair, ``base.partners``)."""
     if method not in ABLATIONS:

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .. import geometry
+from helpers import geometry
 
 __all__ = ["read_middlebury_par", "load_middlebury_pair", "ring_neighbours", "DOWNLOAD_HINT"]
 

@@ -19,7 +19,7 @@ import json
 import os
 from pathlib import Path
 
-from .pairs import PairSample
+from helpers.data.pairs import PairSample
 
 __all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "render_triplet_spec", "write_split",
            "sha256"]
@@ -36,18 +36,18 @@ def sha256(path) -> str:
 
 
 def render_spec(spec: dict) -> PairSample:
-    from ..scenes import render_pair
+    from helpers.data.synthetic.scenes import render_pair
     return render_pair(**spec)
 
 
 def render_triplet_spec(spec: dict):
-    from ..scenes import render_triplet
+    from helpers.data.synthetic.scenes import render_triplet
     return render_triplet(**spec)
 
 
 def _kind(kind):
     """(specs function, id key, renderer, folder suffix, loader) of ``"pairs"`` or ``"triplets"``."""
-    from ..scenes import TripletSample, split_specs, triplet_specs
+    from helpers.data.synthetic.scenes import TripletSample, split_specs, triplet_specs
     if kind == "pairs":
         return split_specs, "pair_id", render_spec, "", PairSample.from_npz
     if kind == "triplets":
@@ -56,9 +56,9 @@ def _kind(kind):
 
 
 def _manifest_header(split, scale, seed, resolution):
-    from ..scenes import SCALES
+    from helpers.data.synthetic.scenes import SCALES
     res = SCALES[scale]["resolution"] if resolution is None else resolution
-    return {"format": "helpers.datasets.PairSample npz v1", "split": split, "scale": scale,
+    return {"format": "helpers.data.PairSample npz v1", "split": split, "scale": scale,
             "seed": int(seed), "resolution": res}
 
 
@@ -142,14 +142,14 @@ def _render_many(specs, workers, render_fn=render_spec):
 
 def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, seed: int = 0,
                     workers: int = 1, progress: bool = False) -> list[PairSample]:
-    """The pairs of ``split`` (``helpers.scenes.SPLITS``) as PairSamples.
+    """The pairs of ``split`` (``helpers.data.synthetic.scenes.SPLITS``) as PairSamples.
 
     scale: ``"ci"`` (one instance per category and split, one pair per configuration, 112 px:
     seconds on a CPU) or ``"full"`` (the study's counts, 5 pairs per configuration, 224 px).
     root: a folder to read from / cache to (``data_scripts/make_synthetic.py --out``); None
     renders in memory (memoised for the session). resolution overrides the scale's default.
     """
-    from ..scenes import split_specs
+    from helpers.data.synthetic.scenes import split_specs
 
     key = (split, scale, None if root is None else str(root), str(resolution), seed)
     if root is None:
@@ -166,13 +166,13 @@ def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, s
 
 def synthetic_triplets(split: str, scale: str = "ci", root=None, resolution=None, seed: int = 0,
                        workers: int = 1, progress: bool = False) -> list:
-    """The triplets of ``split`` (``helpers.scenes.triplet_specs``) as TripletSamples; ``root``
+    """The triplets of ``split`` (``helpers.data.synthetic.scenes.triplet_specs``) as TripletSamples; ``root``
     as :func:`synthetic_split` (files under ``root/<split>_triplets/``)."""
-    from ..scenes import triplet_specs
+    from helpers.data.synthetic.scenes import triplet_specs
     specs = triplet_specs(split, scale, seed=seed, resolution=resolution)
     if root is None:
         return [render_triplet_spec(s) for s in specs]
     write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, kind="triplets",
                 supersample=None)
-    from ..scenes import TripletSample
+    from helpers.data.synthetic.scenes import TripletSample
     return [TripletSample.from_npz(Path(root) / (split + "_triplets") / (s["triplet_id"] + ".npz")) for s in specs]

@@ -1,6 +1,6 @@
 """Heads as matchers (chapter 11): pre- vs post-softmax scores, reciprocity, and a head used as a matcher.
 
-Chapter 5 (:mod:`helpers.correspondence`) scores a cross-view head by the argmax of its post-softmax
+Chapter 5 (:mod:`helpers.experiments.attention`) scores a cross-view head by the argmax of its post-softmax
 pattern over the other view's patches. This module asks three further questions, results as data
 (plotting in separate ``plot_*`` functions):
 
@@ -30,11 +30,11 @@ pattern over the other view's patches. This module asks three further questions,
   one view1->view2 and one view2->view1 volume; :func:`mutual_nearest` keeps the mutual patch matches,
   :func:`patch_centres` turns them into points (the centre of each patch: a patch-level matcher is
   quantised to the patch grid), and :func:`score_matches` fits F by RANSAC (OpenCV, as
-  :mod:`helpers.matching`) and scores it by the Sampson error against the dense ground truth and the
+  :mod:`helpers.geometry.matching`) and scores it by the Sampson error against the dense ground truth and the
   rotation error of the pose it implies. :func:`sift_rows` is SIFT + ratio test + RANSAC scored the same way.
 
 Shapes: a *block* is ``(..., P_src, P_dst)`` (row i: source patch i over the target view's patches);
-a *patch map* is the bool block of ground-truth matches (:func:`helpers.correspondence.patch_maps_for`).
+a *patch map* is the bool block of ground-truth matches (:func:`helpers.experiments.attention.patch_maps_for`).
 """
 
 from __future__ import annotations
@@ -47,12 +47,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from . import geometry, stats
-from .correspondence import (DIRECTIONS, _batches, _geometry, _model_device, chance_level, dilate_patch_map,
+from helpers import geometry, stats
+from helpers.experiments.attention import (DIRECTIONS, _batches, _geometry, _model_device, chance_level, dilate_patch_map,
                              patch_maps_for)
-from .datasets.pairs import views_from_samples
-from .evaluation import relative_pose, rotation_error_deg, sampson_rms
-from .matching import estimate_fundamental, sift_matches
+from helpers.data.pairs import views_from_samples
+from helpers.scoring import relative_pose, rotation_error_deg, sampson_rms
+from helpers.geometry.matching import estimate_fundamental, sift_matches
 
 #: metric -> (numerator tally, denominator tally) of :class:`HeadMatching`
 METRICS: dict[str, tuple[str, str]] = {
@@ -377,7 +377,7 @@ def match_points(c12: Tensor, c21: Tensor, grid: tuple[int, int], patch_size: in
 
 
 def score_matches(sample, pts1: np.ndarray, pts2: np.ndarray, threshold: float, seed: int = 0) -> dict:
-    """RANSAC F from matches (``helpers.matching.estimate_fundamental``), scored against the pair's truth.
+    """RANSAC F from matches (``helpers.geometry.matching.estimate_fundamental``), scored against the pair's truth.
 
     Returns ``{"matches", "inliers", "valid", "sampson" (px, mean root Sampson over the dense ground-truth
     correspondences), "rot_err" (deg, of the pose from E = K2^T F K1 with the true intrinsics)}``;
@@ -456,12 +456,12 @@ def oracle_rows(samples: Sequence, patch_size: int, grid: tuple[int, int] | None
 
 def sift_rows(samples: Sequence, upsample: int = 1, threshold: float = 1.0, ratio: float = 0.8,
               seed: int = 0, hires: Sequence | None = None) -> list[dict]:
-    """SIFT + Lowe's ratio test + RANSAC (``helpers.matching``) per pair, scored as :func:`volume_rows`.
+    """SIFT + Lowe's ratio test + RANSAC (``helpers.geometry.matching``) per pair, scored as :func:`volume_rows`.
 
     upsample: SIFT runs on images enlarged this many times (small renders give it few keypoints); the
         keypoints are mapped back to the original pixels (``x = (x_big + 0.5) / u - 0.5``).
     hires: the same pairs rendered at a higher resolution (same cameras, K scaled with the image, as
-        :func:`helpers.scenes.render_pair` does): SIFT runs on those images instead, its keypoints are
+        :func:`helpers.data.synthetic.scenes.render_pair` does): SIFT runs on those images instead, its keypoints are
         mapped back the same way, and F is scored on ``samples``' ground truth.
     """
     import cv2

@@ -2,10 +2,10 @@
 snapshot of one run, as data, and the rule that says when each quantity appears.
 
 Nothing here measures in its own way: each snapshot goes through chapter 4's probes
-(:mod:`helpers.probing`), chapter 5's attention test (:func:`helpers.correspondence.attention_accuracy`),
-chapter 3's camera scoring (:func:`helpers.evaluation`; one forward pass serves the test split's
+(:mod:`helpers.experiments.probing`), chapter 5's attention test (:func:`helpers.experiments.attention.attention_accuracy`),
+chapter 3's camera scoring (:func:`helpers.scoring`; one forward pass serves the test split's
 probe features and its cameras, and a test checks both against ``extract_layer_features`` and
-``camera_rows``) and chapter 6's knockouts (:func:`helpers.knockout.knockout_effect`). What this
+``camera_rows``) and chapter 6's knockouts (:func:`helpers.experiments.knockout.knockout_effect`). What this
 module adds is the loop over snapshots, one record per snapshot (:class:`SnapshotRecord`, plain
 arrays, JSON round trip), the series derived from the records with their bootstrap replicates
 (:class:`Series`), and the **onset rule**,
@@ -40,16 +40,16 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from . import evaluation as ev
-from . import knockout as ko
-from . import probing as P
-from . import stats
-from .claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, decide
-from .correspondence import attention_accuracy
-from .datasets.pairs import views_from_samples
-from .models import load
-from .models.organism import available_checkpoints, read_checkpoint, resolve_checkpoint
-from .verdicts import ATTENTION, scene_groups
+from helpers import scoring as ev
+from helpers.experiments import knockout as ko
+from helpers.experiments import probing as P
+from helpers import stats
+from helpers.claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, decide
+from helpers.experiments.attention import attention_accuracy
+from helpers.data.pairs import views_from_samples
+from helpers.models import load
+from helpers.models.organism import available_checkpoints, read_checkpoint, resolve_checkpoint
+from helpers.verdicts import ATTENTION, scene_groups
 
 N_BOOT = 1000
 
@@ -248,8 +248,8 @@ def matching_heads(acc, num_layers: int, n_heads: int | None = None, seed: int =
 @torch.no_grad()
 def features_and_cameras(model, views: torch.Tensor, hook: str, batch_size: int = 8
                          ) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
-    """:func:`helpers.probing.extract_layer_features` ``(N, L, S, C)`` and
-    :func:`helpers.evaluation.predict_cameras` of the same views from one forward pass (the test split
+    """:func:`helpers.experiments.probing.extract_layer_features` ``(N, L, S, C)`` and
+    :func:`helpers.scoring.predict_cameras` of the same views from one forward pass (the test split
     is both probed and scored; a test checks both against the functions they stand for)."""
     name = "layers.*.hook_camera_token" if hook == "camera_token" else "layers.*.hook_features"
     reduce = (lambda x, n: x.detach().float().cpu()) if hook == "camera_token" else \
@@ -267,7 +267,7 @@ def features_and_cameras(model, views: torch.Tensor, hook: str, batch_size: int 
 
 
 def camera_scores(cams: dict[str, np.ndarray], samples: Sequence) -> list[dict]:
-    """:func:`helpers.evaluation.camera_rows` from cameras already predicted (``predict_cameras`` output)."""
+    """:func:`helpers.scoring.camera_rows` from cameras already predicted (``predict_cameras`` output)."""
     rows = []
     for k, s in enumerate(samples):
         e = ev.pose_errors(cams["extrinsics"][k:k + 1], np.asarray(s.extrinsics)[None])
@@ -286,7 +286,7 @@ def measure_snapshot(model, snap: Snapshot, data: EmergenceData, *, knockout: bo
     """Chapters 3, 5 (and 6 with ``knockout``) on one snapshot, and its probe features.
 
     Returns the record (probe fields empty) and ``{split: (N, L, S, C)}`` camera-token features
-    (chapter 4's :func:`helpers.probing.extract_layer_features`, read once per snapshot).
+    (chapter 4's :func:`helpers.experiments.probing.extract_layer_features`, read once per snapshot).
     """
     device = next(model.parameters()).device
     feats = {k: torch.cat([P.extract_layer_features(model, v[b:b + batch_size].to(device), data.probe[k].hook)
@@ -314,7 +314,7 @@ def probe_snapshots(records: Sequence[SnapshotRecord], features: Sequence[dict[s
                     data: EmergenceData, *, epochs: int = 30, batch_size: int = 8, seed: int = 0,
                     device="cpu") -> None:
     """Chapter 4's MLP probe on every layer of every snapshot, trained as one stack of
-    ``snapshots x layers`` probes (each its own, as :func:`helpers.probing.train_probes` guarantees),
+    ``snapshots x layers`` probes (each its own, as :func:`helpers.experiments.probing.train_probes` guarantees),
     started at the best constant F; fills ``probe_err`` and ``probe_val`` of each record."""
     T = {k: P.make_targets(data.probe[k]) for k in ("train", "val", "test")}
     X = {k: torch.cat([P.probe_inputs(dataclasses.replace(data.probe[k], feats=f[k])) for f in features])

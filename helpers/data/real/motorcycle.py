@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import geometry
+from helpers import geometry
 
 __all__ = ["load_motorcycle", "FOCAL_PX", "PRINCIPAL_POINT", "DOFFS_PX", "BASELINE_MM"]
 

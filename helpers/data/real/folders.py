@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .pairs import PairSample, camera_angle_np, fundamental_np, sampson_np
-from .real import ANGLE_BINS, _scale_K, sample_pairs_by_angle
+from helpers.data.pairs import PairSample, camera_angle_np, fundamental_np, sampson_np
+from helpers.data.real.views import ANGLE_BINS, _scale_K, sample_pairs_by_angle
 
 __all__ = ["square_window", "motorcycle_pairs", "temple_ring_pairs", "write_pairs", "data_kind",
            "load_pairs", "angle_bin_label", "angle_bin_order", "correspondence_kinds", "SIFT_GT_F", "DISPARITY"]
@@ -35,7 +35,7 @@ __all__ = ["square_window", "motorcycle_pairs", "temple_ring_pairs", "write_pair
 #: how the two kinds of real correspondences are named in the pairs' meta and the chapters' output
 SIFT_GT_F = "SIFT matches verified by the ground-truth F (< 1 px Sampson)"
 DISPARITY = "dense, from the ground-truth disparity map (occlusion-checked)"
-PAIR_FORMAT = "helpers.datasets.PairSample npz v1"
+PAIR_FORMAT = "helpers.data.PairSample npz v1"
 
 
 # --------------------------------------------------------------------------------------------
@@ -97,7 +97,7 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
     Correspondences: every window pixel of view 1 whose source pixel has a visible ground-truth
     disparity, matched to ``x - d`` on the same row of view 2 (dense; meta ``correspondences``).
     """
-    from .motorcycle import load_motorcycle
+    from helpers.data.real.motorcycle import load_motorcycle
 
     d = load_motorcycle()
     H, W = d["images"].shape[1:3]
@@ -146,8 +146,8 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
     ``min_matches`` such matches inside both windows are dropped (wide or 180-degree-rotated pairs
     often have none). Yields ``PairSample`` (generator, so a writer can resume).
     """
-    from .. import matching
-    from .real import _read_rgb, load_middlebury
+    from helpers.geometry import matching
+    from helpers.data.real.views import _read_rgb, load_middlebury
 
     views = load_middlebury(root)
     C = np.stack([-T[:, :3].T @ T[:, 3] for T in views.extrinsics])
@@ -199,7 +199,7 @@ def write_pairs(samples, out_dir, header: dict) -> dict:
     """Write pairs to ``out_dir/<pair_id>.npz`` (atomic) with ``manifest.json`` (sha256 per file,
     ``header``). Resumable: a folder written with another header raises; the manifest is updated
     after every pair, so an interrupted run keeps what it wrote. ``samples`` may be a generator."""
-    from .synthetic import sha256
+    from helpers.data.synthetic.splits import sha256
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
