@@ -16,7 +16,7 @@ from helpers.models.organism import (Organism, OrganismConfig, available_checkpo
                                      pose_encoding_to_extri_intri, save_checkpoint)
 
 torch.set_num_threads(1)
-OVERFIT_STEPS = 400
+OVERFIT_STEPS = 700   # the median rotation error passes 1 deg near step 400: margin for CPU-dependent numerics
 OVERFIT_LAYERSCALE = 1.0
 
 
