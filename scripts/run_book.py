@@ -4,6 +4,8 @@
     python scripts/run_book.py html --src build/book --out build/book/html
     python scripts/run_book.py browser-check build/book/html [--screenshot build/book/chapter.png]
     python scripts/run_book.py all --out build/book          # the three steps above
+    python scripts/run_book.py compare build/before build/after [--results A B]
+                                         # checked outputs (and claims files) of two executed books
 
 Chapters are executed from their py:percent source (``book/NN_name.py``, the source of truth) with
 papermill, in ``book/`` as working directory. A string parameter whose default is a path relative
@@ -445,6 +447,61 @@ def _figure_count(notebook: Path) -> int:
                for output in cell.get("outputs", []) if "image/png" in output.get("data", {}))
 
 
+def checked_outputs(notebook: Path) -> list[tuple[str, str]]:
+    """(cell source, text output) of every cell tagged ``nbval-check-output``: what nbval compares."""
+    nb = json.loads(notebook.read_text())
+    cells = []
+    for cell in nb["cells"]:
+        if "nbval-check-output" not in cell.get("metadata", {}).get("tags", []):
+            continue
+        text = []
+        for out in cell.get("outputs", []):
+            if out.get("output_type") == "stream":
+                text.append("".join(out["text"]))
+            elif "data" in out and "text/plain" in out["data"]:
+                text.append("".join(out["data"]["text/plain"]))
+        cells.append(("".join(cell["source"]), "".join(text)))
+    return cells
+
+
+def _claims(results: Path) -> dict[str, dict]:
+    """claim key -> {verdict, detail} over every claims-*.json below ``results``."""
+    found = {}
+    for f in sorted(results.rglob("claims-*.json")):
+        for row in json.loads(f.read_text()).get("claims", []):
+            found[f"{f.relative_to(results).parent}/{row.get('key', row.get('claim'))}"] = row
+    return found
+
+
+def compare(before: Path, after: Path, results: tuple[Path, Path] | None) -> int:
+    """Print every checked output and claim that differs between two executed books; the count."""
+    differences = 0
+    for nb in sorted(before.glob("[0-9][0-9]_*.ipynb")):
+        other = after / nb.name
+        if not other.exists():
+            print(f"[compare] {nb.name}: missing in {after}")
+            differences += 1
+            continue
+        a, b = checked_outputs(nb), checked_outputs(other)
+        if len(a) != len(b):
+            print(f"[compare] {nb.name}: {len(a)} checked cells before, {len(b)} after")
+            differences += 1
+        for i, ((_, out_a), (_, out_b)) in enumerate(zip(a, b)):
+            if out_a != out_b:
+                differences += 1
+                print(f"[compare] {nb.name} checked cell {i}:\n--- before\n{out_a}\n+++ after\n{out_b}")
+        print(f"[compare] {nb.name}: {len(a)} checked cells")
+    if results is not None:
+        ca, cb = _claims(results[0]), _claims(results[1])
+        for key in sorted(set(ca) | set(cb)):
+            if ca.get(key) != cb.get(key):
+                differences += 1
+                print(f"[compare] claim {key}:\n--- before {ca.get(key)}\n+++ after  {cb.get(key)}")
+        print(f"[compare] {len(ca)} claims before, {len(cb)} after")
+    print(f"[compare] {differences} differences")
+    return differences
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="cmd", required=True)
@@ -462,6 +519,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("site", type=Path)
     p.add_argument("--src", type=Path, default=None, help="executed notebooks, to count expected figures")
     p.add_argument("--screenshot", type=Path, default=None)
+    p = sub.add_parser("compare", help="checked outputs and claims of two executed books")
+    p.add_argument("before", type=Path)
+    p.add_argument("after", type=Path)
+    p.add_argument("--results", nargs=2, type=Path, default=None, metavar=("BEFORE", "AFTER"),
+                   help="the two RESULTS folders whose claims-*.json are compared")
     args = parser.parse_args(argv)
 
     os.environ.setdefault("PYDEVD_DISABLE_FILE_VALIDATION", "1")
@@ -477,6 +539,8 @@ def main(argv: list[str] | None = None) -> None:
         html(args.src, args.out or args.src / "html")
     elif args.cmd == "browser-check":
         browser_check(args.site, args.screenshot, args.src)
+    elif args.cmd == "compare":
+        sys.exit(1 if compare(args.before, args.after, args.results) else 0)
 
 
 if __name__ == "__main__":
