@@ -1,11 +1,16 @@
 #!/usr/bin/env python
-"""Batched probes: all layers in one pass (stacked weights, torch.baddbmm) vs one layer at a time.
+"""Batched probes: all layers in one pass (stacked weights) vs one layer at a time.
 
-Same data, same seed, same recipe, in the same run; prints the wall times, the speed-up and the
-largest difference between the two results (they are the same computation; see
+Same data, same seed, same recipe, in the same run, for both of :func:`helpers.experiments.probing.train_probes`'s
+modes: the default (``fast=False``, the numbers the book's checked outputs were computed with) and
+``fast=True`` (fused Adam, and from ``STACKED_FROM`` probes the Sampson loss as matrix products over
+the stack: the same training to float rounding). Prints, per mode, the wall times (the best of
+``--repeat`` runs of each path, run alternately), the speed-up and the largest difference between
+the two results (0 in the default mode, where they are the same computation; see
 tests/test_probing.py::test_batched_training_equals_per_layer).
 
     .venv/bin/python benchmarks/bench_probing.py                    # 24 layers (VGGT's count), CPU
+    .venv/bin/python benchmarks/bench_probing.py --threads 2        # both cores
     .venv/bin/python benchmarks/bench_probing.py --layers 12 --dim 1024 --device cuda
 """
 
@@ -30,6 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kind", default="mlp", choices=("mlp", "linear"))
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each path; the fastest is reported")
     args = ap.parse_args(argv)
 
     import torch
@@ -49,30 +55,37 @@ def main(argv=None) -> int:
                        K.clone(), T, hw, [(0, 1)])
     X, tg = pr.probe_inputs(fs), pr.make_targets(fs)
     Xv, tv = X[:, : n // 4], tg.index(torch.arange(n // 4))
-    kw = dict(kind=args.kind, epochs=args.epochs, batch_size=args.batch_size, device=args.device, seed=0)
     pr.train_probes(X[:1, :64], tg.index(torch.arange(64)), Xv[:1], tv, kind=args.kind, epochs=1)  # warm-up
 
     def sync():
         if str(args.device).startswith("cuda"):
             torch.cuda.synchronize()
 
-    sync()
-    t0 = time.perf_counter()
-    batched = pr.train_probes(X, tg, Xv, tv, **kw)
-    sync()
-    t_batched = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    singles = [pr.train_probes(X[i:i + 1], tg, Xv[i:i + 1], tv, **kw) for i in range(L)]
-    sync()
-    t_loop = time.perf_counter() - t0
-    eb = pr.evaluate_probes(batched, Xv, tv)["mean"]
-    el = torch.cat([pr.evaluate_probes(s, Xv[i:i + 1], tv)["mean"] for i, s in enumerate(singles)])
+    def timed(fn):
+        sync()
+        t0 = time.perf_counter()
+        out = fn()
+        sync()
+        return out, time.perf_counter() - t0
+
     print(f"{L} layers x {args.kind} probes, {n} pairs x {m} points, dim {args.dim}, {args.epochs} epochs, "
-          f"batch {args.batch_size}, {args.device}, {args.threads} thread(s)")
-    print(f"  batched (one pass): {t_batched:7.2f} s")
-    print(f"  one layer at a time: {t_loop:7.2f} s")
-    print(f"  speed-up: {t_loop / t_batched:5.1f}x; max |difference| of the per-layer mean error: "
-          f"{(eb - el).abs().max().item():.2e} px")
+          f"batch {args.batch_size}, {args.device}, {args.threads} thread(s), best of {args.repeat}")
+    for fast in (False, True):
+        kw = dict(kind=args.kind, epochs=args.epochs, batch_size=args.batch_size, device=args.device, seed=0,
+                  fast=fast)
+        t_batched = t_loop = float("inf")
+        for _ in range(args.repeat):      # alternately, so that a slow spell of a shared machine hits both
+            batched, t = timed(lambda: pr.train_probes(X, tg, Xv, tv, **kw))
+            t_batched = min(t_batched, t)
+            singles, t = timed(lambda: [pr.train_probes(X[i:i + 1], tg, Xv[i:i + 1], tv, **kw) for i in range(L)])
+            t_loop = min(t_loop, t)
+        eb = pr.evaluate_probes(batched, Xv, tv)["mean"]
+        el = torch.cat([pr.evaluate_probes(s, Xv[i:i + 1], tv)["mean"] for i, s in enumerate(singles)])
+        print(f"fast={fast}:")
+        print(f"  batched (one pass):  {t_batched:7.2f} s")
+        print(f"  one layer at a time: {t_loop:7.2f} s")
+        print(f"  speed-up: {t_loop / t_batched:5.1f}x; max |difference| of the per-layer mean error: "
+              f"{(eb - el).abs().max().item():.2e} px")
     return 0
 
 

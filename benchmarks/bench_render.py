@@ -19,7 +19,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers.data.synthetic.splits import render_spec, sha256  # noqa: E402
+from helpers.data.pairs import sha256  # noqa: E402
+from helpers.data.synthetic.splits import render_spec  # noqa: E402
 from helpers.data.synthetic.scenes import split_specs  # noqa: E402
 
 

@@ -55,7 +55,8 @@ from helpers.data.synthetic import render
 from helpers.data.synthetic import scenes
 from helpers.data import (ANGLE_BINS, load_colmap, load_middlebury, pair_angle_histogram,
                               patch_correspondences, synthetic_split)
-from helpers.data.pairs import dense_correspondences, sampson_np
+from helpers import geometry
+from helpers.data.pairs import dense_correspondences
 
 RES = 160  # gallery resolution (px)
 
@@ -229,7 +230,7 @@ show_row(list(one.images), ["view 1: three_point", "view 2: neon (one view only)
 
 # %% tags=["nbval-check-output"]
 rep = scenes.SceneSpec("vase", 0, copies=5, yaw_deg=10.0, floor_pattern="plain")
-T_rep = scenes.look_at_np((4.6, 1.6, 2.4), rep.target)
+T_rep = geometry.look_at((4.6, 1.6, 2.4), rep.target)
 a = np.radians(72)
 Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
 T_turned = np.concatenate([T_rep[:, :3] @ Rz.T, T_rep[:, 3:]], 1)   # the camera turned by 72 deg
@@ -305,7 +306,7 @@ draw_matches(occ_pair, occluded)
 # %% tags=["nbval-check-output"]
 errors = {}
 for name, s in (("view 1 -> 2", occ_pair), ("view 2 -> 1", occ_pair.swapped())):
-    errors[name] = sampson_np(s.pts1, s.pts2, s.F)
+    errors[name] = s.sampson()
     print(f"{name}: {len(errors[name])} correspondences, all Sampson distances < 1e-3 px: "
           f"{bool(errors[name].max() < 1e-3)}")
 

@@ -51,6 +51,8 @@ import matplotlib.pyplot as plt
 
 from helpers import scoring as ev
 from helpers.data import views_from_samples
+from helpers.experiments import cameras
+from helpers.viz import scoring as plots
 from helpers.models import Knockout, load
 from helpers.models.organism import WEIGHTS_DIR, available_checkpoints
 
@@ -88,8 +90,8 @@ print(f"{MODEL} loaded: {getattr(loaded_from, 'name', loaded_from)}; trained ste
 # PyTorch's `meta` device: no memory, no weights).
 
 # %% tags=["nbval-check-output"]
-zoo = ev.model_summaries(model if MODEL == "organism" else None)
-ev.format_models(zoo)
+zoo = plots.model_summaries(model if MODEL == "organism" else None)
+plots.format_models(zoo)
 
 # %%
 for r in zoo:
@@ -144,8 +146,8 @@ for r in zoo:
 # %%
 log_path = WEIGHTS_DIR / "organism_log.jsonl"
 if MODEL == "organism" and log_path.exists():
-    rows = ev.read_log(log_path)
-    ev.plot_training(rows)
+    rows = plots.read_log(log_path)
+    plots.plot_training(rows)
     plt.tight_layout()
     plt.show()
     last = [r for r in rows if "val_rot_med" in r][-1]
@@ -192,7 +194,7 @@ picks = [next(i for i, s in enumerate(test) if s.meta["config"] == c) for c in (
 fig, axes = plt.subplots(2, 2, figsize=(10, 8.4))
 for ax, i in zip(axes.flat, picks):
     e = ev.pose_errors(cams["extrinsics"][i:i + 1], test[i].extrinsics[None])
-    ev.plot_cameras(ax, test[i].extrinsics, cams["extrinsics"][i],
+    plots.plot_cameras(ax, test[i].extrinsics, cams["extrinsics"][i],
                     title=f"{test[i].meta['config']} ({test[i].meta['category']}): "
                           f"R err {e['rot_err'][0]:.0f}°, t err {e['trans_err'][0]:.0f}°")
 axes[0, 0].legend(fontsize=9)
@@ -208,10 +210,10 @@ plt.show()
 fig, axes = plt.subplots(2, 3, figsize=(12, 8.4))
 base = ev.FixedPoseBaseline.fit(train)
 for k, i in enumerate(picks[1:3]):
-    F = ev.pose_fundamental(cams["intrinsics"][i, 0], cams["extrinsics"][i, 0],
-                            cams["intrinsics"][i, 1], cams["extrinsics"][i, 1])
-    ev.plot_epipolar(axes[k, [0, 2]], test[i], base.fundamental(), seed=SEED)  # view 1 is drawn twice, identically
-    ev.plot_epipolar(axes[k, :2], test[i], F, seed=SEED)
+    F = ev.fundamental_or_nan(cams["intrinsics"][i, 0], cams["extrinsics"][i, 0],
+                              cams["intrinsics"][i, 1], cams["extrinsics"][i, 1])
+    plots.plot_epipolar(axes[k, [0, 2]], test[i], base.fundamental(), seed=SEED)  # view 1 is drawn twice, identically
+    plots.plot_epipolar(axes[k, :2], test[i], F, seed=SEED)
     axes[k, 0].set_title(f"{test[i].meta['config']}: view 1")
     axes[k, 1].set_title(f"organism: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, F):.2f} px")
     axes[k, 2].set_title(f"fixed pose: Sampson {ev.sampson_rms(test[i].pts1, test[i].pts2, base.fundamental()):.2f} px")
@@ -240,7 +242,7 @@ plt.show()
 # about the *pair* only where it beats the fixed pose.
 
 # %% tags=["nbval-check-output"]
-res = ev.evaluate(model, test, train, control=None, sift=True, device=DEVICE, heads=False)
+res = cameras.evaluate(model, test, train, control=None, sift=True, device=DEVICE, heads=False)
 res["table"]
 
 # %% [markdown]
@@ -337,8 +339,8 @@ acc = attention_accuracy(model, test, label="trained")
 acc0 = attention_accuracy(control, test, label="untrained")
 
 # %% tags=["nbval-check-output"]
-h, h0 = ev.head_summary(acc), ev.head_summary(acc0)
-print(ev.format_heads({"heads_summary": h, "control_summary": h0}))
+h, h0 = cameras.head_summary(acc), cameras.head_summary(acc0)
+print(cameras.format_heads({"heads_summary": h, "control_summary": h0}))
 best = acc.per_layer("max")[:, 0].numpy()
 best_d = acc.per_layer("max", "displaced")[:, 0].numpy()
 best0 = acc0.per_layer("max")[:, 0].numpy()
@@ -393,7 +395,7 @@ if MODEL == "organism":
     for name in available_checkpoints():
         m = load("organism", name).to(DEVICE)
         rot = ev.pose_errors(ev.predict_cameras(m, test, device=DEVICE)["extrinsics"], gt)["rot_err"]
-        hs = ev.head_summary(attention_accuracy(m, test))
+        hs = cameras.head_summary(attention_accuracy(m, test))
         steps.append(max(1, m.checkpoint_meta.get("step") or 0))
         for c in rot_by_cfg:
             rot_by_cfg[c].append(float(np.median(rot[cfg_of == c])))

@@ -75,10 +75,9 @@ import matplotlib.pyplot as plt
 from pathlib import Path
 
 from helpers.experiments import probing as P
-from helpers.experiments.attention import model_resolution
 from helpers.data import synthetic_split, synthetic_triplets
 from helpers.data.real.folders import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
-from helpers.models import load, load_or_untrained, untrained_twin
+from helpers.models import load, load_or_untrained, model_resolution, untrained_twin
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)

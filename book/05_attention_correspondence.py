@@ -58,10 +58,14 @@ import matplotlib.pyplot as plt
 from IPython.display import display
 
 from helpers.experiments import attention as C
+from helpers.viz import attention as VA
 from helpers.viz.explorers import attention_explorer
 from helpers.data import views_from_samples
+from helpers.data.pairs import DIRECTIONS, direction_views
+from helpers.data.synthetic.semantic import synthetic_semantic_pairs
+from helpers.data.synthetic.study import study_pairs
 from helpers.data.real.folders import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
-from helpers.models import load, load_or_untrained, untrained_twin
+from helpers.models import load, load_or_untrained, model_resolution, untrained_twin
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
@@ -85,7 +89,7 @@ if note:
 control, control_note = untrained_twin(model, MODEL, CHECKPOINT, seed=SEED + 1)
 control = control.to(DEVICE)
 print("random-weights control:", control_note)
-RES = C.model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
+RES = model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
 sites = model.attention_sites(2, (RES, RES))
 print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention sites, "
       f"{RES}x{RES} px input, patch {model.patch_size} -> {sites[0].grid[0]}x{sites[0].grid[1]} patches per view")
@@ -112,7 +116,7 @@ print(f"{MODEL}: {model.num_layers} layers, {len(sites)} cross-view attention si
 # %%
 DATA_KIND = data_kind(DATA)   # "synthetic" (rendered, or make_synthetic.py's folder) or "pairs" (real)
 if DATA_KIND == "synthetic":
-    pairs = C.study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+    pairs = study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
 else:  # real pairs: at ci scale a few per scene and angle bin (the study's bins)
     pairs = load_pairs(DATA, per_bin=3 if SCALE == "ci" else None, seed=SEED, size=RES)
     print(f"real pairs from {DATA}; ground-truth correspondences: {'; '.join(correspondence_kinds(pairs))}")
@@ -174,8 +178,8 @@ vmax = float(torch.nan_to_num(torch.stack([acc.acc, acc_rnd.acc, acc.disp_acc, a
 for subset in ("all", "displaced"):
     fig, axes = plt.subplots(2, 2, figsize=(9, 7.5), constrained_layout=True)
     for row, d in enumerate(("12", "21")):
-        im = acc.heatmap(axes[row, 0], d, subset=subset, vmax=vmax, colorbar=False)
-        acc_rnd.heatmap(axes[row, 1], d, subset=subset, vmax=vmax, colorbar=False)
+        im = VA.plot_head_heatmap(axes[row, 0], acc, d, subset=subset, vmax=vmax, colorbar=False)
+        VA.plot_head_heatmap(axes[row, 1], acc_rnd, d, subset=subset, vmax=vmax, colorbar=False)
     bar = fig.colorbar(im, ax=axes, fraction=0.04, pad=0.02, label="argmax hit rate")
     bar.ax.axhline(float((acc.chance if subset == "all" else acc.disp_chance).mean()), color="w", lw=1.5)
     fig.suptitle("every source patch" if subset == "all" else "displaced source patches only")
@@ -190,7 +194,7 @@ for subset in ("all", "displaced"):
 fig, axes = plt.subplots(1, 4, figsize=(15, 3.4), constrained_layout=True)
 both = {MODEL: acc, "random weights": acc_rnd}
 for ax, (d, subset) in zip(axes, [("12", "all"), ("21", "all"), ("12", "displaced"), ("21", "displaced")]):
-    C.plot_layer_curves(ax, both, d, subset)
+    VA.plot_layer_curves(ax, both, d, subset)
 axes[0].legend(fontsize=9)
 plt.show()
 
@@ -250,7 +254,7 @@ if hasattr(model, "track_logits"):
     for m_, label in ((model, MODEL), (control, "random weights")):
         with torch.no_grad():
             pred = m_(views)
-        r = track[label] = C.score_accuracy({d: m_.track_logits(pred, *sd) for d, sd in C.DIRECTIONS.items()},
+        r = track[label] = C.score_accuracy({d: m_.track_logits(pred, *direction_views(d)) for d in DIRECTIONS},
                                             pairs, model.patch_size, grid)
         print(f"track head, {label}: F {float(r['acc'][0]):.3f} R {float(r['acc'][1]):.3f}; displaced "
               f"F {float(r['disp_acc'][0]):.3f} R {float(r['disp_acc'][1]):.3f} (chance {float(r['chance'].mean()):.3f})")
@@ -294,7 +298,7 @@ heads_here = [h for (l, h) in acc.top(len(acc.heads) * len(acc.layers)) if l == 
 sample = next((p for p in pairs if p.meta.get("config") == "medium"), pairs[0])
 attn = C.patch_attention(model, sample, layer)
 src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0])
-C.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer)
+VA.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer)
 plt.show()
 
 # %% [markdown]
@@ -317,8 +321,8 @@ if len(acc.layers) * len(acc.heads) * P * P <= 2_000_000:  # what a page can car
 else:
     print(f"{len(acc.layers)} layers x {len(acc.heads)} heads x {P} x {P} attention weights are too many to "
           "embed in the page: in JupyterLab, use the widget below")
-if C.is_interactive():
-    display(C.attention_explorer(model, sample))
+if VA.is_interactive():
+    display(VA.attention_explorer(model, sample))
 
 # %% [markdown]
 # ## Feature-similarity matching
@@ -359,7 +363,7 @@ report_features(feat, feat_rnd)
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.4), constrained_layout=True)
 for ax, (name, (r, subset)) in zip(axes, RULES.items()):
-    C.plot_feature_curves(ax, {MODEL: feat[r], "random": feat_rnd[r]}, f"feature NN, {name}", subset)
+    VA.plot_feature_curves(ax, {MODEL: feat[r], "random": feat_rnd[r]}, f"feature NN, {name}", subset)
 axes[0].legend(fontsize=9, ncol=2)
 plt.show()
 
@@ -373,11 +377,11 @@ plt.show()
 # by construction on the synthetic assets: two instances of one category, the same part defined
 # by the same bounding-box coordinates in the canonical object frame (snapped to each surface),
 # rendered from cameras 30-90° apart and kept where visible in both
-# (`helpers.experiments.attention.synthetic_semantic_pairs`).
+# (`helpers.data.synthetic.semantic.synthetic_semantic_pairs`).
 
 # %%
 n_sem = 2 if SCALE == "ci" else 10
-sem = C.synthetic_semantic_pairs(pairs_per_category=n_sem, size=RES, seed=SEED)
+sem = synthetic_semantic_pairs(pairs_per_category=n_sem, size=RES, seed=SEED)
 if SPAIR is not None:
     from helpers.data.real.spair import load_spair
     sem = load_spair(SPAIR, "test", size=RES, limit=None if SCALE == "full" else 50)
@@ -408,8 +412,8 @@ print(f"semantic QK: best head {sem_qk.top(1)[0]} at {float(sem_qk.acc.nanmean(-
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(15, 3.4), constrained_layout=True)
 for ax, (name, (r, subset)) in zip(axes, RULES.items()):
-    C.plot_feature_curves(ax, {MODEL: sem_feat[r], "random": sem_rnd[r]}, f"semantic: {name}", subset)
-C.plot_layer_curves(axes[2], {MODEL: sem_qk, "random weights": sem_qk_rnd}, "12", "displaced")
+    VA.plot_feature_curves(ax, {MODEL: sem_feat[r], "random": sem_rnd[r]}, f"semantic: {name}", subset)
+VA.plot_layer_curves(axes[2], {MODEL: sem_qk, "random weights": sem_qk_rnd}, "12", "displaced")
 axes[2].set_title("semantic: best QK head per layer (F, displaced)", fontsize=9)
 axes[0].legend(fontsize=9, ncol=2)
 axes[2].legend(fontsize=9)

@@ -48,7 +48,7 @@ CHECKPOINT = None
 SCALE = "ci"
 DEVICE = "cpu"
 SEED = 0
-DATA = None             # a folder in the book's pair format (data_scripts/make_synthetic); None renders here
+DATA = None             # a pair-format folder: make_synthetic.py's splits or real pairs (data_scripts/convert_*.py); None renders here
 RESULTS = "../build/results"  # where chapters 4-7 record their verdicts on the study's claims
 
 # %%
@@ -59,8 +59,12 @@ import numpy as np
 import torch
 
 from helpers.experiments import knockout as ko
-from helpers.experiments.attention import attention_accuracy, model_resolution, study_pairs
-from helpers.models import load
+from helpers.experiments import patching
+from helpers.viz import knockout as ko_plots
+from helpers.experiments.attention import attention_accuracy
+from helpers.data.real.folders import angle_bin_label, correspondence_kinds, data_kind, load_pairs
+from helpers.data.synthetic.study import study_pairs
+from helpers.models import load, model_resolution
 
 if DEVICE == "cpu" and MODEL == "organism":
     torch.set_num_threads(1)  # a small model: in a Jupyter kernel one thread is the fastest (3x here)
@@ -71,13 +75,26 @@ BATCH = 20 if MODEL == "organism" else 2  # pairs per forward pass (full-size mo
 
 # The study's setting: its test set of 5 categories ("test_small"), every camera configuration, at
 # a 50 mm focal length, rendered here (seconds at SCALE="ci": one pair per scene and configuration;
-# "full": five, as the study), or read from DATA (that split's own focal lengths).
+# "full": five, as the study), or read from DATA (that split's own focal lengths). Real pairs
+# (DATA from `data_scripts/convert_*.py`) are grouped by the study's angle bins instead of the
+# synthetic configurations, and scored against their own ground-truth correspondences.
 RES = model_resolution(model)  # the model's nominal input size (organism 96, VGGT 518, ...)
-pairs = study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+DATA_KIND = data_kind(DATA)   # "synthetic" (rendered, or make_synthetic.py's folder) or "pairs" (real)
+if DATA_KIND == "synthetic":
+    pairs = study_pairs(SCALE, resolution=RES, root=DATA, seed=SEED)
+else:  # real pairs: at ci scale a few per scene and angle bin
+    pairs = load_pairs(DATA, per_bin=3 if SCALE == "ci" else None, seed=SEED, size=RES)
+    for p in pairs:  # the angle bin stands in for the configuration in every per-configuration table
+        p.meta["config"] = angle_bin_label(p.meta.get("angle_deg", p.angle_deg))
+        p.meta.setdefault("scene_id", p.meta.get("scene", p.meta.get("category")))
+    print(f"real pairs from {DATA}; ground-truth correspondences: {'; '.join(correspondence_kinds(pairs))}")
+    print("on real data the configurations below are the study's angle bins and each set keeps its own "
+          "calibration (no 50 mm lens)")
 configs = sorted({p.meta["config"] for p in pairs})
 counts = ", ".join(f"{c}: {sum(p.meta['config'] == c for p in pairs)}" for c in configs)
 n_scenes = len({p.meta["scene_id"] for p in pairs})
-print(f"{MODEL}: {len(pairs)} test pairs at 50 mm ({counts}) from {n_scenes} scenes, "
+lens = " at 50 mm" if DATA_KIND == "synthetic" else ""
+print(f"{MODEL}: {len(pairs)} test pairs{lens} ({counts}) from {n_scenes} scenes, "
       f"images {pairs[0].images.shape[1:3]}")
 
 # %% [markdown]
@@ -106,7 +123,7 @@ print(f"{MODEL}: {len(pairs)} test pairs at 50 mm ({counts}) from {n_scenes} sce
 # %%
 site = model.attention_sites(2, tuple(np.asarray(pairs[0].images).shape[1:3]))[0]
 patch_size = np.asarray(pairs[0].images).shape[1] // site.grid[0]
-fig = ko.show_localities(pairs[0], patch_size)
+fig = ko_plots.show_localities(pairs[0], patch_size)
 
 # %% [markdown]
 # ## Which heads?
@@ -171,7 +188,7 @@ for c in configs:
     print(f"  {c:<8} {np.median(clean.errors[sel]) if sel.any() else float('nan'):.3g} px ({int(sel.sum())} pairs)")
 if not clean.valid.any():
     print(f"no valid cameras at all: is {CHECKPOINT or 'the shipped checkpoint'} trained? Every number below is NaN")
-corrupt = ko.corrupted_run(model, pairs, batch_size=BATCH)
+corrupt = patching.corrupted_run(model, pairs, batch_size=BATCH)
 print(f"with view 2 replaced by an unrelated view: {corrupt.median:.3g} px "
       f"({corrupt.median - clean.median:+.3g} px): how much the cameras depend on what view 2 shows")
 
@@ -217,14 +234,14 @@ for loc, d in (("image_map", "12"), ("image_map", "21"), ("patch", "21")):
           f"{t.median_delta:+.3g} px, {t.failures}/{len(pairs)} invalid")
 
 # %%
-fig = ko.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
+fig = ko_plots.plot_effects(tables, title=f"{MODEL}: median Sampson error increase under knockout")
 
 # %% [markdown]
 # The whiskers are 95 % bootstrap intervals over the pairs. A median hides how the pairs move; per
 # pair, the whole-head knockout (every point is one pair, the dashed line is "no change"):
 
 # %%
-ko.plot_pair_scatter(tables, "whole_head", "12")
+ko_plots.plot_pair_scatter(tables, "whole_head", "12")
 plt.tight_layout()
 plt.show()
 
@@ -348,8 +365,8 @@ patch_sets["all matching heads"] = sorted({h for n, hs in head_sets.items() if n
 for k in range(3):
     patch_sets[f"random ({len(patch_sets['all matching heads'])} heads, seed {SEED + k})"] = \
         ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)
-results = ko.patching_effects(model, pairs, patch_sets, batch_size=BATCH)
-print(ko.format_patching(results))
+results = patching.patching_effects(model, pairs, patch_sets, batch_size=BATCH)
+print(patching.format_patching(results))
 gap = results[0].median_corrupted - results[0].median_clean
 if not gap > 0.05 * results[0].median_clean:
     print(f"the corrupted pairs are only {gap:.3g} px worse than the clean ones: the gap is too small "

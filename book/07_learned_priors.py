@@ -301,7 +301,7 @@ if not REAL:
 #
 # The study's claims for VGGT, as `helpers.claims.Claim`s with rules fixed before the run (written
 # once, in `helpers.verdicts.priors_claims`), on the pairs of this run. Failure is the study's 10 px Sampson threshold scaled to the image width
-# (10 px at 518 px; `priors.failure_threshold_px`). Comparisons between methods are paired: the same
+# (10 px at 518 px; `helpers.scoring.failure_threshold_px`). Comparisons between methods are paired: the same
 # pairs, per-pair failures or error changes; intervals resample pairs; Holm's correction over the
 # chapter's claims. One control gates everything: a comparison of how the model and SIFT *fail*
 # means little for a model that fails most clean pairs anyway, so every claim presupposes that the

@@ -262,7 +262,7 @@ print(f"pose encoding change from knocking out heads 0-2 of all {len(sites)} glo
 import time
 
 from helpers.experiments import attention as corr
-from helpers.experiments import knockout as ko
+from helpers.scoring import score_prediction
 from helpers.data.synthetic import scenes
 from helpers.tables import Table
 
@@ -277,7 +277,8 @@ def whole_path(name: str, checkpoint=None, configs=("small", "medium", "large"))
     views = torch.stack([torch.from_numpy(s.images).permute(0, 3, 1, 2).float() / 255 for s in pairs]).to(DEVICE)
     with torch.no_grad():
         pred = net(views)
-    errors, valid = ko.pair_errors(pred, pairs)
+    scored = score_prediction(pred, pairs)
+    errors, valid = scored.errors, scored.valid
     fx, fy = (float(v) for v in pred.intrinsics[0, 1, [0, 1], [0, 1]].cpu())  # view 2 of the first pair
     acc = corr.attention_accuracy(net, pairs)
     layer, head, best = acc.best()

@@ -62,11 +62,13 @@ import matplotlib.pyplot as plt
 from IPython.display import display
 
 from helpers.experiments import emergence as E
+from helpers.viz.emergence import plot_clears, plot_onsets, plot_probe_heatmap, plot_series
 from helpers import scoring as ev
+from helpers.viz.scoring import read_log
 from helpers.claims import format_table
-from helpers.experiments.attention import model_resolution, study_pairs
+from helpers.data.synthetic.study import study_pairs
 from helpers.data import synthetic_split
-from helpers.models import load
+from helpers.models import load, model_resolution
 from helpers.models.organism import WEIGHTS_DIR
 from helpers.tables import Table
 
@@ -99,7 +101,7 @@ if RUN:
 # %%
 log_path_ok = (WEIGHTS_DIR / "organism_log.jsonl").exists()
 if RUN and MODEL == "organism" and log_path_ok:
-    log = ev.read_log(WEIGHTS_DIR / "organism_log.jsonl")
+    log = read_log(WEIGHTS_DIR / "organism_log.jsonl")
     train_rows = [r for r in log if "loss" in r]
     val_rows = [r for r in log if "val_rot_med" in r]
 
@@ -160,7 +162,7 @@ if RUN:
     records = E.measure_all(snapshots, data, MODEL, knockout_at=KNOCKOUT_AT, epochs=EPOCHS, seed=SEED, device=DEVICE)
     S = E.series(records, data, seed=SEED)
     steps = [r.step for r in records]
-    moving = np.array([ev._config(s) != "stereo" for s in data.test])
+    moving = np.array([ev.pair_config(s) != "stereo" for s in data.test])
 
 # %% tags=["nbval-check-output"]
 if RUN:
@@ -187,7 +189,7 @@ if RUN:
 # %%
 if RUN:
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    E.plot_probe_heatmap(ax, records, float(np.median(data.constant_err)))
+    plot_probe_heatmap(ax, records, float(np.median(data.constant_err)))
     plt.tight_layout()
     plt.show()
     best = [int(np.argmin(np.median(r.probe_err, 1))) for r in records]
@@ -207,8 +209,8 @@ if RUN:
 if RUN:
     eventual = records[-1].head_sets["matching (one layer)"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
-    E.plot_series(axes[0], S["matching"], color="C0", label="each snapshot's best head")
-    E.plot_series(axes[0], S["eventual"], color="C1", label=f"the final model's heads {eventual}")
+    plot_series(axes[0], S["matching"], color="C0", label="each snapshot's best head")
+    plot_series(axes[0], S["eventual"], color="C1", label=f"the final model's heads {eventual}")
     axes[0].axhline(1, color="gray", lw=0.8)
     axes[0].set(ylabel="displaced hit rate / chance", title="matching heads")
     axes[0].legend(fontsize=9)
@@ -296,8 +298,8 @@ if RUN:
     onsets = {k: E.onset(s) for k, s in S.items()}
     names = [k for k in ("matching", "eventual", "F", "cameras", "knockout") if k in S]
     fig, axes = plt.subplots(1, 2, figsize=(13, 3.8), gridspec_kw={"width_ratios": [1.2, 1]})
-    E.plot_clears(axes[0], [S[k] for k in names], steps)
-    E.plot_onsets(axes[1], [onsets[k] for k in names], steps)
+    plot_clears(axes[0], [S[k] for k in names], steps)
+    plot_onsets(axes[1], [onsets[k] for k in names], steps)
     plt.tight_layout()
     plt.show()
 

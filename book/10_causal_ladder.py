@@ -57,10 +57,12 @@ import numpy as np
 import torch
 
 from helpers import claims, verdicts
-from helpers.experiments import ladder
+from helpers.experiments import ladder, ladder_paths
 from helpers.experiments import knockout as ko
-from helpers.experiments.attention import attention_accuracy, model_resolution, study_pairs
-from helpers.models import load
+from helpers.experiments.attention import attention_accuracy
+from helpers.viz import ladder as ladder_plots
+from helpers.data.synthetic.study import study_pairs
+from helpers.models import load, model_resolution
 
 T0 = time.time()
 if DEVICE == "cpu" and MODEL == "organism":
@@ -137,7 +139,7 @@ results = ladder.run_ladder(model, pairs, head_sets, base, batch_size=BATCH)
 ladder.format_ladder(results, n_boot=N_BOOT, seed=SEED)
 
 # %%
-fig = ladder.plot_ladder(results, "matching", RANDOMS, n_boot=N_BOOT, seed=SEED)
+fig = ladder_plots.plot_ladder(results, "matching", RANDOMS, n_boot=N_BOOT, seed=SEED)
 
 # %% [markdown]
 # The bars are the share of the gap (mean root Sampson error) with 95 % bootstrap intervals over
@@ -165,7 +167,7 @@ per_layer = ladder.layer_patching(model, pairs, base, batch_size=BATCH)
 ladder.format_ladder(per_layer, n_boot=N_BOOT, seed=SEED)
 
 # %%
-fig = ladder.plot_layer_patching(per_layer, n_boot=N_BOOT, seed=SEED)
+fig = ladder_plots.plot_layer_patching(per_layer, n_boot=N_BOOT, seed=SEED)
 
 # %% [markdown]
 # ## Rung 4: path patching to the camera token
@@ -199,11 +201,11 @@ fig = ladder.plot_layer_patching(per_layer, n_boot=N_BOOT, seed=SEED)
 PATHS = (("all", False), ("all", True), ("tokens", True), ("camera", False))
 PATH_SETS = list(head_sets)[:2] if SCALE == "ci" else list(head_sets)   # ci: the matching set and one random set
 paths = [r for name in PATH_SETS
-         for r in ladder.path_patching_variants(model, pairs, head_sets[name], base, PATHS, label=name, batch_size=BATCH)]
+         for r in ladder_paths.path_patching_variants(model, pairs, head_sets[name], base, PATHS, label=name, batch_size=BATCH)]
 ladder.format_ladder(paths, n_boot=N_BOOT, seed=SEED)
 
 # %%
-fig = ladder.plot_ladder(paths, "matching", PATH_SETS[1:], n_boot=N_BOOT, seed=SEED)
+fig = ladder_plots.plot_ladder(paths, "matching", PATH_SETS[1:], n_boot=N_BOOT, seed=SEED)
 fig.axes[0].set_title("path patching: share of the gap closed", fontsize=10);
 
 # %% [markdown]
@@ -224,7 +226,7 @@ fig.axes[0].set_title("path patching: share of the gap closed", fontsize=10);
 # misses redundancy between layers (the cumulative curve exposes some of it).
 
 # %% tags=["nbval-check-output"]
-sweep = ladder.conversion_sweep(model, pairs, base, batch_size=BATCH)
+sweep = ladder_paths.conversion_sweep(model, pairs, base, batch_size=BATCH)
 curves = {m: sweep.curves(m, N_BOOT, SEED) for m in ladder.METRICS}
 print(f"{'layer':>5} {'one layer: F share':>22} {'rot share':>10} {'layers 0..i: F share':>24} {'rot share':>10}")
 for i, layer in enumerate(sweep.layers):
@@ -234,7 +236,7 @@ for i, layer in enumerate(sweep.layers):
           f"{s['cumulative'][i, 2]:.2f}] {c['cumulative'][i, 0]:>10.2f}")
 
 # %%
-fig = ladder.plot_conversion(sweep, n_boot=N_BOOT, seed=SEED)
+fig = ladder_plots.plot_conversion(sweep, n_boot=N_BOOT, seed=SEED)
 
 # %% [markdown]
 # ## What the ladder says
@@ -257,7 +259,7 @@ for e in ev:
     m = share(results, rung, "matching")
     rnd = np.mean([share(results, rung, n)[0] for n in RANDOMS])
     print(f"- {rung}: matching heads {say(m)} of the gap vs {rnd:.2f} for random sets: {e.verdict}")
-p_all, p_frz, p_tok, p_cam = (share(paths, ladder.path_rung(r, f), "matching") for r, f in PATHS)
+p_all, p_frz, p_tok, p_cam = (share(paths, ladder_paths.path_rung(r, f), "matching") for r, f in PATHS)
 print(f"- path patching, matching heads: all rows close {say(p_all)}; with the camera token's later attention "
       f"frozen {say(p_frz)}; patch-token rows only, camera frozen {say(p_tok)}; camera rows only {say(p_cam)}")
 best_c = max(per_layer, key=lambda r: r.share() if r.rung == "clean->corrupted" else -np.inf)
@@ -297,7 +299,7 @@ print(f"(this chapter ran in {time.time() - T0:.0f} s)")
 # 1. Mean-ablation over a batch of one pair changes nothing (test it: `ladder.ablation(model,
 #    pairs[:1], matching, "mean", ladder.baseline(model, pairs[:1]))`). Why, and what does that say
 #    about how many pairs the mean needs before the ablation means anything?
-# 2. Convert every layer *except* one (`ladder.conversion_edits(sites, [...])` with
+# 2. Convert every layer *except* one (`ladder_paths.conversion_edits(sites, [...])` with
 #    `model.intervene`): is one global layer enough for the cameras?
 # 3. Path-patch the per-layer sets instead of the matching heads: in which layers does the camera
 #    token's own row carry the effect?

@@ -55,9 +55,11 @@ import matplotlib.pyplot as plt
 
 from helpers.experiments import attention as C
 from helpers.experiments import head_matching as HM
+from helpers.viz import head_matching as VHM
+from helpers.data.synthetic.study import study_pairs
 from helpers.claims import Claim, Exceeds
 from helpers.data import views_from_samples
-from helpers.models import load
+from helpers.models import load, model_resolution
 from helpers.tables import Table
 
 torch.manual_seed(SEED)
@@ -65,9 +67,9 @@ np.random.seed(SEED)
 torch.set_num_threads(1 if DEVICE == "cpu" else torch.get_num_threads())
 
 model = load(MODEL, CHECKPOINT).to(DEVICE).eval()
-RES = C.model_resolution(model)
-pairs = C.study_pairs(SCALE, resolution=RES, root=DATA, split=SPLIT, seed=SEED)
-selection = C.study_pairs(SCALE, resolution=RES, root=DATA, split="val", seed=SEED)
+RES = model_resolution(model)
+pairs = study_pairs(SCALE, resolution=RES, root=DATA, split=SPLIT, seed=SEED)
+selection = study_pairs(SCALE, resolution=RES, root=DATA, split="val", seed=SEED)
 sites = model.attention_sites(2, (RES, RES))
 GRID, PS = sites[0].grid, model.patch_size
 print(f"{MODEL}: {len(sites)} cross-view attention layers, {RES}x{RES} px input, {PS} px patches -> "
@@ -132,8 +134,8 @@ print(f"chance: argmax / soft {float(hm.chance('soft_post').mean()):.3f}, soft 3
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), constrained_layout=True)
-HM.plot_pre_post(axes[0], hm, neighbourhood=False)
-HM.plot_pre_post(axes[1], hm, neighbourhood=True)
+VHM.plot_pre_post(axes[0], hm, neighbourhood=False)
+VHM.plot_pre_post(axes[1], hm, neighbourhood=True)
 axes[0].set_title("mass on the true patch (view 1 → 2)", fontsize=9)
 axes[1].set_title("mass on the true patch or its 3x3 neighbours", fontsize=9)
 axes[1].legend(fontsize=9, loc="upper left")
@@ -187,7 +189,7 @@ print(Table(rows, ["layer", "head", "accuracy (all)", "mutual fraction", "accura
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
-HM.plot_mutual(axes, hm)
+VHM.plot_mutual(axes, hm)
 axes[0].set_title("how many matches are mutual (view 1 → 2)", fontsize=9)
 axes[1].set_title("are mutual matches more often right? (every head)", fontsize=9)
 plt.show()
@@ -240,7 +242,7 @@ methods["SIFT"] = HM.sift_rows(pairs)
 methods[f"SIFT {SIFT_UPSAMPLE}x"] = HM.sift_rows(pairs, upsample=SIFT_UPSAMPLE)
 HIRES = f"SIFT on {SIFT_RENDER}x renders"
 if SIFT_RENDER > 1 and DATA is None:  # a dataset on disk cannot be re-rendered
-    hires = C.study_pairs(SCALE, resolution=SIFT_RENDER * RES, split=SPLIT, seed=SEED)
+    hires = study_pairs(SCALE, resolution=SIFT_RENDER * RES, split=SPLIT, seed=SEED)
     methods[HIRES] = HM.sift_rows(pairs, hires=hires)
 rows = []
 for label, r in methods.items():
@@ -273,9 +275,9 @@ for name, c in comparisons.items():
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(12, 4.4), constrained_layout=True)
-HM.plot_pairs_scatter(axes[0], methods[MATCHER], methods[BASE])
+VHM.plot_pairs_scatter(axes[0], methods[MATCHER], methods[BASE])
 axes[0].set_title("Sampson error per pair (x: no F; below 0.01 px drawn at 0.01)", fontsize=9)
-HM.plot_differences(axes[1], {k: v for k, v in comparisons.items() if "rotation" not in k})
+VHM.plot_differences(axes[1], {k: v for k, v in comparisons.items() if "rotation" not in k})
 axes[1].set_title("paired median differences, 95% bootstrap intervals over pairs", fontsize=9)
 plt.show()
 
@@ -312,7 +314,7 @@ p1, p2, mp = HM.match_points(c12[0], c21[0], GRID, PS)
 true_map = C.patch_maps_for(pairs[k_ex], PS, GRID)["12"]
 ok = true_map[mp[:, 0], mp[:, 1]].numpy() if len(mp) else np.zeros(0, bool)
 fig, ax = plt.subplots(figsize=(9, 4.6), constrained_layout=True)
-HM.plot_matches(ax, pairs[k_ex], p1, p2, ok, patch_size=PS)
+VHM.plot_matches(ax, pairs[k_ex], p1, p2, ok, patch_size=PS)
 r_ex = methods[MATCHER][k_ex]
 ax.set_title(f"{MATCHER}: {len(p1)} mutual matches, {ok.mean() if len(ok) else float('nan'):.0%} true patch matches; "
              f"Sampson {r_ex['sampson']:.2f} px (SIFT {SIFT_UPSAMPLE}x: {methods[BASE][k_ex]['sampson']:.2f} px); "

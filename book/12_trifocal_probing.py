@@ -51,10 +51,9 @@ from helpers import geometry as G
 from helpers.experiments import probing as P
 from helpers.experiments import trifocal as TF
 from helpers import claims, verdicts
-from helpers.experiments.attention import model_resolution
 from helpers.data import synthetic_triplets
 from helpers.data.synthetic.splits import render_triplet_spec
-from helpers.models import load_or_untrained, untrained_twin
+from helpers.models import load_or_untrained, model_resolution, untrained_twin
 from helpers.data.synthetic.scenes import triplet_specs
 
 torch.manual_seed(SEED)

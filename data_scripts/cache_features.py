@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Cache per-layer features of a dataset split for probing (chapter 4; format in helpers/probing.py).
+"""Cache per-layer features of a dataset split for probing (chapter 4; format in helpers/experiments/probing/cache.py).
 
 For camera-token models (organism, VGGT, DA3) it stores every view's camera token after each layer;
 for DUSt3R the patch-averaged features after each decoder block; plus the probing targets (GT
@@ -22,6 +22,13 @@ Examples::
     # VGGT from a local checkpoint, on a GPU, stored as float16
     python data_scripts/cache_features.py --model vggt --checkpoint ~/weights/vggt.pt \\
         --split test --scale full --resolution 518 --device cuda --fp16 --out features/vggt/test
+    # real pairs (data_scripts/convert_*.py --size 518) as the test split of VGGT
+    python data_scripts/cache_features.py --model vggt --checkpoint ~/weights/vggt.pt \\
+        --data-root data/real/dtu --resolution 518 --device cuda --out features/vggt/dtu/test
+
+``--data-root`` is either make_synthetic.py's folder (its ``--split``) or a folder of real pairs
+(converted by data_scripts/convert_*.py: every pair in it, ``--per-bin`` at most per scene and
+angle bin; real pairs are test pairs, the probes train on the synthetic train split).
 """
 
 from __future__ import annotations
@@ -41,7 +48,10 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default="test", help="a helpers.data.synthetic.scenes split: train, val, test, ...")
     ap.add_argument("--scale", default="ci", choices=("ci", "full"))
     ap.add_argument("--data-root", default=None,
-                    help="synthetic dataset folder (data_scripts/make_synthetic.py --out); None renders in memory")
+                    help="make_synthetic.py's folder (--split of it) or a folder of real pairs "
+                         "(data_scripts/convert_*.py); None renders the synthetic split in memory")
+    ap.add_argument("--per-bin", type=int, default=None,
+                    help="real pairs: at most this many per scene and angle bin (seeded); default all")
     ap.add_argument("--triplets", action="store_true", help="cache triplets (all three pairs) instead of pairs")
     ap.add_argument("--resolution", type=int, default=None,
                     help="render (synthetic) at this size; e.g. 518 for VGGT, 224/512 for DUSt3R")
@@ -65,6 +75,7 @@ def main(argv=None) -> int:
 
     from helpers.experiments import probing
     from helpers.data import synthetic_split, synthetic_triplets
+    from helpers.data.real.folders import correspondence_kinds, data_kind, load_pairs
     from helpers.models import load
 
     torch.set_num_threads(args.threads)
@@ -80,8 +91,14 @@ def main(argv=None) -> int:
         if args.random_weights:
             model, label = probing.reinitialize(model, args.seed), f"random-init-seed{args.seed}"
     t0 = time.time()
+    if args.triplets and data_kind(args.data_root) == "pairs":
+        raise SystemExit(f"{args.data_root} holds real pairs: triplets come from the synthetic scenes only")
     if args.triplets:
         samples = synthetic_triplets(args.split, args.scale, resolution=args.resolution, seed=args.seed)
+    elif data_kind(args.data_root) == "pairs":
+        samples = load_pairs(args.data_root, per_bin=args.per_bin, seed=args.seed, size=args.resolution)
+        args.split = "real"
+        print(f"real pairs from {args.data_root}; correspondences: {'; '.join(correspondence_kinds(samples))}")
     else:
         samples = synthetic_split(args.split, args.scale, root=args.data_root, resolution=args.resolution,
                                   seed=args.seed, progress=True)

@@ -29,7 +29,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from helpers import scoring as ev
+from helpers.experiments import cameras  # noqa: E402
 from helpers.models import load  # noqa: E402
 
 
@@ -63,13 +63,13 @@ def main(argv=None) -> dict:
         f = a.own_focal_mm or None
         test = [p.to_sample() for p in od.split("test", a.own_per_config, size=res, focal_mm=f)]
         train = [p.to_sample() for p in od.split("train", a.own_per_config, size=res, focal_mm=f)]
-    out = ev.evaluate(model, test, train, control=control, sift=not a.no_sift)
+    out = cameras.evaluate(model, test, train, control=control, sift=not a.no_sift)
     step = getattr(model, "checkpoint_meta", {}).get("step")
     print(f"organism checkpoint {a.checkpoint or 'final'} (step {step}), {a.data} {a.split} split, "
           f"scale {a.scale}, {res} px, {len(test)} pairs; fixed pose fitted on {len(train)} train pairs "
           f"(train median {out['fixed'].train_median_px:.3g} px)")
     print(out["table"])
-    print(ev.format_heads(out))
+    print(cameras.format_heads(out))
     print(f"({time.time() - t0:.0f} s)")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)

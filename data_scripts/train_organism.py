@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from helpers import scoring as ev
+from helpers.viz.scoring import read_log  # noqa: E402
 from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, extri_intri_to_pose_encoding,  # noqa: E402
                                      save_checkpoint)
@@ -52,7 +53,7 @@ def angle_config(angle: np.ndarray, is_stereo: np.ndarray) -> np.ndarray:
     """The study's configuration bin of each pair by its angle (``""`` between bins)."""
     out = np.full(len(angle), "", dtype=object)
     out[is_stereo] = "stereo"
-    for c, (lo, hi) in od.CONFIG_ANGLES.items():
+    for c, (lo, hi) in od.CONFIGS.items():
         if c != "stereo":
             out[~is_stereo & (angle >= lo) & (angle <= hi)] = c
     return out
@@ -270,9 +271,9 @@ def _copy_checkpoint(src: Path, dst: Path, drop: tuple[str, ...]) -> None:
         return
     from safetensors.torch import save_file
 
-    from helpers.models.organism import read_checkpoint
+    from helpers.models.organism import read_organism_checkpoint
 
-    state, meta = read_checkpoint(src)
+    state, meta = read_organism_checkpoint(src)
     kept = {k: v.half().contiguous() for k, v in state.items() if not k.startswith(drop)}
     cfg = json.loads(meta["config"])
     for prefix in drop:
@@ -306,7 +307,7 @@ def export(run: Path, dest: Path, snapshots: list[str], earlier: list[Path] = ()
         if not found:
             raise FileNotFoundError(f"no snapshot organism_{name} in {[run, *earlier]}")
         _copy_checkpoint(found[0], dest / f"organism_{name}.safetensors", drop)
-    phases = [ev.read_log(r / "log.jsonl") for r in [*earlier, run]]
+    phases = [read_log(r / "log.jsonl") for r in [*earlier, run]]
     rows, t0 = [], 0.0
     for k, ph in enumerate(phases):
         later = [r["step"] for r in phases[k + 1] if "loss" in r] if k + 1 < len(phases) else []
@@ -423,8 +424,8 @@ def main(argv=None) -> None:
         if a.init_from.suffix == ".pt":
             src = torch.load(a.init_from, weights_only=False, map_location=a.device)["model"]
         else:
-            from helpers.models.organism import read_checkpoint
-            src = read_checkpoint(a.init_from)[0]
+            from helpers.models.organism import read_organism_checkpoint
+            src = read_organism_checkpoint(a.init_from)[0]
         missing, unexpected = model.load_state_dict(src, strict=False)
         if unexpected:
             raise SystemExit(f"{a.init_from} has parameters the organism does not: {unexpected[:5]}")

@@ -1,23 +1,25 @@
-"""helpers: the thin package behind the book (each chapter imports what it needs).
+"""helpers: the thin package behind the book, in layers; a module imports only from the layers
+below it (checked by import-linter: ``[tool.importlinter]`` in pyproject.toml, tests/test_layers.py).
 
-    geometry       cameras, E and F, errors, 8-/7-point, RANSAC, E -> (R, t), triangulation,
-                   homographies, rectification, bundle adjustment (a package)         (chapter 1)
-    matching       SIFT matches and OpenCV's F estimators: the classical baselines   (chapters 1, 3, 7)
-    exercises      the checker behind the chapters' exercises
-    render, assets, scenes   the ray-cast synthetic scenes and their cameras          (chapter 2)
-    datasets       the pair format, synthetic splits, real-data loaders              (chapter 2)
-    models         one hookable interface: organism, VGGT, DUSt3R, DA3; planted (a test model
-                   with known matching heads)                                    (chapters 3, 8)
-    evaluation     scoring predicted cameras and heads against ground truth          (chapter 3)
-    probing        feature caches and batched F probes with controls                 (chapter 4)
-    correspondence attention and features as correspondences                         (chapter 5)
-    knockout       knockout localities, head sets, activation patching               (chapter 6)
-    priors         occlusion and the baselines under perturbation                    (chapter 7)
-    stats          bootstrap over pairs or scenes, paired differences, binomial intervals, Holm
-    claims, verdicts  claims with rules fixed in advance; the study's claims per chapter (chapters 4-7)
-    tables, explorers HTML tables that fold; click-to-explore widgets without a kernel
-    emergence      the snapshots of training measured, onsets, the order of events      (chapter 9)
-    ladder         ablations, patching, path patching, global-to-frame conversion  (chapter 10)
-    head_matching  pre- vs post-softmax hits, reciprocity, a head cost volume as a matcher (chapter 11)
-    trifocal       probes for the trifocal tensor (geometry.trifocal)              (chapter 12)
+    exercises        the checker behind the chapters' exercises                          (top)
+    viz/             every matplotlib / widget function: attention, head_matching, knockout, ladder,
+                     emergence, scoring (cameras, epipolar lines, training logs), explorers + widgets
+                     (click-to-explore HTML that works without a kernel)
+    experiments/     the study's experiments, results as data:
+                       cameras (ch3), probing/ (cache, probes, study; ch4), attention + attention_results
+                       (ch5), knockout + patching (ch6), priors (ch7), emergence (ch9), ladder +
+                       ladder_paths (ch10), head_matching (ch11), trifocal (ch12)
+    verdicts         the study's claims, chapter by chapter (rules written once)
+    claims           a claim = statistic + comparison + rule fixed in advance; results files
+    scoring/         the one scorer: a model on pairs (with or without edits) -> per-pair table;
+                     the failure rule; fixed-pose, identity, PnP, SIFT / MAGSAC / LoFTR baselines
+    models/          hooks (THE interface), checkpoints (the one reader), organism, vggt, dust3r, da3,
+                     planted; shared parts: rope, dpt, pose_encoding, pointmap_cameras, dust3r_heads
+    data/            pairs (the pair format, directions, correspondences, the one visibility test),
+                     semantic (keypoint pairs), synthetic/ (render, assets, scenes, splits, study,
+                     semantic, stream: the organism's training stream), real/ (views: COLMAP, DTU and
+                     angle bins; middlebury, motorcycle, folders: any converted pair folder; spair)
+    geometry/        cameras, E and F, errors, 8-/7-point, RANSAC, E -> (R, t), triangulation,
+                     homographies, rectification, bundle adjustment, trifocal; matching (OpenCV SIFT)
+    stats, tables    bootstrap over pairs or scenes, binomial intervals, Holm; foldable HTML tables
 """

@@ -8,6 +8,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from helpers import geometry as G
+from helpers.experiments import attention as C
+from helpers.experiments.knockout import locality_mask
+from helpers.stats import binomial_interval
+
 __all__ = ["check", "essential_solution_index", "triangulation_test", "multiple_choice",
            # chapter 3
            "attention_size", "relative_rotation_error_deg", "same_position_rates",
@@ -67,7 +72,6 @@ def essential_solution_index(E: Any, pts1: Any, pts2: Any, K1: Any, K2: Any) -> 
     """The index (0-3), in the order of :func:`helpers.geometry.decompose_essential`, of the pose that
     :func:`helpers.geometry.pose_from_essential` picks by the cheirality test: the expected answer
     of an exercise, computed where the reader does not see it."""
-    from helpers import geometry as G
 
     Rs, ts = G.decompose_essential(np.asarray(E, dtype=np.float64))
     R, t, _ = G.pose_from_essential(np.asarray(E, dtype=np.float64), np.asarray(pts1, dtype=np.float64),
@@ -81,7 +85,6 @@ def triangulation_test(P1: Any, P2: Any, x1: Any, x2: Any, rtol: float = 1e-6) -
     """A ``test`` for :func:`check`: the answer must be the linear (DLT) triangulation ``(3,)`` of
     one match ``x1, x2`` (pixels ``(2,)``) seen by ``P1, P2`` (``(3, 4)``), within ``rtol`` of its
     norm. A wrong answer is told its reprojection errors, never the expected point."""
-    from helpers import geometry as G
 
     P1, P2 = np.asarray(P1, dtype=np.float64), np.asarray(P2, dtype=np.float64)
     x1, x2 = np.asarray(x1, dtype=np.float64).reshape(2), np.asarray(x2, dtype=np.float64).reshape(2)
@@ -174,7 +177,6 @@ def normalisation_matrix(image_hw: tuple[int, int]) -> np.ndarray:
 def mean_root_sampson_normalised(Fn: Any, pts1: Any, pts2: Any, image_hw: tuple[int, int]) -> float:
     """The mean over the matches ``pts1, pts2 (M, 2)`` (pixels) of the root Sampson distance (px) of
     ``F_n``, a fundamental matrix in normalised coordinates (``F_px = N^T F_n N``)."""
-    from helpers import geometry as G
 
     N = normalisation_matrix(image_hw)
     F_px = N.T @ np.asarray(Fn, dtype=np.float64) @ N
@@ -207,7 +209,6 @@ def knockout_masks_test(corr: Any, grid: tuple[int, int], block_size: int = 3) -
     that the image-map and the block (``block_size`` x ``block_size``) knockouts zero for the
     correspondence map ``corr (P, P)`` on a target ``grid``. A wrong mask is told how many of its
     entries differ, never which."""
-    from helpers.experiments.knockout import locality_mask
 
     c = np.asarray(corr, dtype=bool)
     expected = {loc: locality_mask(c, loc, tuple(grid), block_size).numpy()
@@ -270,7 +271,6 @@ def failure_rate_interval(failed: Any, level: float = 0.95, bound: float = 0.1) 
     """``(lo, hi, n)``: the Clopper-Pearson interval (``level``) of the failure rate of the bool
     per-pair ``failed``, and the fewest pairs ``n`` that, with no failure at all, put the interval's
     upper end below ``bound``."""
-    from helpers.stats import binomial_interval
 
     f = np.asarray(failed, dtype=bool).reshape(-1)
     lo, hi = binomial_interval(int(f.sum()), len(f), level)
@@ -284,7 +284,6 @@ def patch_map_statistics(patch_map: Any, grid: tuple[int, int], min_distance: in
     """Chapter 5, exercise 1: for a bool ``(P1, P2)`` patch map, the number of sources with a valid
     target, the chance level of the argmax rule (mean of ``|targets| / P2`` over them) and the number
     of *displaced* sources (every target at least ``min_distance`` patches away, Chebyshev)."""
-    from helpers.experiments import attention as C
     import torch
 
     m = torch.as_tensor(np.asarray(patch_map, bool))

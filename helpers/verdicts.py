@@ -19,7 +19,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from helpers import stats
-from helpers.claims import (AboveChance, Claim, Evidence, Exceeds, LocatedIn, Near, Rate, Replicated, decide)
+from helpers.claims import (N_BOOT, AboveChance, Claim, Evidence, Exceeds, LocatedIn, Near, Rate, Replicated,
+                            decide)
 
 __all__ = ["probing_claims", "attention_claims", "knockout_claims", "priors_claims", "scene_groups"]
 
@@ -162,7 +163,7 @@ ATTENTION = {
 
 def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model: str = "organism",
                      seed: int = 0, n_boot: int | None = None) -> list[Evidence]:
-    """Chapter 5, from two :class:`helpers.experiments.attention.HeadAccuracy` with per-pair tallies (the model and
+    """Chapter 5, from two :class:`helpers.experiments.attention_results.HeadAccuracy` with per-pair tallies (the model and
     its random-weights twin, on the same pairs) and one scene label per pair.
 
     The best head is the maximum of many noisy rates, so it is chosen on half of each scene's pairs
@@ -170,8 +171,6 @@ def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model
     configuration is in both); intervals resample scenes, and so do the replicates that locate the
     best head's layer.
     """
-    from helpers.claims import N_BOOT
-
     n_boot = N_BOOT if n_boot is None else n_boot
     order = list(dict.fromkeys(groups))
     sel, held = [], []

@@ -473,6 +473,20 @@ def _claims(results: Path) -> dict[str, dict]:
     return found
 
 
+def _same_claim(a: dict | None, b: dict | None, rtol: float = 1e-9) -> bool:
+    """Equal verdicts and texts; floats equal to ``rtol`` (the last bits of an F normalisation may move)."""
+    if a is None or b is None or set(a) != set(b):
+        return a == b
+    for k in a:
+        x, y = a[k], b[k]
+        if isinstance(x, float) and isinstance(y, float):
+            if not (x == y or (x != x and y != y) or abs(x - y) <= rtol * max(abs(x), abs(y))):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
 def compare(before: Path, after: Path, results: tuple[Path, Path] | None) -> int:
     """Print every checked output and claim that differs between two executed books; the count."""
     differences = 0
@@ -494,7 +508,7 @@ def compare(before: Path, after: Path, results: tuple[Path, Path] | None) -> int
     if results is not None:
         ca, cb = _claims(results[0]), _claims(results[1])
         for key in sorted(set(ca) | set(cb)):
-            if ca.get(key) != cb.get(key):
+            if not _same_claim(ca.get(key), cb.get(key)):
                 differences += 1
                 print(f"[compare] claim {key}:\n--- before {ca.get(key)}\n+++ after  {cb.get(key)}")
         print(f"[compare] {len(ca)} claims before, {len(cb)} after")

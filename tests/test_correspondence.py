@@ -1,4 +1,5 @@
-"""Correspondence scores (helpers.experiments.attention) on constructed attention maps with known argmax."""
+"""Correspondence scores (helpers.experiments.attention) on constructed attention maps with known argmax,
+their result tables (helpers.experiments.attention_results) and figures (helpers.viz.attention)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,14 @@ import pytest
 import torch
 from torch import nn
 
+from helpers.data import views_from_samples
+from helpers.data.pairs import DIRECTIONS, direction_views
+from helpers.data.semantic import SemanticPair
 from helpers.experiments import attention as C
+from helpers.experiments.attention_results import HeadAccuracy
+from helpers.models import model_device, model_resolution, patch_geometry, random_weights_like
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction
+from helpers.viz import attention as VA
 
 torch.set_num_threads(1)
 
@@ -132,17 +139,17 @@ def semantic_pairs(n=3, seed=0):
         k1 = rng.uniform(0, 11.5, (5, 2)).astype(np.float32)  # 12 x 8 px image: grid 2 x 3
         k1[:, 1] = k1[:, 1] % 7.5
         k2 = rng.uniform(0, 7.5, (5, 2)).astype(np.float32)
-        out.append(C.SemanticPair(rng.integers(0, 255, (2, 8, 12, 3), dtype=np.uint8), k1, k2))
+        out.append(SemanticPair(rng.integers(0, 255, (2, 8, 12, 3), dtype=np.uint8), k1, k2))
     return out
 
 
 def test_reducer_equals_full_pattern_forward_and_reverse():
     model = toy()
     pairs = semantic_pairs()
-    views = C.views_from_samples(pairs)
+    views = views_from_samples(pairs)
     sites = model.attention_sites(2, (8, 12))
     maps = [C.patch_maps_for(s, 4, (2, 3)) for s in pairs]
-    pm = {d: torch.stack([m[d] for m in maps]) for d in C.DIRECTIONS}
+    pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
     _, full = model.run_with_trace(views, [s.name for s in sites])
     _, red = model.run_with_trace(views, [s.name for s in sites],
                                   reduce=C.correspondence_reducer(sites, pm))
@@ -183,11 +190,12 @@ def test_attention_accuracy_finds_a_planted_head():
     pairs = semantic_pairs(2)
     maps = C.patch_maps_for(pairs[0], 4, (2, 3))
     # plant layer 1 head 0: each view-1 patch attends to its first keypoint partner (pairs share maps)
-    pairs[1] = C.SemanticPair(pairs[1].images, pairs[0].kps1, pairs[0].kps2)
+    pairs[1] = SemanticPair(pairs[1].images, pairs[0].kps1, pairs[0].kps2)
     with torch.no_grad():
         lg = model.logits[1, 0]
         lg.fill_(0.0)
-        for d, (src, dst) in C.DIRECTIONS.items():
+        for d in DIRECTIONS:
+            src, dst = direction_views(d)
             for i in range(6):
                 js = torch.nonzero(maps[d][i]).flatten()
                 if len(js):
@@ -206,51 +214,9 @@ def test_feature_accuracy_runs_and_random_weights_differ():
     # radius covering the whole 2x3 grid: every source is a hit, chance is 1
     full = C.feature_accuracy(model, pairs, radius=3)
     assert torch.allclose(full.acc, torch.ones(2, 2)) and torch.allclose(full.chance, torch.ones(2))
-    rnd = C.random_weights_like(model, seed=1)
+    rnd = random_weights_like(model, seed=1)
     assert not torch.equal(rnd.logits, model.logits)
-    assert torch.equal(C.random_weights_like(model, seed=1).logits, rnd.logits)
-
-
-def test_keypoint_patch_map_pixel_convention():
-    m = C.keypoint_patch_map(np.array([[3.4, 0.0], [3.6, 0.0]]), np.array([[0.0, 4.0], [-1.0, 0]]),
-                             4, (2, 3))
-    assert m[0, 3] and m.sum() == 1  # x = 3.4 -> column 0; x = 3.6 -> column 1 (dropped: partner outside)
-
-
-def write_tiny_spair(root):
-    """A two-image, one-pair SPair-71k tree in the official layout."""
-    import json
-
-    from PIL import Image
-
-    (root / "JPEGImages" / "chair").mkdir(parents=True)
-    (root / "PairAnnotation" / "test").mkdir(parents=True)
-    (root / "Layout" / "large").mkdir(parents=True)
-    for name, w, h in (("a.jpg", 40, 20), ("b.jpg", 30, 30)):
-        Image.fromarray(np.full((h, w, 3), 128, np.uint8)).save(root / "JPEGImages" / "chair" / name)
-    ann = {"pair_id": 1, "src_imname": "a.jpg", "trg_imname": "b.jpg", "category": "chair",
-           "src_kps": [[0, 0], [39, 19], [20, 10]], "trg_kps": [[5, 5], [29, 29], [15, 15]],
-           "src_bndbox": [0, 0, 39, 19], "trg_bndbox": [0, 0, 29, 29], "kps_ids": ["1", "4", "7"],
-           "viewpoint_variation": 1}
-    name = "000001-a-b:chair"
-    (root / "PairAnnotation" / "test" / f"{name}.json").write_text(json.dumps(ann))
-    (root / "Layout" / "large" / "test.txt").write_text(name + "\n")
-
-
-def test_spair_loader_on_a_tiny_tree(tmp_path):
-    from helpers.data.real.spair import load_spair
-
-    write_tiny_spair(tmp_path)
-    (pair,) = load_spair(tmp_path, "test", size=16, crop=False)
-    assert pair.images.shape == (2, 16, 16, 3) and pair.images.dtype == np.uint8
-    assert pair.meta["category"] == "chair" and pair.meta["kps_ids"] == ["1", "4", "7"]
-    # pixel-centre scaling: x' = (x + 0.5) * 16 / 40 - 0.5
-    np.testing.assert_allclose(pair.kps1[1], [(39.5) * 16 / 40 - 0.5, 19.5 * 16 / 20 - 0.5], atol=1e-5)
-    np.testing.assert_allclose(pair.kps2[2], [15.5 * 16 / 30 - 0.5] * 2, atol=1e-5)
-    cropped = load_spair(tmp_path, size=16)[0]
-    assert len(cropped.kps1) == len(cropped.kps2) >= 1
-    with pytest.raises(FileNotFoundError, match="SPair-71k.tar.gz"):
-        load_spair(tmp_path / "missing")
+    assert torch.equal(random_weights_like(model, seed=1).logits, rnd.logits)
 
 
 def test_feature_reducer_displaced_subset_and_same_position():
@@ -278,10 +244,10 @@ def test_static_patch_figure_and_explorer_build():
     attn = C.patch_attention(model, pair, layer=1)
     assert attn["12"].shape == (3, 6, 6) and torch.allclose(
         attn["12"], model.logits[1].softmax(-1)[:, 1:7, 8:14])
-    axes = C.plot_patch_attention(pair, attn, (0, 1), [0, 2], 4, "21", layer=1)
+    axes = VA.plot_patch_attention(pair, attn, (0, 1), [0, 2], 4, "21", layer=1)
     assert len(axes) == 3
     plt.close("all")
-    widget = C.attention_explorer(model, pair)
+    widget = VA.attention_explorer(model, pair)
     pytest.importorskip("ipywidgets")
     assert widget is not None and len(widget.children) == 3
     plt.close("all")
@@ -289,35 +255,64 @@ def test_static_patch_figure_and_explorer_build():
 
 def test_is_interactive_follows_the_override(monkeypatch):
     monkeypatch.setenv("BOOK_INTERACTIVE", "0")
-    assert not C.is_interactive()
+    assert not VA.is_interactive()
     monkeypatch.delenv("BOOK_INTERACTIVE")
     monkeypatch.delenv("JPY_SESSION_NAME", raising=False)
-    assert not C.is_interactive()  # no Jupyter server session (pytest, papermill)
-
-
-def test_synthetic_semantic_pairs_are_visible_and_deterministic():
-    a = C.synthetic_semantic_pairs(("mug",), 1, size=48, num_points=300, seed=3)
-    b = C.synthetic_semantic_pairs(("mug",), 1, size=48, num_points=300, seed=3)
-    (p,) = a
-    assert p.images.shape == (2, 48, 48, 3) and len(p.kps1) == len(p.kps2) > 10
-    assert np.all((p.kps1 > -0.5) & (p.kps1 < 47.5)) and np.all((p.kps2 > -0.5) & (p.kps2 < 47.5))
-    np.testing.assert_array_equal(p.kps1, b[0].kps1)
-    assert p.meta["instances"][0] != p.meta["instances"][1]
+    assert not VA.is_interactive()  # no Jupyter server session (pytest, papermill)
 
 
 def test_head_accuracy_save_load(tmp_path):
     acc = C.attention_accuracy(toy(), semantic_pairs(2))
     acc.save(tmp_path / "acc.pt")
-    back = C.HeadAccuracy.load(tmp_path / "acc.pt")
+    back = HeadAccuracy.load(tmp_path / "acc.pt")
     assert torch.equal(back.hits, acc.hits) and back.layers == acc.layers and back.top(3) == acc.top(3)
 
 
 def test_score_accuracy_matches_qk_hits():
     pairs = semantic_pairs(2)
     g = torch.Generator().manual_seed(1)
-    scores = {d: torch.randn(2, 6, 6, generator=g) for d in C.DIRECTIONS}
+    scores = {d: torch.randn(2, 6, 6, generator=g) for d in DIRECTIONS}
     r = C.score_accuracy(scores, pairs, 4, (2, 3))
     pm = torch.stack([C.patch_maps_for(p, 4, (2, 3))["12"] for p in pairs])
     expected = C.qk_hits(scores["12"][:, None], pm).sum() / C.num_sources(pm).sum()
     assert r["acc"][0].item() == pytest.approx(expected.item())
     assert r["chance"][0].item() == pytest.approx(C.chance_level(pm))
+
+
+def test_head_heatmap_draws_the_table_with_chance_on_the_colour_bar():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    acc = C.attention_accuracy(toy(), semantic_pairs(2), label="toy")
+    fig, ax = plt.subplots()
+    im = VA.plot_head_heatmap(ax, acc, "21", subset="all")
+    np.testing.assert_allclose(im.get_array(), acc.acc[..., 1].numpy())
+    assert "toy" in ax.get_title() and f"{float(acc.chance[1]):.3f}" in ax.get_title()
+    assert torch.equal(acc.scores("mean"), acc.acc.nanmean(-1))
+    plt.close("all")
+
+
+def test_model_geometry_helpers():
+    model = toy()
+    assert model_device(model) == torch.device("cpu")
+    assert model_device(nn.Module()) == torch.device("cpu")  # no parameters: the CPU
+    assert patch_geometry(model, (8, 12)) == (4, (2, 3))
+    assert patch_geometry(model, (8, 12), patch_size=4) == (4, (2, 3))
+    with pytest.raises(ValueError, match="model's input size"):
+        patch_geometry(model, (8, 12), patch_size=3)  # a 2 x 4 grid for the model's 2 x 3
+    with pytest.raises(ValueError, match="no cross-view attention"):
+        patch_geometry(type("NoSites", (), {"attention_sites": lambda self, n, hw: []})(), (8, 12))
+    assert model_resolution(nn.Module(), default=100) == 100
+    m = nn.Module()
+    m.patch_size, m.image_size = 14, 520
+    assert model_resolution(m) == 518  # rounded down to a patch multiple
+
+
+def test_sample_batches_split_at_size_changes():
+    pairs = semantic_pairs(3)
+    big = SemanticPair(np.zeros((2, 16, 12, 3), np.uint8), pairs[0].kps1, pairs[0].kps2)
+    batches = list(C.sample_batches([pairs[0], pairs[1], big, pairs[2]], 3))
+    assert [len(b) for b in batches] == [2, 1, 1] and batches[1][0] is big
+    assert [len(b) for b in C.sample_batches(pairs, 2)] == [2, 1]

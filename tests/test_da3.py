@@ -8,7 +8,7 @@ import torch
 pytest.importorskip("depth_anything_3", reason="install with: .venv/bin/pip install --no-deps -r environment-nodeps.txt")
 
 from helpers.models import Knockout, Patch, load  # noqa: E402
-from helpers.models.vggt import CheckpointError  # noqa: E402
+from helpers.models.checkpoints import CheckpointError  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from helpers.data.synthetic import scenes
 from helpers.data import (ANGLE_BINS, PairSample, bin_pairs_by_angle, load_colmap, load_dtu,
                               load_middlebury, pair_angle_histogram, sample_pairs_by_angle,
                               synthetic_split)
-from helpers.data.pairs import sampson_np
+from helpers import geometry
 from helpers.data.real.views import read_dtu_cam, read_pfm, write_dtu_cam, write_pfm
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +85,7 @@ def test_triplets_on_disk(tmp_path, monkeypatch):
         np.testing.assert_array_equal(a.images, b.images)
         assert a.meta == json.loads(json.dumps(b.meta))
     p = disk[0].pair(0, 1)
-    assert sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3
+    assert geometry.sampson_distance(p.pts1, p.pts2, p.F, squared=False).max() < 1e-3
 
 
 def test_synthetic_split_in_memory_matches_render_pair():
@@ -93,7 +93,7 @@ def test_synthetic_split_in_memory_matches_render_pair():
     spec = dict(specs[0])
     s = scenes.render_pair(**spec)
     assert s.meta["pair_id"] == spec["pair_id"]
-    assert sampson_np(s.pts1, s.pts2, s.F).max() < 1e-3
+    assert geometry.sampson_distance(s.pts1, s.pts2, s.F, squared=False).max() < 1e-3
 
 
 def test_colmap_loader(shared_dir):
@@ -105,12 +105,12 @@ def test_colmap_loader(shared_dir):
     for i, j in pairs:
         p = v.pair(i, j)
         assert p.images is None and len(p.pts1) > 100
-        assert np.median(sampson_np(p.pts1, p.pts2, p.F)) < 0.5
+        assert np.median(geometry.sampson_distance(p.pts1, p.pts2, p.F, squared=False)) < 0.5
         r = p.swapped()
         np.testing.assert_allclose(r.F, p.F.T)
-        assert np.median(sampson_np(r.pts1, r.pts2, r.F)) < 0.5
+        assert np.median(geometry.sampson_distance(r.pts1, r.pts2, r.F, squared=False)) < 0.5
     p = v.pair(0, 1, max_side=480)  # resizing scales K and the points together
-    assert p.image_size(0) == (270, 480) and np.median(sampson_np(p.pts1, p.pts2, p.F)) < 0.5 / 4 + 0.1
+    assert p.image_size(0) == (270, 480) and np.median(geometry.sampson_distance(p.pts1, p.pts2, p.F, squared=False)) < 0.5 / 4 + 0.1
 
 
 def test_middlebury_loader(shared_dir):
@@ -140,7 +140,7 @@ def test_dtu_loader_on_written_files(tmp_path, pair):
     views = load_dtu(root, 1, cam_image_size=(32, 40))
     p = views.pair(0, 1)
     assert p.images is None and p.depth.shape == (2, 32, 40)
-    assert sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3
+    assert geometry.sampson_distance(p.pts1, p.pts2, p.F, squared=False).max() < 1e-3
     # the same visibility test as the synthetic pairs (which also drop back-facing points)
     assert len(p.pts1) >= len(pair.pts1) > 0
     with pytest.raises(FileNotFoundError, match="MVSNet"):
@@ -149,7 +149,7 @@ def test_dtu_loader_on_written_files(tmp_path, pair):
 
 def test_angle_bins():
     # 18 cameras on a circle looking at the centre, every 7 degrees (no angle on a bin edge)
-    Ts = [scenes.look_at_np((4 * np.cos(np.radians(a)), 4 * np.sin(np.radians(a)), 0.0), (0, 0, 0))
+    Ts = [geometry.look_at((4 * np.cos(np.radians(a)), 4 * np.sin(np.radians(a)), 0.0), (0, 0, 0))
           for a in range(0, 126, 7)]
     bins = bin_pairs_by_angle(np.stack(Ts))
     assert list(bins) == list(ANGLE_BINS)
@@ -160,32 +160,3 @@ def test_angle_bins():
     assert len(got) == 5 * len(ANGLE_BINS)
     assert got == sample_pairs_by_angle(np.stack(Ts), per_bin=5, seed=0)
 
-
-def test_convert_scripts_on_small_inputs(tmp_path, pair, shared_dir):
-    sys.path.insert(0, str(ROOT / "data_scripts"))
-    import convert_dtu
-    import convert_eth3d
-
-    # ETH3D layout around the shared COLMAP model (no images: correspondences only)
-    scene = tmp_path / "eth3d" / "maupertuis"
-    scene.mkdir(parents=True)
-    (scene / "dslr_calibration_undistorted").symlink_to(shared_dir / "data/colmap_maupertuis/reconstruction")
-    assert convert_eth3d.main(["--root", str(tmp_path / "eth3d"), "--out", str(tmp_path / "o1")]) == 0
-    m = json.loads((tmp_path / "o1/maupertuis/manifest.json").read_text())
-    assert len(m["files"]) == 6
-    p = PairSample.from_npz(tmp_path / "o1/maupertuis" / sorted(m["files"])[0])
-    assert p.image_size(0) == (291, 518) and np.median(sampson_np(p.pts1, p.pts2, p.F)) < 0.5
-    # DTU layout written from a rendered pair
-    root = tmp_path / "dtu"
-    (root / "Cameras").mkdir(parents=True)
-    (root / "Depths/scan1_train").mkdir(parents=True)
-    for v in range(2):
-        write_dtu_cam(root / f"Cameras/{v:08d}_cam.txt", pair.K[v], pair.extrinsics[v])
-        d = np.where(np.isfinite(pair.depth[v]), pair.depth[v], 0)
-        write_pfm(root / f"Depths/scan1_train/depth_map_{v:04d}.pfm", d)
-    # 40 x 32 is not one of DTU's sizes, so it is given (--cam-size) instead of guessed
-    assert convert_dtu.main(["--root", str(root), "--out", str(tmp_path / "o2"), "--scans", "1",
-                             "--cam-size", "32", "40"]) == 0
-    m = json.loads((tmp_path / "o2/test/scan1/manifest.json").read_text())
-    p = PairSample.from_npz(tmp_path / "o2/test/scan1" / next(iter(m["files"])))
-    assert len(p.pts1) > 0 and sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3

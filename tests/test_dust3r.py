@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from helpers.models import Knockout, Patch, load
-from helpers.models.dust3r import (CONFIGS, DUSt3R, config_from_state_dict, load_dust3r, pixel_grid,
-                                   recover_pair, recover_pair_cameras)
+from helpers.models.dust3r import CONFIGS, DUSt3R, config_from_state_dict, load_dust3r
+from helpers.models.pointmap_cameras import pixel_grid, recover_pair, recover_pair_cameras
 
 ATOL = RTOL = 1e-5  # the fixtures README's suggested tolerance
 TINY = {"linear": ("tiny_linear", "dust3r_tiny"), "dpt": ("tiny_dpt", "dust3r_tiny_dpt")}

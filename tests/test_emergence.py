@@ -1,5 +1,5 @@
 """helpers.experiments.emergence: the onset rule on planted and null series, snapshot ordering, the record's JSON
-round trip, the order claims, and the one-pass features + cameras against the functions they stand for."""
+round trip, the order claims, and a snapshot's features and cameras against the chapters' functions."""
 
 from __future__ import annotations
 
@@ -135,14 +135,20 @@ def tiny_pairs():
     return [render_pair("mug", 0, c, resolution=32, pair_index=k) for k, c in enumerate(("small", "medium", "stereo"))]
 
 
-def test_features_and_cameras_match_the_chapters_functions(tiny_pairs):
+def test_measure_snapshot_reads_features_and_cameras_with_the_chapters_functions(tiny_pairs):
     torch.manual_seed(0)
     model = load_organism(pretrained=False, **vars(OrganismConfig.tiny()))
-    views = views_from_samples(tiny_pairs)
-    feats, cams = E.features_and_cameras(model, views, "camera_token", batch_size=2)
-    torch.testing.assert_close(feats, P.extract_layer_features(model, views, "camera_token"))
-    rows, ref = E.camera_scores(cams, tiny_pairs), ev.camera_rows(model, tiny_pairs, batch_size=2)
-    for a, b in zip(rows, ref):
-        assert a["config"] == b["config"] and a["valid"] == b["valid"]
-        np.testing.assert_allclose([a["rot_err"], a["trans_err"], a["sampson"]],
-                                   [b["rot_err"], b["trans_err"], b["sampson"]], rtol=1e-6)
+    views, n, splits = views_from_samples(tiny_pairs), len(tiny_pairs), ("train", "val", "test")
+    probe = P.FeatureSet.from_samples(model, tiny_pairs, num_points=16)
+    # the splits and pairs measure_snapshot reads (the floors, read only by series(), are placeholders:
+    # EmergenceData.build's constant-F fit alone takes seconds)
+    data = E.EmergenceData({k: probe for k in splits}, {k: views for k in splits}, tiny_pairs, tiny_pairs,
+                           np.zeros(n), np.zeros(n), torch.eye(3), np.zeros(n))
+    rec, feats = E.measure_snapshot(model, E.Snapshot("init", 0, ""), data, batch_size=2)
+    ref_feats = P.extract_layer_features(model, views, "camera_token")
+    for split in splits:
+        torch.testing.assert_close(feats[split], ref_feats)
+    ref = ev.camera_rows(model, tiny_pairs, batch_size=2)
+    np.testing.assert_array_equal(rec.valid, [r["valid"] for r in ref])
+    np.testing.assert_allclose(np.stack([rec.rot_err, rec.sampson]), [[r["rot_err"] for r in ref],
+                                                                      [r["sampson"] for r in ref]], rtol=1e-6)

@@ -202,11 +202,11 @@ def test_paired_and_unpaired_medians():
 
 # ------------------------------------------------------------------------------------ chapter 7
 def test_scaled_threshold_px():
-    from helpers.experiments import priors
+    from helpers import scoring
     from helpers.exercises import scaled_threshold_px
 
     for w in (96, 224, 518, 1024):
-        assert np.isclose(scaled_threshold_px(w), priors.failure_threshold_px(w))
+        assert np.isclose(scaled_threshold_px(w), scoring.failure_threshold_px(w))
     assert scaled_threshold_px(518) == 10.0
     assert check("F", 10.0, scaled_threshold_px(96)) is False
 
@@ -238,7 +238,7 @@ def test_chapter5_exercise_helpers():
     import torch
 
     from helpers import exercises as X
-    from helpers.experiments.attention import HeadAccuracy
+    from helpers.experiments.attention_results import HeadAccuracy
 
     # 2x2 grid: source 0 matches patch 3 (distance 1, not displaced at 2), source 1 matches 1 and 2,
     # source 2 has no target, source 3 matches 0 (diagonal: Chebyshev 1)

@@ -1,21 +1,18 @@
 """helpers.viz.explorers: the HTML is self-contained, its data decodes back to the inputs, it stays small,
-bad shapes are refused with a clear message; the script's geometry (under node, when installed)
-agrees with the Python reference."""
+bad shapes are refused with a clear message (the script's core: tests/test_widgets.py)."""
 
 from __future__ import annotations
 
 import base64
 import io
-import json
 import re
-import shutil
-import subprocess
 from html.parser import HTMLParser
 
 import numpy as np
 import pytest
 
 from helpers.viz import explorers as X
+from helpers.viz import widgets as W
 
 RECTIFIED_F = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
@@ -46,7 +43,7 @@ class _Attrs(HTMLParser):
         self.urls += [v or "" for k, v in attrs.items() if k in ("src", "href", "xlink:href", "action")]
         if "id" in attrs:
             self.ids.append(attrs["id"])
-        if X.EXPLORER_CLASS in (attrs.get("class") or "").split():
+        if W.EXPLORER_CLASS in (attrs.get("class") or "").split():
             self.roots.append(attrs)
 
 
@@ -170,44 +167,6 @@ def test_attention_explorer_refuses_mismatched_shapes():
         X.attention_explorer(im[0], im[1], a - 0.5, **args)
     with pytest.raises(ValueError, match="selected"):
         X.attention_explorer(im[0], im[1], a, **args, selected=(7, 0))
-
-
-def test_clip_line_reference():
-    # the row y = 10 of a 64 x 48 image; a vertical line; a diagonal through a corner; a miss; the epipole
-    assert X.clip_line([0, 1, -10], 64, 48) == (-0.5, 10.0, 63.5, 10.0)
-    assert X.clip_line([1, 0, -3], 64, 48) == (3.0, -0.5, 3.0, 47.5)
-    assert X.clip_line([1, -1, 0], 64, 48) == pytest.approx((-0.5, -0.5, 47.5, 47.5))
-    assert X.clip_line([0, 1, 100], 64, 48) is None
-    assert X.clip_line([0, 0, 1], 64, 48) is None
-
-
-@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed: the script's core is not run")
-def test_script_core_agrees_with_python_under_node():
-    rng = np.random.default_rng(0)
-    lines = rng.standard_normal((200, 3)) * [1, 1, 40]
-    lines[:5, 0] = 0  # rows
-    lines[5:10, 1] = 0  # columns
-    cases = {"lines": lines.tolist(), "W": 64, "H": 48}
-    program = X._CORE_JS + """
-const C = JSON.parse(require("fs").readFileSync(0, "utf8"));
-console.log(JSON.stringify({
-  clip: C.lines.map((l) => BX.clipLine(l, C.W, C.H)),
-  hash: [BX.parseHash("#a=1&explore-click=w1:12.5,7&explore-click=w2:1,2:4,0", "w1"),
-         BX.parseHash("#explore-click=w2:1,2:4,0", "w2"), BX.parseHash("#explore-click=w2:x,2", "w2")],
-  patch: [BX.patchAt(-0.5, -0.5, 8, 12, 12), BX.patchAt(7.49, 7.5, 8, 12, 12), BX.patchAt(200, 3, 8, 12, 12)],
-}));
-"""
-    out = subprocess.run(["node", "-e", program], input=json.dumps(cases), capture_output=True, text=True,
-                         timeout=30, check=True)
-    got = json.loads(out.stdout)
-    for l, seg in zip(lines, got["clip"]):
-        ref = X.clip_line(l, 64, 48)
-        assert (seg is None) == (ref is None), (l, seg, ref)
-        if ref is not None:
-            np.testing.assert_allclose(seg, ref, atol=1e-9)
-    assert sum(s is not None for s in got["clip"]) > 50
-    assert got["hash"] == [[{"x": 12.5, "y": 7, "extra": None}], [{"x": 1, "y": 2, "extra": [4, 0]}], []]
-    assert got["patch"] == [[0, 0], [1, 0], [0, 11]]
 
 
 def test_text_repr_is_short():

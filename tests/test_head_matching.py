@@ -1,4 +1,5 @@
-"""Heads as matchers (helpers.experiments.head_matching): pre/post softmax, reciprocity, the cost-volume matcher."""
+"""Heads as matchers (helpers.experiments.head_matching): pre/post softmax, reciprocity, the cost-volume matcher;
+its figures (helpers.viz.head_matching)."""
 
 from __future__ import annotations
 
@@ -8,8 +9,12 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import scoring
+from helpers.data import views_from_samples
+from helpers.data.semantic import SemanticPair
 from helpers.experiments import attention as C
 from helpers.experiments import head_matching as HM
+from helpers.viz import head_matching as VHM
 from helpers.models.hooks import AttentionSite
 from helpers.models.organism import Organism, OrganismConfig
 
@@ -104,11 +109,11 @@ def test_planted_volumes_recover_f_with_zero_error():
     sample, c12, grid, ps = stereo_scene()
     p1, p2, pairs = HM.match_points(c12, c12.T.clone(), grid, ps)
     assert len(pairs) == int(c12.sum())
-    row = HM.score_matches(sample, p1, p2, threshold=ps / 2)
+    row = scoring.match_scores(sample, p1, p2, "ransac", threshold=ps / 2, pose=True)
     assert row["valid"] and row["inliers"] == len(p1)
     assert row["sampson"] < 1e-6 and row["rot_err"] < 1e-3
     # too few matches: no F, NaN errors (counted as failures by compare)
-    few = HM.score_matches(sample, p1[:5], p2[:5], threshold=ps / 2)
+    few = scoring.match_scores(sample, p1[:5], p2[:5], "ransac", threshold=ps / 2, pose=True)
     assert not few["valid"] and np.isnan(few["sampson"])
 
 
@@ -144,7 +149,7 @@ def random_pairs(n: int = 3, size: int = 64, seed: int = 0) -> list:
     for _ in range(n):
         kps1 = rng.uniform(0, size - 1, (12, 2)).astype(np.float32)
         kps2 = np.clip(kps1 + rng.normal(0, 10, kps1.shape), 0, size - 1).astype(np.float32)
-        out.append(C.SemanticPair(rng.integers(0, 255, (2, size, size, 3), dtype=np.uint8), kps1, kps2))
+        out.append(SemanticPair(rng.integers(0, 255, (2, size, size, 3), dtype=np.uint8), kps1, kps2))
     return out
 
 
@@ -164,7 +169,7 @@ def test_head_matching_on_a_model_agrees_with_chapter_5(tiny_model):
     assert hm.rate("argmax_post", [0, 0]).shape == (2, 2, 2)
     # the cost volume of one head is that head's pattern block
     c12, c21 = HM.cost_volumes(tiny_model, pairs[:1], [(1, 0)])
-    _, trace = tiny_model.run_with_trace(C.views_from_samples(pairs[:1]), "aggregator.global_blocks.1.attn.hook_pattern")
+    _, trace = tiny_model.run_with_trace(views_from_samples(pairs[:1]), "aggregator.global_blocks.1.attn.hook_pattern")
     site = tiny_model.attention_sites(2, (64, 64))[1]
     torch.testing.assert_close(c12[0], site.patch_block(trace[site.name], 0, 1)[0, 0])
     s12, _ = HM.cost_volumes(tiny_model, pairs[:1], [(1, 0)], source="scores")
@@ -186,3 +191,25 @@ def test_sift_on_hires_images_maps_points_back_like_upsampling():
     assert up["sampson"] == pytest.approx(hi["sampson"], nan_ok=True) and hi["method"] == "SIFT (2x renders)"
     with pytest.raises(ValueError, match="same pairs"):
         HM.sift_rows([sample], hires=[big, big])
+
+
+def test_figures_draw_the_results(tiny_model):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = random_pairs(2)
+    hm = HM.head_matching(tiny_model, pairs)
+    fig, axes = plt.subplots(1, 3)
+    VHM.plot_pre_post(axes[0], hm)
+    VHM.plot_mutual(axes[1:], hm)
+    assert len(axes[0].lines) == 3 + 1  # pre, post, argmax and the chance line
+    rows = [{"method": m, "config": "small", "sampson": v} for m, v in (("a", 0.5), ("a", float("nan")))]
+    fig, axes = plt.subplots(1, 3)
+    VHM.plot_pairs_scatter(axes[0], rows, [dict(r, method="b", sampson=1.0) for r in rows])
+    VHM.plot_differences(axes[1], {"a - b": {"diff": -0.5, "lo": -0.7, "hi": -0.2, "n": 1}})
+    pts = np.array([[3.0, 3.0], [20.0, 10.0]])
+    VHM.plot_matches(axes[2], SimpleNamespace(images=np.zeros((2, 32, 32, 3), np.uint8)), pts, pts, np.array([1, 0]), 16)
+    assert len(axes[2].lines) >= 2
+    plt.close("all")

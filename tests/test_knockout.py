@@ -13,9 +13,13 @@ import pytest
 import torch
 from torch import nn
 
-from helpers.experiments.knockout import (DIRECTIONS, LOCALITIES, corrupt_partners, knockout_edits, locality_mask,
-                              random_head_draws, random_head_set, select_head_sets)
-from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Prediction, attention
+from helpers.data.pairs import DIRECTIONS
+from helpers.experiments.knockout import (LOCALITIES, clean_run, group_heads, knockout_edits, knockout_effect,
+                                          locality_mask, random_head_draws, random_head_set, select_head_sets)
+from helpers.experiments.patching import (HeadPatch, corrupt_partners, corrupted_views, patching_effect,
+                                          patching_effects)
+from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Patch, Prediction, attention
+from helpers.scoring import score_prediction
 
 torch.set_num_threads(1)
 
@@ -274,8 +278,6 @@ def _pairs(n: int = 3):
 
 
 def test_knockout_effect_table(tiny):
-    from helpers.experiments.knockout import clean_run, knockout_effect
-
     model, _ = tiny
     pairs = _pairs()
     clean = clean_run(model, pairs, batch_size=2)
@@ -288,8 +290,6 @@ def test_knockout_effect_table(tiny):
 
 
 def test_patching_without_heads_leaves_the_corrupted_run(tiny):
-    from helpers.experiments.knockout import patching_effect
-
     model, _ = tiny
     pairs = _pairs()
     none = patching_effect(model, pairs, [], batch_size=2)
@@ -300,9 +300,6 @@ def test_patching_without_heads_leaves_the_corrupted_run(tiny):
 
 
 def test_head_patch_equals_patch_with_head_selector():
-    from helpers.experiments.knockout import HeadPatch
-    from helpers.models.hooks import Patch
-
     clean, bad = torch.rand(2, 4, 9, 9), torch.rand(2, 4, 9, 9)
     where = torch.zeros(1, 4, 1, 1, dtype=torch.bool)
     where[0, [1, 3]] = True
@@ -312,8 +309,6 @@ def test_head_patch_equals_patch_with_head_selector():
 
 
 def test_patching_effects_share_runs(tiny):
-    from helpers.experiments.knockout import patching_effect, patching_effects
-
     model, _ = tiny
     pairs = _pairs()
     sets = {"a": [(0, 1)], "b": [(0, 0), (1, 1)], "none": []}
@@ -324,8 +319,6 @@ def test_patching_effects_share_runs(tiny):
 
 
 def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
-    from helpers.experiments.knockout import pair_errors
-
     rng = np.random.default_rng(0)
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 15.5], [0, 0, 1]])
     a = 0.2
@@ -338,13 +331,13 @@ def test_pair_errors_zero_for_true_cameras_and_invalid_without_baseline():
     ext = torch.as_tensor(np.stack([T, T.copy()]))
     ext[1, 1, :, 3] = 0.0  # second "prediction": both centres at the origin, no F
     pred = Prediction(ext, torch.as_tensor(K).expand(2, 2, 3, 3), torch.ones(2, dtype=torch.bool), (32, 32))
-    err, valid = pair_errors(pred, [sample, sample])
+    scores = score_prediction(pred, [sample, sample])
+    err, valid = scores.errors, scores.valid
     assert valid.tolist() == [True, False] and err[0] < 1e-6 and np.isnan(err[1])
+    assert np.isnan(scores.rot_err).all()  # no ground-truth cameras in the sample: no pose errors
 
 
 def test_corrupted_run_swaps_view_2_only():
-    from helpers.experiments.knockout import corrupt_partners, corrupted_views
-
     pairs = _pairs(4)
     partners = corrupt_partners(pairs)
     v = corrupted_views(pairs, partners)
@@ -362,3 +355,27 @@ def test_random_head_draws_extend_the_chapter_sets():
     matching = set(sets["matching (one layer)"]) | set(sets["matching (spread)"])
     assert all(len(v) == 2 and not matching & set(v) for v in draws.values())
     assert all(layer <= 1 for n, v in draws.items() if "early" in n for layer, _ in v)  # first third: layers 0-1
+
+
+def test_group_heads_sorts_layers_and_drops_repeats():
+    assert group_heads([(2, 1), (0, 3), (2, 1), (2, 0)]) == {0: [3], 2: [0, 1]}
+    assert group_heads([]) == {}
+
+
+def test_head_patch_of_query_rows_touches_only_those_rows():
+    clean, bad = torch.rand(2, 4, 9, 9), torch.rand(2, 4, 9, 9)
+    rows = [0, 5]
+    got = HeadPatch("x", [1, 3], clean[:, [1, 3]][:, :, rows], rows=rows)(bad, "x")
+    others = [r for r in range(9) if r not in rows]
+    assert torch.equal(got[:, [1, 3]][:, :, rows], clean[:, [1, 3]][:, :, rows])
+    assert torch.equal(got[:, :, others], bad[:, :, others]) and torch.equal(got[:, [0, 2]], bad[:, [0, 2]])
+    every = HeadPatch("x", None, clean[:, :, rows], rows=rows)(bad, "x")           # heads=None: every head
+    assert torch.equal(every[:, :, rows], clean[:, :, rows])
+    with pytest.raises(ValueError, match="does not fit"):
+        HeadPatch("x", [1], clean[:, [1]], rows=rows)(bad, "x")
+
+
+def test_corrupted_views_of_a_batch_equal_the_whole_list_sliced():
+    pairs = _pairs(5)
+    partners = corrupt_partners(pairs)
+    assert torch.equal(corrupted_views(pairs, partners, sl=slice(2, 4)), corrupted_views(pairs, partners)[2:4])

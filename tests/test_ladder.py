@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.data.pairs import views_from_samples
 from helpers.experiments import knockout as ko
-from helpers.experiments import ladder
+from helpers.experiments import ladder, ladder_paths
+from helpers.experiments.patching import HeadPatch
+from helpers.scoring import PairScores
 from helpers.models.organism import Organism, OrganismConfig
 
 torch.set_num_threads(1)
@@ -57,10 +60,10 @@ def base(model, samples):
 
 
 def _views(samples):
-    return ko.views_from_samples(samples)
+    return views_from_samples(samples)
 
 
-def _assert_same(a: ladder.Scores, b: ladder.Scores, exact: bool = False):
+def _assert_same(a: PairScores, b: PairScores, exact: bool = False):
     assert np.array_equal(a.valid, b.valid)
     for m in ladder.METRICS:
         if exact:
@@ -71,7 +74,7 @@ def _assert_same(a: ladder.Scores, b: ladder.Scores, exact: bool = False):
 
 def test_fixture_pairs_are_scored_and_corruption_changes_them(base):
     assert base.clean.valid.all() and base.corrupted.valid.all()
-    assert not np.allclose(base.clean.sampson, base.corrupted.sampson)  # so the no-op tests can fail
+    assert not np.allclose(base.clean.errors, base.corrupted.errors)  # so the no-op tests can fail
 
 
 def test_patch_of_unchanged_pattern_is_a_noop(model, samples):
@@ -80,7 +83,7 @@ def test_patch_of_unchanged_pattern_is_a_noop(model, samples):
     _, tr = model.run_with_trace(views, site.name, reduce=lambda x, n: x[:, [0, 1]].clone())
     with model.hooks({site.name: lambda x, n: None}):   # the same explicit attention path, no edit
         ref = model(views)
-    with model.intervene(ko.HeadPatch(site.name, [0, 1], tr[site.name])):
+    with model.intervene(HeadPatch(site.name, [0, 1], tr[site.name])):
         out = model(views)
     assert torch.equal(ref.extrinsics, out.extrinsics) and torch.equal(ref.intrinsics, out.intrinsics)
 
@@ -95,8 +98,8 @@ def test_zero_rung_is_chapter_6_whole_head_knockout(model, samples, base):
     heads = [(0, 1), (1, 0)]
     r = ladder.ablation(model, samples, heads, "zero", base, batch_size=2)
     t = ko.knockout_effect(model, samples, heads, "whole_head", "12", batch_size=2)
-    assert np.array_equal(r.intervened.sampson, t.intervened, equal_nan=True)
-    assert not np.allclose(r.intervened.sampson, base.clean.sampson)
+    assert np.array_equal(r.intervened.errors, t.intervened, equal_nan=True)
+    assert not np.allclose(r.intervened.errors, base.clean.errors)
 
 
 def test_mean_ablation_over_one_pair_is_no_change(model, samples):
@@ -115,7 +118,7 @@ def test_mean_patterns_are_distributions_and_mean_ablation_acts(model, samples, 
     (pattern,) = means.values()
     torch.testing.assert_close(pattern.sum(-1), torch.ones(pattern.shape[:-1]))
     r = ladder.ablation(model, samples, [(0, 0), (0, 1), (1, 0), (1, 1)], "mean", base, batch_size=2)
-    assert not np.allclose(r.intervened.sampson, base.clean.sampson)
+    assert not np.allclose(r.intervened.errors, base.clean.errors)
 
 
 def test_resample_with_itself_as_partner_is_a_noop(model, samples, base):
@@ -124,7 +127,7 @@ def test_resample_with_itself_as_partner_is_a_noop(model, samples, base):
     r = ladder.ablation(model, samples, every, "resample", own, batch_size=2)
     _assert_same(r.intervened, own.clean)
     moved = ladder.ablation(model, samples, every, "resample", base, batch_size=2)   # another scene's patterns
-    assert not np.allclose(moved.intervened.sampson, base.clean.sampson)
+    assert not np.allclose(moved.intervened.errors, base.clean.errors)
 
 
 def test_rungs_leave_untouched_layers_and_heads_alone(model, samples):
@@ -134,7 +137,7 @@ def test_rungs_leave_untouched_layers_and_heads_alone(model, samples):
     seen = {}
     record = {s.name: (lambda x, n: seen.__setitem__(n, x.clone())) for s in sites}
     _, tr = model.run_with_trace(_views(samples[2:4]), sites[1].name, reduce=lambda x, n: x[:, [0]].clone())
-    with model.intervene(ko.HeadPatch(sites[1].name, [0], tr[sites[1].name])), model.hooks(record):
+    with model.intervene(HeadPatch(sites[1].name, [0], tr[sites[1].name])), model.hooks(record):
         model(views)
     assert torch.equal(seen[sites[0].name], clean[sites[0].name])           # earlier layer untouched
     assert torch.equal(seen[sites[1].name][:, 1], clean[sites[1].name][:, 1])  # other head untouched
@@ -143,9 +146,9 @@ def test_rungs_leave_untouched_layers_and_heads_alone(model, samples):
 
 def test_conversion_of_zero_layers_is_the_identity(model, samples, base):
     sites = model.attention_sites(2, (32, 32))
-    assert ladder.conversion_edits(sites, []) == []
+    assert ladder_paths.conversion_edits(sites, []) == []
     views = _views(samples)
-    with model.intervene(*ladder.conversion_edits(sites, [])):
+    with model.intervene(*ladder_paths.conversion_edits(sites, [])):
         out = model(views)
     assert torch.equal(out.extrinsics, model(views).extrinsics)
 
@@ -157,7 +160,7 @@ def test_converted_layer_has_no_cross_view_attention_and_unit_rows(model, sample
     _, clean = model.run_with_trace(views, sites[0].name)
     seen = {}
     record = {s.name: (lambda x, n: seen.__setitem__(n, x.clone())) for s in sites}
-    with model.intervene(*ladder.conversion_edits(sites, [1])), model.hooks(record):
+    with model.intervene(*ladder_paths.conversion_edits(sites, [1])), model.hooks(record):
         model(views)
     p = seen[sites[1].name]
     assert (p[..., :tpv, tpv:] == 0).all() and (p[..., tpv:, :tpv] == 0).all()
@@ -173,7 +176,7 @@ def test_conversion_equals_frame_attention_with_the_global_weights(model):
     x = torch.randn(b, s * tpv, c, generator=torch.Generator().manual_seed(3))
     pos = patch_positions(b * s, 2, 2, 2, "cpu")
     with torch.no_grad():
-        with model.intervene(ladder.FrameConversion(blk.attn.hook_pattern.name, tpv)):
+        with model.intervene(ladder_paths.FrameConversion(blk.attn.hook_pattern.name, tpv)):
             converted = blk(x, pos.reshape(b, s * tpv, 2))
         frame = blk(x.reshape(b * s, tpv, c), pos).reshape(b, s * tpv, c)
         unconverted = blk(x, pos.reshape(b, s * tpv, 2))
@@ -182,10 +185,10 @@ def test_conversion_equals_frame_attention_with_the_global_weights(model):
 
 
 def test_conversion_sweep_labels_and_effect(model, samples, base):
-    sweep = ladder.conversion_sweep(model, samples, base, batch_size=2)
+    sweep = ladder_paths.conversion_sweep(model, samples, base, batch_size=2)
     assert [r.label for r in sweep.single] == ["layer 0", "layer 1"]
     assert [r.label for r in sweep.cumulative] == ["layers 0-0", "layers 0-1"]
-    assert not np.allclose(sweep.cumulative[1].intervened.sampson, base.clean.sampson)
+    assert not np.allclose(sweep.cumulative[1].intervened.errors, base.clean.errors)
 
 
 def test_converting_every_layer_makes_the_views_independent(model, samples):
@@ -194,7 +197,7 @@ def test_converting_every_layer_makes_the_views_independent(model, samples):
     b = a.clone()
     b[:, 0] = _views(samples[2:4])[:, 0]           # another view 1, the same view 2
     with torch.no_grad():
-        with model.intervene(*ladder.conversion_edits(sites, [0, 1])):
+        with model.intervene(*ladder_paths.conversion_edits(sites, [0, 1])):
             pa, pb = model(a).extras["pose_enc"][:, 1], model(b).extras["pose_enc"][:, 1]
         qa, qb = model(a).extras["pose_enc"][:, 1], model(b).extras["pose_enc"][:, 1]
     torch.testing.assert_close(pa, pb, rtol=1e-5, atol=1e-6)   # view 2's camera no longer sees view 1
@@ -207,26 +210,26 @@ def test_layer_patching_matches_patching_one_layer(model, samples, base):
     one = ladder.patching(model, samples, [(1, 0), (1, 1)], "corrupted->clean", base, batch_size=3)
     # the shared trace runs every layer's attention explicitly (patching's only the traced one): float tolerance
     _assert_same(rows[3].intervened, one.intervened)
-    assert not np.allclose(rows[3].intervened.sampson, rows[2].intervened.sampson)
+    assert not np.allclose(rows[3].intervened.errors, rows[2].intervened.errors)
 
 
 def test_path_patching_with_nothing_frozen_equals_plain_patching(model, samples, base):
     heads = [(0, 0), (1, 1)]
     plain = ladder.patching(model, samples, heads, "clean->corrupted", base, batch_size=2)
-    path = ladder.path_patching(model, samples, heads, base, sender_rows="all", freeze_camera_rows=False,
+    path = ladder_paths.path_patching(model, samples, heads, base, sender_rows="all", freeze_camera_rows=False,
                                 batch_size=2)
     _assert_same(path.intervened, plain.intervened, exact=True)
-    assert not np.allclose(plain.intervened.sampson, base.corrupted.sampson)
+    assert not np.allclose(plain.intervened.errors, base.corrupted.errors)
 
 
 def test_path_patching_freezes_later_camera_rows_only(model, samples, base):
     sub = samples[:2]
     sites = model.attention_sites(2, (32, 32))
-    cam = ladder.camera_rows(sites[0])
-    sources, edits_fn = ladder.path_patching_plan(model, sub, [(0, 0)], sender_rows="tokens",
+    cam = ladder_paths.camera_rows(sites[0])
+    sources, edits_fn = ladder_paths.path_patching_plan(model, sub, [(0, 0)], sender_rows="tokens",
                                                   freeze_camera_rows=True)
-    clean_v = ladder._views(samples, slice(0, 2), "clean", base.partners, "cpu")
-    bad_v = ladder._views(samples, slice(0, 2), "corrupted", base.partners, "cpu")
+    clean_v = ladder.batch_views(samples, slice(0, 2), "clean", base.partners, "cpu")
+    bad_v = ladder.batch_views(samples, slice(0, 2), "corrupted", base.partners, "cpu")
     traces = {"clean": model.run_with_trace(clean_v, list(sources["clean"]), reduce=sources["clean"])[1],
               "corrupted": model.run_with_trace(bad_v, list(sources["corrupted"]), reduce=sources["corrupted"])[1]}
     names = [s.name for s in sites] + ["aggregator.frame_blocks.1.attn.hook_pattern"]
@@ -246,12 +249,17 @@ def test_path_patching_freezes_later_camera_rows_only(model, samples, base):
     assert torch.equal(seen[g0][:, 0, cam], corrupted[g0][:, 0, cam])        # its camera rows are not
 
 
+def _scores(sampson, rotation):
+    n = len(sampson)
+    return PairScores(sampson, np.ones(n, bool), rotation, np.full(n, np.nan), ["small"] * n)
+
+
 def test_gap_shares_and_interval():
     n = 10
-    clean = ladder.Scores(np.ones(n), np.ones(n), np.ones(n, bool))
-    bad = ladder.Scores(np.full(n, 3.0), np.full(n, 5.0), np.ones(n, bool))
+    clean = _scores(np.ones(n), np.ones(n))
+    bad = _scores(np.full(n, 3.0), np.full(n, 5.0))
     base = ladder.Baseline(clean, bad, list(range(n)))
-    half = ladder.Scores(np.full(n, 2.0), np.full(n, 3.0), np.ones(n, bool))
+    half = _scores(np.full(n, 2.0), np.full(n, 3.0))
     assert ladder.RungResult("zero", "", [], "damage", base, half).share() == pytest.approx(0.5)
     assert ladder.RungResult("zero", "", [], "restore", base, clean).share("rotation") == pytest.approx(1.0)
     assert ladder.RungResult("zero", "", [], "damage", base, clean).share() == pytest.approx(0.0)
@@ -263,7 +271,7 @@ def test_bad_input_is_named():
     with pytest.raises(ValueError, match="method"):
         ladder.ablation(None, [], [], "shuffle", None)
     with pytest.raises(ValueError, match="sender_rows"):
-        ladder.path_patching_plan(None, [], [], sender_rows="keys")
+        ladder_paths.path_patching_plan(None, [], [], sender_rows="keys")
 
 
 def test_shared_runs_equal_one_set_at_a_time(model, samples, base):
@@ -277,10 +285,10 @@ def test_shared_runs_equal_one_set_at_a_time(model, samples, base):
 
 def test_path_variants_together_equal_alone(model, samples, base):
     variants = [("all", False), ("all", True), ("tokens", True), ("camera", False)]
-    together = ladder.path_patching_variants(model, samples, [(0, 1), (1, 0)], base, variants, batch_size=2)
+    together = ladder_paths.path_patching_variants(model, samples, [(0, 1), (1, 0)], base, variants, batch_size=2)
     for (rows, frz), r in zip(variants, together):
-        alone = ladder.path_patching(model, samples, [(0, 1), (1, 0)], base, sender_rows=rows, freeze_camera_rows=frz,
+        alone = ladder_paths.path_patching(model, samples, [(0, 1), (1, 0)], base, sender_rows=rows, freeze_camera_rows=frz,
                                      batch_size=2)
-        assert r.rung == alone.rung == ladder.path_rung(rows, frz)
+        assert r.rung == alone.rung == ladder_paths.path_rung(rows, frz)
         _assert_same(r.intervened, alone.intervened)
-    assert not np.allclose(together[0].intervened.sampson, together[2].intervened.sampson)
+    assert not np.allclose(together[0].intervened.errors, together[2].intervened.errors)

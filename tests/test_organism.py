@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import scoring as ev
+from helpers import geometry, scoring as ev
 from helpers.models import load
 from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, available_checkpoints,
@@ -89,7 +89,7 @@ def test_data_ground_truth_is_consistent():
     p = od.pair(3, config="medium", size=64)
     a, b = p.correspondences(stride=2)
     assert len(a) > 50
-    assert np.median(ev.sampson_distance(a, b, p.F)) < 1e-3
+    assert np.median(geometry.sampson_distance(a, b, p.F, squared=False)) < 1e-3
     t = od.targets(p, patch=16, stride=4)
     assert t["ext"].shape == (2, 3, 4) and np.allclose(t["ext"][0], np.eye(4)[:3], atol=1e-6)
     pm = t["points"][0][t["point_mask"][0]]

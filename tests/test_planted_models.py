@@ -20,10 +20,12 @@ import pytest
 import torch
 
 from helpers.experiments import knockout as ko
+from helpers.experiments import patching
 from helpers.experiments import probing as P
 from helpers import verdicts
 from helpers.claims import INCONCLUSIVE, NOT_REPRODUCED, NOT_TESTABLE, REPRODUCED
-from helpers.experiments.attention import attention_accuracy, study_pairs
+from helpers.experiments.attention import attention_accuracy
+from helpers.data.synthetic.study import study_pairs
 from helpers.data import synthetic_split, views_from_samples
 from helpers.models import load, random_weights_like
 from helpers.models.planted import IgnoresViewTwo, PlantedModel
@@ -61,7 +63,7 @@ def chapter6(model, pairs, n_draws=10):
     head_sets = ko.select_head_sets(acc, n_heads=n_heads, seed=SEED, exclude_layers=exclude)
     draws = ko.random_head_draws(acc, n_draws, n_heads=n_heads, seed=SEED, exclude_layers=exclude)
     clean = ko.clean_run(model, pairs, batch_size=20)
-    corrupt = ko.corrupted_run(model, pairs, batch_size=20)
+    corrupt = patching.corrupted_run(model, pairs, batch_size=20)
     tables = ko.knockout_grid(model, pairs, {**head_sets, **draws}, clean=clean, batch_size=20)
     every = [(layer, h) for layer in acc.layers for h in acc.heads]
     all_heads = ko.knockout_effect(model, pairs, every, "image_map", "21", clean=clean, batch_size=20)

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import scoring
 from helpers.experiments import priors
-from helpers.data import patch_correspondences
+from helpers.data import patch_correspondences, views_from_samples
 from helpers.data.synthetic.scenes import render_pair
 
 PATCH = 8
@@ -63,22 +64,24 @@ def test_lighting_variant_changes_only_the_chosen_view(pair):
 def test_failure_rule_is_invalid_or_above_10px():
     errors = np.array([0.5, 2.0, 10.0, 10.5, np.nan])
     valid = np.array([True, True, True, True, False])
-    s = priors.summarize(errors, valid)
+    s = scoring.failure_summary(errors, valid)
     assert s["failure_rate"] == pytest.approx(2 / 5)
     assert s["median_px"] == pytest.approx(2.0)
+    assert s["failed"].tolist() == [False, False, False, True, True]
 
 
 def test_failure_threshold_scales_with_the_image_width():
-    assert priors.failure_threshold_px(518) == pytest.approx(10.0)
-    assert priors.failure_threshold_px(96) == pytest.approx(10.0 * 96 / 518)
+    assert scoring.failure_threshold_px(518) == pytest.approx(10.0)
+    assert scoring.failure_threshold_px(96) == pytest.approx(10.0 * 96 / 518)
     with pytest.raises(ValueError, match="positive"):
-        priors.failure_threshold_px(0)
+        scoring.failure_threshold_px(0)
 
 
 def test_compare_methods_marks_failures_per_pair_at_the_scaled_threshold(pair, monkeypatch):
-    e, v = np.array([0.1, 1.5, 2.5, np.nan]), np.array([True, True, True, False])
-    monkeypatch.setattr(priors, "model_errors", lambda model, samples, device="cpu": (e, v))
-    monkeypatch.setattr(priors, "baseline_errors", lambda samples, method, upsample=1: (e[::-1].copy(), v[::-1].copy()))
+    e = np.array([0.1, 1.5, 2.5, np.nan])
+    rows = [{"method": "x", "config": "small", "valid": bool(np.isfinite(x)), "sampson": x} for x in e]
+    monkeypatch.setattr(priors, "score_run", lambda model, samples, device="cpu": scoring.PairScores.from_rows(rows))
+    monkeypatch.setattr(priors, "sift_rows", lambda samples, method, upsample=1: rows[::-1])
     res = priors.compare_methods(None, [pair] * 4)  # 64 px images: threshold 10 * 64 / 518 = 1.24 px
     assert res["model"]["threshold_px"] == pytest.approx(10 * 64 / 518)
     assert res["model"]["failed"].tolist() == [False, True, True, True]
@@ -87,12 +90,13 @@ def test_compare_methods_marks_failures_per_pair_at_the_scaled_threshold(pair, m
 
 
 def test_ground_truth_f_scores_zero_and_baselines_run(pair):
-    assert priors.mean_root_sampson(pair.F, pair) < 1e-3
-    errors, valid = priors.baseline_errors([pair], "sift_ransac", upsample=4)
+    assert scoring.sampson_rms(pair.pts1, pair.pts2, pair.F) < 1e-3
+    scores = scoring.PairScores.from_rows(scoring.sift_rows([pair], "ransac", upsample=4))
+    errors, valid = scores.errors, scores.valid
     assert errors.shape == valid.shape == (1,)
     assert (not valid[0]) or np.isfinite(errors[0])
-    with pytest.raises(ValueError, match="unknown baseline"):
-        priors.baseline_errors([pair], "orb")
+    with pytest.raises(ValueError, match="method must be one of"):
+        scoring.sift_rows([pair], "orb")
 
 
 def test_missing_matcher_weights_say_what_to_download(tmp_path):
@@ -116,8 +120,6 @@ def test_matched_heads_counts_per_layer_and_head(pair):
     hits = priors.matched_heads(model, small, occ.sources, occ.targets)
     assert hits.shape == (cfg.depth, cfg.num_heads, len(occ.sources)) and hits.dtype == bool
     # the reducer path agrees with reading the full pattern
-    from helpers.experiments.knockout import views_from_samples
-
     views = views_from_samples([small])
     site = [s for s in model.attention_sites(2, (32, 32)) if s.covers(0, 1)][0]
     _, trace = model.run_with_trace(views, [site.name])

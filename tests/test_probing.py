@@ -11,6 +11,8 @@ import torch
 
 from helpers import geometry as geo
 from helpers.experiments import probing as pr
+from helpers.experiments.probing import cache as pr_cache
+from helpers.experiments.probing.probes import STACKED_FROM, _eval_loss, _sampson_loss, _StackedSampson
 
 torch.set_num_threads(1)
 
@@ -148,6 +150,49 @@ def test_batched_training_equals_per_layer():
         assert torch.allclose(both.history["val"][:, layer], one.history["val"][:, 0], rtol=1e-4)
 
 
+def test_stacked_sampson_loss_equals_the_direct_one_with_its_gradient():
+    """fast=True's loss (matrix products over the stack, written-out backward) is sampson_px's."""
+    g = torch.Generator().manual_seed(0)
+    tg = pr.make_targets(toy_featureset(6, seed=6, m=16))
+    tg.w[0, 5:] = 0                                                   # padding is left out
+    G = STACKED_FROM + 1
+    for head in ("F", "pose"):
+        out = torch.randn(G, len(tg), 9, generator=g)
+        Kn = tg.Kn[None].expand(G, *tg.Kn.shape) if head == "pose" else None
+        losses, grads = [], []
+        for fast in (False, True):
+            o = out.clone().requires_grad_()
+            loss = _sampson_loss(pr.decode_F(o, head, Kn)[0], tg, fast)
+            loss.sum().backward()
+            losses.append(loss.detach())
+            grads.append(o.grad)
+        assert losses[1].shape == (G, len(tg))
+        assert torch.allclose(losses[0], losses[1], rtol=1e-4, atol=1e-6)
+        assert torch.allclose(grads[0], grads[1], rtol=1e-3, atol=1e-5 * grads[0].abs().max())
+    # the written-out backward against finite differences (float64, few points)
+    x1, x2 = tg.x1[:3, :5].double(), tg.x2[:3, :5].double()
+    w, s = tg.w[:3, :5].double(), tg.s[:3].double()
+    Fn = torch.randn(2, 3, 3, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda F: _StackedSampson.apply(F, x1, x2, w, s, 1e-12), (Fn,))
+
+
+def test_fast_training_is_the_same_training_to_rounding():
+    fs = toy_featureset(48, seed=1, layers=STACKED_FROM, noise=tuple(np.linspace(0.0, 3.0, STACKED_FROM)))
+    tr, va = fs.subset(range(32)), fs.subset(range(32, 48))
+    X, Xv = pr.probe_inputs(tr), pr.probe_inputs(va)
+    T, Tv = pr.make_targets(tr), pr.make_targets(va)
+    kw = dict(kind="mlp", hidden=32, epochs=3, lr=1e-3, step_size=2, batch_size=8, seed=7)
+    exact = pr.evaluate_probes(pr.train_probes(X, T, Xv, Tv, **kw), Xv, Tv)["error"]
+    both = pr.train_probes(X, T, Xv, Tv, fast=True, **kw)              # the stacked loss (G = STACKED_FROM)
+    eb = pr.evaluate_probes(both, Xv, Tv)["error"]
+    assert torch.allclose(eb, exact, rtol=1e-3, atol=1e-4)
+    for layer in range(X.shape[0]):                                    # one at a time: the direct loss
+        one = pr.train_probes(X[layer:layer + 1], T, Xv[layer:layer + 1], Tv, fast=True, **kw)
+        e1 = pr.evaluate_probes(one, Xv[layer:layer + 1], Tv)["error"][0]
+        assert torch.allclose(eb[layer], e1, rtol=1e-3, atol=1e-4)
+        assert int(both.best_epoch[layer]) == int(one.best_epoch[0])
+
+
 def test_early_stopping_keeps_best_validation_epoch():
     fs = toy_featureset(48, seed=2)
     tr, va = fs.subset(range(32)), fs.subset(range(32, 48))
@@ -155,7 +200,7 @@ def test_early_stopping_keeps_best_validation_epoch():
     T, Tv = pr.make_targets(tr), pr.make_targets(va)
     t = pr.train_probes(X, T, Xv, Tv, kind="linear", epochs=4, lr=1e-2, batch_size=8)
     best = t.history["val"].min(0).values
-    sq = pr._eval_loss(t.probe, Xv, Tv, "F")
+    sq = _eval_loss(t.probe, Xv, Tv, "F")
     assert torch.allclose(sq, best, rtol=1e-4)
     assert torch.equal(t.best_epoch, t.history["val"].argmin(0))
 
@@ -213,8 +258,8 @@ def test_cache_shards_partition_and_resume(tmp_path, monkeypatch):
     with pytest.raises(FileNotFoundError):
         pr.load_features(tmp_path)
     calls = []
-    orig = pr.extract_layer_features
-    monkeypatch.setattr(pr, "extract_layer_features", lambda m, v, h: calls.append(len(v)) or orig(m, v, h))
+    orig = pr_cache.extract_layer_features
+    monkeypatch.setattr(pr_cache, "extract_layer_features", lambda m, v, h: calls.append(len(v)) or orig(m, v, h))
     pr.cache_features(model, samples, "auto", tmp_path, chunk_size=2, num_points=16, progress=False)
     assert sum(calls) == 4
     fs2 = pr.load_features(tmp_path)

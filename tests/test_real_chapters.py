@@ -1,9 +1,9 @@
-"""Chapters 4 and 5 on real data, end to end: the Middlebury temple ring (no depth: SIFT matches
+"""Chapters 4, 5 and 6 on real data, end to end: the Middlebury temple ring (no depth: SIFT matches
 verified by the ground-truth F) and scikit-image's motorcycle pair (dense correspondences from its
 disparity map) are converted into the pair format and run through the chapters at SCALE="ci".
 
 The motorcycle run of chapter 5 is the README's own commands, executed exactly as written from the
-repository's root (papermill ``--cwd book``). About two minutes in all (four chapter runs).
+repository's root (papermill ``--cwd book``). About three minutes in all (five chapter runs).
 """
 
 from __future__ import annotations
@@ -91,6 +91,19 @@ def test_attention_on_temple_ring(converted, tmp_path):
     assert float(top.group(1)) > 3 * chance   # the shipped organism matches real patches far above chance
     assert re.search(r"^\s+angle pairs", text, re.M) and "(15, 30]" in text
     assert "ch05 matching heads exist" in text
+
+
+def test_knockout_on_temple_ring(converted, tmp_path):
+    """Chapter 6 on real pairs: heads chosen on the real correspondences, knocked out, scored against
+    the calibration; one scene is too few independent scenes to decide a claim."""
+    text = run_chapter("06", converted / "temple_ring", tmp_path)
+    assert "ground-truth correspondences: SIFT matches verified by the ground-truth F (< 1 px Sampson)" in text
+    m = re.search(r"organism: (\d+) test pairs \((.*)\) from 1 scenes", text)
+    assert int(m.group(1)) >= 3 and "(15, 30]" in m.group(2)   # angle bins; no 50 mm lens on real data
+    clean = float(re.search(r"clean median Sampson error ([\d.]+) px over (\d+) valid", text).group(1))
+    assert 0 < clean < 100
+    assert re.search(r"whole_head\s+12\s+matching \(one layer\)", text)
+    assert "1 independent scenes: too few to decide" in text and "[reproduced]" not in text
 
 
 def test_readme_commands_run_from_the_root():

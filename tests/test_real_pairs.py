@@ -165,3 +165,27 @@ def test_temple_ring_pairs_are_sift_verified_by_the_ground_truth(shared_dir):
         assert p.meta["correspondences"] == rp.SIFT_GT_F and len(p.pts1) >= 8
         assert p.sampson().max() < 1.0 * 96 / 480 + 1e-3    # < 1 px at 480 px, scaled to the window
         assert p.images.shape == (2, 96, 96, 3) and {"templeSR0001.png", "templeSR0011.png"} != set(p.meta["names"])
+
+
+def test_feature_cache_reads_real_pairs(tmp_path):
+    """data_scripts/cache_features.py --data-root on a folder of real pairs: every pair cached as a
+    test pair, with its own ground-truth F and correspondences; triplets are refused."""
+    import sys
+    from pathlib import Path
+
+    from helpers.experiments import probing
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "data_scripts"))
+    import cache_features
+
+    pairs = rp.motorcycle_pairs(size=32, windows=2)
+    rp.write_pairs(pairs, tmp_path / "moto", {"size": 32})
+    assert cache_features.main(["--data-root", str(tmp_path / "moto"), "--resolution", "32",
+                                "--out", str(tmp_path / "feat"), "--num-points", "16"]) == 0
+    fs = probing.load_features(tmp_path / "feat")
+    assert len(fs.meta) == 2 and fs.info["extra"]["split"] == "real"
+    assert fs.meta[0]["correspondences"] == pairs[0].meta["correspondences"]
+    np.testing.assert_allclose(np.asarray(g.normalize_fundamental(fs.F[0, 0].numpy())),
+                               np.asarray(g.normalize_fundamental(np.asarray(pairs[0].F, np.float64))), atol=1e-6)
+    with pytest.raises(SystemExit, match="triplets come from the synthetic scenes"):
+        cache_features.main(["--data-root", str(tmp_path / "moto"), "--triplets", "--out", str(tmp_path / "t")])

@@ -6,7 +6,8 @@ import trimesh
 
 from helpers.data.synthetic import render
 from helpers.data.synthetic.render import Material, Part, Scene, lighting_preset, render_view
-from helpers.data.synthetic.scenes import intrinsics, look_at_np
+from helpers import geometry
+from helpers.data.synthetic.scenes import intrinsics
 
 
 def _floor_and_box():
@@ -24,7 +25,7 @@ def test_depth_is_z_depth_and_ids():
     s = _floor_and_box()
     H, W = 40, 60
     K = intrinsics(35, W, H)
-    T = look_at_np((0, 0, 5.0), (0, 0, 0), up=(0, 1, 0))  # straight down
+    T = geometry.look_at((0, 0, 5.0), (0, 0, 0), up=(0, 1, 0))  # straight down
     out = render_view(s, K, T, H, W)
     d, ids = out["depth"], out["ids"]
     assert out["rgb"].shape == (H, W, 3) and out["rgb"].dtype == np.uint8
@@ -40,7 +41,7 @@ def test_depth_is_z_depth_and_ids():
 def test_normals_unit_and_facing_camera():
     s = _floor_and_box()
     H, W = 32, 32
-    K, T = intrinsics(35, W, H), look_at_np((4, -3, 3), (0, 0, 1))
+    K, T = intrinsics(35, W, H), geometry.look_at((4, -3, 3), (0, 0, 1))
     out = render_view(s, K, T, H, W)
     n = out["normals"][np.isfinite(out["depth"])]
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-4)
@@ -52,7 +53,7 @@ def test_normals_unit_and_facing_camera():
 def test_cast_shadows_darken_the_floor_under_the_box():
     s = _floor_and_box()
     H, W = 48, 48
-    K, T = intrinsics(24, W, H), look_at_np((0.01, -6, 6), (0, 0, 0))
+    K, T = intrinsics(24, W, H), geometry.look_at((0.01, -6, 6), (0, 0, 0))
     top = lighting_preset("top")
     with_s = render_view(s, K, T, H, W, top, shadows=True)["rgb"].astype(float)
     no_s = render_view(s, K, T, H, W, top, shadows=False)["rgb"].astype(float)
@@ -69,14 +70,14 @@ def test_cast_shadows_darken_the_floor_under_the_box():
 @pytest.mark.parametrize("name", render.LIGHTINGS)
 def test_every_lighting_renders(name):
     s = _floor_and_box()
-    K, T = intrinsics(35, 24, 24), look_at_np((4, -3, 3), (0, 0, 1))
+    K, T = intrinsics(35, 24, 24), geometry.look_at((4, -3, 3), (0, 0, 1))
     out = render_view(s, K, T, 24, 24, name)
     assert out["rgb"].std() > 0
 
 
 def test_darker_and_brighter_are_ordered():
     s = _floor_and_box()
-    K, T = intrinsics(35, 32, 32), look_at_np((4, -3, 3), (0, 0, 1))
+    K, T = intrinsics(35, 32, 32), geometry.look_at((4, -3, 3), (0, 0, 1))
     mean = {n: render_view(s, K, T, 32, 32, n)["rgb"][..., :].mean() for n in ("darker", "three_point", "brighter")}
     assert mean["darker"] < mean["three_point"] < mean["brighter"]
 
@@ -101,7 +102,7 @@ def test_unknown_names_raise():
 def test_supersampling_keeps_the_geometry():
     s = _floor_and_box()
     H, W = 24, 32
-    K, T = intrinsics(35, W, H), look_at_np((4, -3, 3), (0, 0, 1))
+    K, T = intrinsics(35, W, H), geometry.look_at((4, -3, 3), (0, 0, 1))
     one = render_view(s, K, T, H, W)
     three = render_view(s, K, T, H, W, supersample=3)
     np.testing.assert_allclose(three["depth"], one["depth"], rtol=1e-5)

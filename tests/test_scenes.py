@@ -7,7 +7,7 @@ from scipy.spatial import cKDTree
 from helpers.data.synthetic import assets
 from helpers.data.synthetic import scenes
 from helpers.data import patch_correspondences
-from helpers.data.pairs import camera_angle_np, sampson_np
+from helpers import geometry
 
 RES = 48
 
@@ -58,7 +58,7 @@ def test_camera_configurations(config):
     lo, hi = scenes.CONFIGS[config]
     for k in range(20):
         T1, T2 = scenes.sample_pair_cameras(config, np.random.default_rng(k))
-        a = camera_angle_np(T1, T2)
+        a = geometry.camera_angle_deg(T1, T2)
         if config == "stereo":
             np.testing.assert_allclose(T1[:, :3], T2[:, :3])          # parallel image planes
             C1, C2 = -T1[:, :3].T @ T1[:, 3], -T2[:, :3].T @ T2[:, 3]
@@ -72,7 +72,7 @@ def test_camera_configurations(config):
 def test_triplet_cameras(position):
     for k in range(10):
         Ts = scenes.sample_triplet_cameras("large", position, np.random.default_rng(k))
-        a01, a02, a12 = camera_angle_np(Ts[0], Ts[1]), camera_angle_np(Ts[0], Ts[2]), camera_angle_np(Ts[1], Ts[2])
+        a01, a02, a12 = geometry.camera_angle_deg(Ts[0], Ts[1]), geometry.camera_angle_deg(Ts[0], Ts[2]), geometry.camera_angle_deg(Ts[1], Ts[2])
         span = max(a01, a02, a12)
         assert 85 <= span <= 141
         if position == "middle":   # the reference lies between the others
@@ -84,10 +84,10 @@ def test_triplet_cameras(position):
 def test_gt_fundamental_matrix_on_gt_correspondences():
     s = scenes.render_pair("chair", 0, "medium", 35, RES, seed=3)
     assert len(s.pts1) > 200
-    assert sampson_np(s.pts1, s.pts2, s.F).max() < 1e-3           # px
+    assert geometry.sampson_distance(s.pts1, s.pts2, s.F, squared=False).max() < 1e-3           # px
     # both directions: the reverse pair uses F^T and view 2's own pixels
     r = s.swapped()
-    assert len(r.pts1) > 200 and sampson_np(r.pts1, r.pts2, r.F).max() < 1e-3
+    assert len(r.pts1) > 200 and geometry.sampson_distance(r.pts1, r.pts2, r.F, squared=False).max() < 1e-3
     np.testing.assert_allclose(r.F, s.F.T)
     # E = K2^T F K1 has two equal singular values and one zero
     sv = np.linalg.svd(s.E.astype(np.float64), compute_uv=False)
@@ -139,7 +139,7 @@ def test_repetition_scene_symmetry_depends_on_lighting():
     """Five copies on a circle: turning the camera by 72 deg about the vertical gives the same
     image under top light (ambiguous), a different one under three-point light (shadows)."""
     spec = scenes.SceneSpec("vase", 0, copies=5, yaw_deg=10.0, floor_pattern="plain")
-    T = scenes.look_at_np((6.0, 2.0, 3.0), (0, 0, 0.3))
+    T = geometry.look_at((6.0, 2.0, 3.0), (0, 0, 0.3))
     a = np.radians(72)
     Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
     T2 = np.concatenate([T[:, :3] @ Rz.T, T[:, 3:]], 1)
@@ -153,7 +153,7 @@ def test_triplet_pairs():
     t = scenes.render_triplet("bed", 0, "medium", "left", 50, RES, seed=1)
     assert t.images.shape == (3, RES, RES, 3)
     p = t.pair(0, 2)
-    assert sampson_np(p.pts1, p.pts2, p.F).max() < 1e-3
+    assert geometry.sampson_distance(p.pts1, p.pts2, p.F, squared=False).max() < 1e-3
     assert p.meta["views"] == [0, 2]
 
 
@@ -229,7 +229,7 @@ def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
     try:
         scenes.use_shapenet(tmp_path)
         s = scenes.render_pair("chair", 0, "small", 50, RES, seed=0)
-        assert (s.ids[0] == 2).sum() > 50 and sampson_np(s.pts1, s.pts2, s.F).max() < 1e-3
+        assert (s.ids[0] == 2).sum() > 50 and geometry.sampson_distance(s.pts1, s.pts2, s.F, squared=False).max() < 1e-3
         with pytest.raises(FileNotFoundError, match="ShapeNet"):      # no bed in this folder
             scenes.render_pair("bed", 0, "small", 50, RES, seed=0)
     finally:
@@ -240,16 +240,16 @@ def test_shapenet_folder_replaces_the_procedural_assets(tmp_path):
 def test_cameras_circle_both_ways():
     """The second camera moves left or right of the first with equal probability (and within the
     configuration's range of angles), so no constant relative rotation is a good blind guess."""
-    from helpers.data.synthetic.scenes import CONFIGS, camera_angle_np, sample_pair_cameras
+    from helpers.data.synthetic.scenes import CONFIGS, sample_pair_cameras
 
     rng = np.random.default_rng(0)
     side = []
     for _ in range(300):
         T1, T2 = sample_pair_cameras("small", rng)
         lo, hi = CONFIGS["small"]
-        assert lo <= camera_angle_np(T1, T2) <= hi
+        assert lo <= geometry.camera_angle_deg(T1, T2) <= hi
         c1, c2 = -T1[:, :3].T @ T1[:, 3], -T2[:, :3].T @ T2[:, 3]
         side.append(np.sign((c2 - c1) @ T1[0, :3]))      # along view 1's x axis: right (+) or left (-)
     assert 0.4 < np.mean(np.array(side) > 0) < 0.6
     T1, T2 = sample_pair_cameras("medium", rng, angle_range=(30.0, 35.0))
-    assert 30.0 <= camera_angle_np(T1, T2) <= 35.0
+    assert 30.0 <= geometry.camera_angle_deg(T1, T2) <= 35.0

@@ -12,7 +12,7 @@ import torch
 
 from helpers import verdicts
 from helpers.claims import NOT_TESTABLE, REPRODUCED
-from helpers.experiments.attention import HeadAccuracy
+from helpers.experiments.attention_results import HeadAccuracy
 
 N, L, H, SCENES = 40, 8, 4, 8
 GROUPS = [f"scene-{i // (N // SCENES)}" for i in range(N)]

@@ -10,8 +10,10 @@ import torch
 
 from helpers.models import Knockout, Patch, load
 from helpers.models import _fixture_weights as fw
-from helpers.models.vggt import (HEAD_PREFIXES, PRESETS, VGGT, CheckpointError, extri_intri_to_pose_encoding,
-                                 load_vggt, mat_to_quat, pose_encoding_to_extri_intri, quat_to_mat)
+from helpers.models.checkpoints import CheckpointError
+from helpers.models.pose_encoding import (extri_intri_to_pose_encoding, mat_to_quat, pose_encoding_to_extri_intri,
+                                          quat_to_mat)
+from helpers.models.vggt import HEAD_PREFIXES, PRESETS, VGGT, load_vggt
 
 ATOL = RTOL = 1e-5  # the fixtures README's suggested tolerances
 

@@ -10,43 +10,138 @@ gives the same bytes, which the dataset manifests' checksums rely on.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
+import torch
 
-__all__ = ["PairSample", "dense_correspondences", "patch_correspondences", "fundamental_np",
-           "sampson_np", "camera_angle_np", "write_npz_deterministic", "read_npz"]
+from helpers import geometry
+
+__all__ = ["PairSample", "dense_correspondences", "patch_correspondences", "views_from_samples",
+           "write_npz_deterministic", "read_npz", "meta_to_bytes", "meta_from_bytes", "sha256",
+           "write_json_atomic",
+           "DIRECTIONS", "DIRECTION_LABELS", "direction_views", "batch_slices", "subsample_matches",
+           "depth_visible", "pixel_to_patch"]
 
 
 # --------------------------------------------------------------------------------------------
-# numpy conveniences over helpers.geometry (the one implementation, torch, batched)
+# conventions shared by every pair consumer (the one definition of each)
 # --------------------------------------------------------------------------------------------
 
-def fundamental_np(K1, T1, K2, T2) -> np.ndarray:
-    """F with ``x2^T F x1 = 0`` from two cameras (float64, unit Frobenius norm, sign fixed)."""
-    from helpers import geometry
-    return np.asarray(geometry.fundamental_from_cameras(*(np.asarray(a, np.float64) for a in (K1, T1, K2, T2))))
+DIRECTIONS = ("12", "21")
+"""The two directions of a pair: ``"12"`` view 1 (index 0) -> view 2 (index 1), ``"21"`` back."""
+
+DIRECTION_LABELS = {"12": "F (1→2)", "21": "R (2→1)"}
+"""How figures and tables name the directions (forward, reverse)."""
 
 
-def sampson_np(pts1, pts2, F) -> np.ndarray:
-    """Sampson distance (the root, px) of correspondences ``(N, 2)`` under F."""
-    from helpers import geometry
-    if len(pts1) == 0:
-        return np.zeros(0)
-    d2 = geometry.sampson_distance(np.asarray(pts1, np.float64), np.asarray(pts2, np.float64),
-                                   np.asarray(F, np.float64))
-    return np.sqrt(np.asarray(d2))
+def direction_views(direction: str) -> tuple[int, int]:
+    """``(source, target)`` view indices of a direction: ``"12"`` -> ``(0, 1)``, ``"21"`` -> ``(1, 0)``.
+
+    Raises:
+        ValueError: for anything not in :data:`DIRECTIONS`.
+    """
+    if direction == "12":
+        return 0, 1
+    if direction == "21":
+        return 1, 0
+    raise ValueError(f"direction must be one of {DIRECTIONS} (view 1 -> view 2 or back); got {direction!r}")
 
 
-def camera_angle_np(T1, T2) -> float:
-    """Angle in degrees between the optical axes of two cameras."""
-    from helpers import geometry
-    return float(geometry.camera_angle_deg(np.asarray(T1, np.float64), np.asarray(T2, np.float64)))
+def batch_slices(n: int, size: int) -> Iterator[slice]:
+    """Consecutive slices of at most ``size`` items covering ``range(n)`` (none when ``n == 0``).
+
+    ``list(batch_slices(5, 2)) == [slice(0, 2), slice(2, 4), slice(4, 5)]``.
+    """
+    n, size = int(n), int(size)
+    if size < 1:
+        raise ValueError(f"size must be a positive integer, got {size}")
+    if n < 0:
+        raise ValueError(f"n must be non-negative, got {n}")
+    for start in range(0, n, size):
+        yield slice(start, min(start + size, n))
+
+
+def subsample_matches(pts1, pts2, n: int, rng: np.random.Generator):
+    """At most ``n`` of the matches ``pts1[k] <-> pts2[k]``, drawn without replacement.
+
+    Where there are more than ``n`` matches, ``rng.choice(len(pts1), n, replace=False)`` picks them
+    (one draw from ``rng``, in the order drawn); with ``n`` or fewer all are kept in order and
+    ``rng`` is not touched. Every random subsample of matched points in the package is this one.
+
+    Args:
+        pts1, pts2: ``(N, *)`` arrays, row k of one matching row k of the other.
+        n: how many to keep at most.
+        rng: a ``numpy.random.Generator`` (or a seed for ``np.random.default_rng``).
+    Returns:
+        ``pts1[idx], pts2[idx]``, each ``(min(N, n), *)``.
+    """
+    pts1, pts2 = np.asarray(pts1), np.asarray(pts2)
+    if len(pts1) != len(pts2):
+        raise ValueError(f"pts1 and pts2 must have the same length, got {len(pts1)} and {len(pts2)}")
+    if len(pts1) > n:
+        idx = np.random.default_rng(rng).choice(len(pts1), n, replace=False)
+        return pts1[idx], pts2[idx]
+    return pts1, pts2
+
+
+def depth_visible(z, depth_at, rel_tol: float = 0.01, abs_tol: float = 0.0,
+                  two_sided: bool = True) -> np.ndarray:
+    """The depth test of visibility: is a point at camera depth ``z`` the surface a depth map shows?
+
+    ``two_sided=True``: the depth map has a surface there (finite, > 0) and agrees with ``z``,
+    ``|depth_at - z| <= rel_tol * z + abs_tol``. ``two_sided=False``: only that nothing is in front
+    of the point, ``z <= depth_at * (1 + rel_tol) + abs_tol`` (an infinite ``depth_at``, no surface,
+    hides nothing). Callers project a point into a view, look up the view's depth map at the
+    nearest pixel (``depth_at``) and pass the point's own depth in that camera (``z``).
+
+    Args:
+        z, depth_at: ``(*)`` broadcastable arrays (camera z, same units).
+    Returns:
+        bool ``(*)``.
+    """
+    z = np.asarray(z, np.float64)
+    d = np.asarray(depth_at, np.float64)
+    if two_sided:
+        with np.errstate(invalid="ignore"):
+            return np.isfinite(d) & (d > 0) & (np.abs(d - z) <= rel_tol * z + abs_tol)
+    return z <= d * (1 + rel_tol) + abs_tol
+
+
+def pixel_to_patch(xy, patch_size: int, grid: tuple[int, int]) -> np.ndarray:
+    """Row-major patch index of pixels, ``-1`` outside the patch grid.
+
+    Pixel centres are at integers (CONTRIBUTING.md), so pixel ``(x, y)`` covers
+    ``[x - 0.5, x + 0.5)`` and lies in patch column ``floor((x + 0.5) / patch_size)``, row
+    ``floor((y + 0.5) / patch_size)``; the index is ``row * cols + col``.
+
+    Args:
+        xy: ``(*, 2)`` pixels ``(x, y)``.
+        patch_size: pixels per patch side.
+        grid: ``(rows, cols)`` of the patch grid.
+    Returns:
+        int64 ``(*)``, in ``[0, rows * cols)`` or ``-1``.
+
+    Computed in ``xy``'s floating dtype (integers as float64), so float32 points give the float32
+    rounding the dense ground truth has always used; pass float64 for the float64 rule.
+    """
+    xy = np.asarray(xy)
+    if not np.issubdtype(xy.dtype, np.floating):
+        xy = xy.astype(np.float64)
+    if xy.shape[-1:] != (2,):
+        raise ValueError(f"xy must have shape (*, 2), got {xy.shape}")
+    rows, cols = int(grid[0]), int(grid[1])
+    c = np.floor((xy + 0.5) / patch_size).astype(np.int64)
+    col, row = c[..., 0], c[..., 1]
+    ok = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    return np.where(ok, row * cols + col, -1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -86,7 +181,7 @@ def dense_correspondences(depth1, K1, T1, depth2, K2, T2, normals1=None, rel_tol
     xi = np.clip(np.round(p2[:, 0]).astype(int), 0, W2 - 1)
     yi = np.clip(np.round(p2[:, 1]).astype(int), 0, H2 - 1)
     d2 = depth2[yi, xi].astype(np.float64)
-    visible = inside & (z2 <= d2 * (1 + rel_tol))
+    visible = inside & depth_visible(z2, d2, rel_tol, two_sided=False)
     if normals1 is not None:
         n = normals1[ys, xs].astype(np.float64)
         C2 = -T2[:3, :3].T @ T2[:3, 3]
@@ -104,12 +199,11 @@ def patch_correspondences(sample: "PairSample", patch_size: int, direction: str 
     ``P[i, j]`` is True when patch i of the source view contains a point whose match falls in
     patch j of the target view (several j when discretisation splits a patch's matches). Patches
     are numbered row-major over ``(H // patch_size, W // patch_size)``; pixel ``(x, y)`` lies in
-    patch ``(floor((y + 0.5) / p), floor((x + 0.5) / p))`` (pixel centres at integers). Points
+    patch ``(floor((y + 0.5) / p), floor((x + 0.5) / p))`` (:func:`pixel_to_patch`). Points
     outside the patch grid are ignored. ``direction="12"``: source view 1, target view 2;
     ``"21"``: the reverse, from view 2's own dense correspondences when depth is available.
     """
-    if direction not in ("12", "21"):
-        raise ValueError(f"direction must be '12' or '21', got {direction!r}")
+    direction_views(direction)  # checks the direction
     p = int(patch_size)
     s = sample if direction == "12" else sample.swapped()
     (H1, W1), (H2, W2) = s.image_size(0), s.image_size(1)
@@ -117,13 +211,9 @@ def patch_correspondences(sample: "PairSample", patch_size: int, direction: str 
     P = np.zeros((g1[0] * g1[1], g2[0] * g2[1]), bool)
     if len(s.pts1) == 0:
         return P
-    c1 = np.floor((s.pts1 + 0.5) / p).astype(int)
-    c2 = np.floor((s.pts2 + 0.5) / p).astype(int)
-    ok = (c1[:, 0] < g1[1]) & (c1[:, 1] < g1[0]) & (c2[:, 0] >= 0) & (c2[:, 1] >= 0) \
-        & (c2[:, 0] < g2[1]) & (c2[:, 1] < g2[0]) & (c1[:, 0] >= 0) & (c1[:, 1] >= 0)
-    i = c1[ok, 1] * g1[1] + c1[ok, 0]
-    j = c2[ok, 1] * g2[1] + c2[ok, 0]
-    P[i, j] = True
+    i, j = pixel_to_patch(s.pts1, p, g1), pixel_to_patch(s.pts2, p, g2)
+    ok = (i >= 0) & (j >= 0)
+    P[i[ok], j[ok]] = True
     return P
 
 
@@ -133,8 +223,6 @@ def views_from_samples(samples, device="cpu"):
     This is the one conversion from the pair format to the views every model takes
     (``helpers.models.hooks``); all pairs of a batch must have the same image size.
     """
-    import torch
-
     sizes = {np.asarray(s.images).shape for s in samples}
     if len(sizes) != 1:
         raise ValueError(f"a batch of pairs needs one image size; got {sorted(sizes)} (render or resize "
@@ -202,11 +290,12 @@ class PairSample:
 
     @property
     def angle_deg(self) -> float:
-        return camera_angle_np(self.extrinsics[0], self.extrinsics[1])
+        """Angle in degrees between the optical axes of the two cameras."""
+        return float(geometry.camera_angle_deg(self.extrinsics[0], self.extrinsics[1]))
 
     def sampson(self) -> np.ndarray:
-        """Sampson distance (px) of the stored correspondences under the stored F."""
-        return sampson_np(self.pts1, self.pts2, self.F)
+        """Sampson distance (the root, px) of the stored correspondences under the stored F, ``(N,)``."""
+        return geometry.sampson_distance(self.pts1, self.pts2, self.F, squared=False)
 
     def swapped(self) -> "PairSample":
         """The reverse direction (view 2 first). Dense correspondences are recomputed from view
@@ -237,7 +326,7 @@ class PairSample:
     def from_dict(cls, d: dict) -> "PairSample":
         meta = d.get("meta", {})
         if isinstance(meta, (bytes, np.ndarray)):
-            meta = json.loads(bytes(np.asarray(meta)).decode())
+            meta = meta_from_bytes(meta)
         return cls(images=d.get("images"), K=np.asarray(d["K"]), extrinsics=np.asarray(d["extrinsics"]),
                    depth=d.get("depth"), F=np.asarray(d["F"]), pts1=np.asarray(d["pts1"]),
                    pts2=np.asarray(d["pts2"]), meta=dict(meta), normals=d.get("normals"),
@@ -246,12 +335,23 @@ class PairSample:
     def to_npz(self, path, compress: bool = True) -> Path:
         """Write deterministically (atomic: a temporary file, then ``os.replace``)."""
         d = self.to_dict()
-        d["meta"] = np.frombuffer(json.dumps(_jsonable(self.meta), sort_keys=True).encode(), np.uint8)
+        d["meta"] = meta_to_bytes(self.meta)
         return write_npz_deterministic(path, d, compress)
 
     @classmethod
     def from_npz(cls, path) -> "PairSample":
         return cls.from_dict(read_npz(path))
+
+
+def meta_to_bytes(meta: dict) -> np.ndarray:
+    """``meta`` as uint8 ``(L,)`` sorted-key JSON (numpy values as plain numbers): how a sample's
+    meta is stored inside its ``.npz``."""
+    return np.frombuffer(json.dumps(_jsonable(meta), sort_keys=True).encode(), np.uint8)
+
+
+def meta_from_bytes(buf) -> dict:
+    """The inverse of :func:`meta_to_bytes`."""
+    return json.loads(bytes(np.asarray(buf)).decode())
 
 
 def _jsonable(x):
@@ -291,3 +391,21 @@ def write_npz_deterministic(path, arrays: dict, compress: bool = True) -> Path:
 def read_npz(path) -> dict:
     with np.load(path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
+
+
+def sha256(path) -> str:
+    """Hex sha256 of a file (the checksum pair-folder manifests record)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_json_atomic(path, obj: dict) -> None:
+    """Write ``obj`` as indented sorted-key JSON (non-JSON values via ``str``), atomically: a
+    temporary file, then ``os.replace`` (a manifest is never half written)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, path)

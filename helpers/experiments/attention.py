@@ -16,14 +16,14 @@ Three ways to ask whether a two-view transformer matches patches across views:
   **Chebyshev** (``max(|drow|, |dcol|)``, a 7x7 block around each target) by default;
   ``metric="euclidean"`` uses ``sqrt(drow^2 + dcol^2) <= radius`` instead.
 * **Semantic matching** -- the same rules on keypoint pairs between two *instances* of a
-  category (:class:`SemanticPair`): SPair-71k through :mod:`helpers.data.real.spair`, or synthetic
-  pairs built here by :func:`synthetic_semantic_pairs`.
+  category (:class:`helpers.data.semantic.SemanticPair`): SPair-71k through
+  :mod:`helpers.data.real.spair`, or synthetic pairs (:mod:`helpers.data.synthetic.semantic`).
 
 Chance levels are exact: a uniformly random target patch hits source ``i`` with probability
 ``n_i / P_dst``, where ``n_i`` is the number of valid targets (``1 / P_dst`` for a single target;
 for the feature rule ``n_i`` counts the patches within the radius of any target); the chance level
-of a set of sources is the mean of these. :func:`random_weights_like` gives the random-weights
-control (the same architecture, re-initialised).
+of a set of sources is the mean of these. :func:`helpers.models.random_weights_like` gives the
+random-weights control (the same architecture, re-initialised).
 
 Directions, shapes and the "displaced" subset
 ---------------------------------------------
@@ -33,27 +33,26 @@ contains a point whose match falls in target patch ``j``. Both views share the p
 *displaced* when every valid target is at least ``displaced_min = 2`` patches (Chebyshev) from the
 source's own grid position: there the trivial "same patch position" guess (also reported, as a
 baseline) cannot hit, so a head that scores there really follows the geometry.
+
+Results are data (:class:`~helpers.experiments.attention_results.HeadAccuracy`,
+:class:`~helpers.experiments.attention_results.FeatureAccuracy`); their figures and the
+interactive explorer are in :mod:`helpers.viz.attention`.
 """
 
 from __future__ import annotations
 
-import copy
+import itertools
 import math
-import os
-import dataclasses
-from dataclasses import dataclass, field
-from typing import Callable, Iterable, Mapping, Sequence
+from typing import Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
-from helpers.data.pairs import views_from_samples
-from helpers.models import random_weights_like  # noqa: F401  (the random-weights control; lives with the models)
-
-#: direction name -> (source view, target view)
-DIRECTIONS: dict[str, tuple[int, int]] = {"12": (0, 1), "21": (1, 0)}
-DIRECTION_LABELS = {"12": "F (1→2)", "21": "R (2→1)"}
+from helpers.data.pairs import DIRECTIONS, batch_slices, direction_views, patch_correspondences, views_from_samples
+from helpers.data.semantic import SemanticPair, keypoint_patch_map
+from helpers.experiments.attention_results import FeatureAccuracy, HeadAccuracy
+from helpers.models import model_device, patch_geometry
 
 
 # ----------------------------------------------------------------------------------------------
@@ -220,7 +219,8 @@ def correspondence_reducer(sites: Sequence, patch_maps: Mapping[str, Tensor],
     def reduce(pattern: Tensor, name: str) -> dict:
         site = by_name[name]
         out = {}
-        for d, (src, dst) in DIRECTIONS.items():
+        for d in DIRECTIONS:
+            src, dst = direction_views(d)
             if d not in patch_maps or not site.covers(src, dst):
                 continue
             block = site.patch_block(pattern, src, dst)  # a view: (B, heads, P, P)
@@ -246,9 +246,10 @@ def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], rad
     def reduce(features: Tensor, name: str) -> dict:
         f = torch.nn.functional.normalize(features.float(), dim=-1)
         out = {}
-        for d, (src, dst) in DIRECTIONS.items():
+        for d in DIRECTIONS:
             if d not in near:
                 continue
+            src, dst = direction_views(d)
             sim = f[:, src] @ f[:, dst].transpose(-1, -2)  # (B, P_src, P_dst)
             m = near[d].to(sim.device)
             out[d] = {"hits": qk_hits(sim.unsqueeze(1), m).squeeze(1).cpu(),
@@ -262,286 +263,27 @@ def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], rad
 # data -> model inputs and patch maps
 # ----------------------------------------------------------------------------------------------
 
-@dataclass
-class SemanticPair:
-    """Two images of *different instances* of one category with matching keypoints.
-
-    images: ``(2, H, W, 3)`` uint8; kps1, kps2: ``(N, 2)`` float32 pixel ``(x, y)`` (OpenCV:
-    the centre of the top-left pixel is (0, 0)), row ``k`` of each is the same semantic part.
-    """
-
-    images: np.ndarray
-    kps1: np.ndarray
-    kps2: np.ndarray
-    meta: dict = field(default_factory=dict)
-
-
-def keypoint_patch_map(kps_src: np.ndarray, kps_dst: np.ndarray, patch_size: int,
-                       grid: tuple[int, int]) -> Tensor:
-    """Bool ``(P, P)``: the patch of each source keypoint -> the patch of its partner.
-
-    Keypoints outside the image are dropped. A pixel centre ``x`` lies in patch column
-    ``floor((x + 0.5) / patch_size)``.
-    """
-    rows, cols = grid
-    out = torch.zeros(rows * cols, rows * cols, dtype=torch.bool)
-
-    def idx(k):
-        c = np.floor((np.asarray(k, np.float64)[:, 0] + 0.5) / patch_size).astype(int)
-        r = np.floor((np.asarray(k, np.float64)[:, 1] + 0.5) / patch_size).astype(int)
-        ok = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
-        return r * cols + c, ok
-
-    i, ok1 = idx(kps_src)
-    j, ok2 = idx(kps_dst)
-    ok = ok1 & ok2
-    out[torch.from_numpy(i[ok]), torch.from_numpy(j[ok])] = True
-    return out
-
-
 def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, Tensor]:
     """``{"12": (P, P), "21": (P, P)}`` bool for a PairSample (dense GT) or a SemanticPair."""
     if isinstance(sample, SemanticPair) or hasattr(sample, "kps1"):
         m = keypoint_patch_map(sample.kps1, sample.kps2, patch_size, grid)
         return {"12": m, "21": keypoint_patch_map(sample.kps2, sample.kps1, patch_size, grid)}
-    try:
-        from helpers.data import patch_correspondences
-    except ImportError:  # older layouts export it from the pairs module only
-        from helpers.data.pairs import patch_correspondences
-
     return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
                                dtype=torch.bool) for d in DIRECTIONS}
 
 
-def _batches(samples: Sequence, batch_size: int) -> Iterable[list]:
-    """Consecutive batches of samples with the same image size."""
-    batch: list = []
-    for s in samples:
-        if batch and (len(batch) == batch_size or np.shape(s.images) != np.shape(batch[0].images)):
-            yield batch
-            batch = []
-        batch.append(s)
-    if batch:
-        yield batch
-
-
-def _geometry(model, hw: tuple[int, int], patch_size: int | None):
-    sites = model.attention_sites(2, hw)
-    if not sites:
-        raise ValueError(f"{type(model).__name__} lists no cross-view attention sites")
-    grid = sites[0].grid
-    if patch_size is None:
-        patch_size = getattr(model, "patch_size", None) or hw[0] // grid[0]
-    if (hw[0] // patch_size, hw[1] // patch_size) != tuple(grid):
-        raise ValueError(f"images {hw[0]}x{hw[1]} with patch size {patch_size} give a "
-                         f"{hw[0] // patch_size}x{hw[1] // patch_size} grid, but the model's attention "
-                         f"grid is {grid}: render or resize the pairs to the model's input size")
-    return sites, grid, patch_size
-
-
-# ----------------------------------------------------------------------------------------------
-# results
-# ----------------------------------------------------------------------------------------------
-
-@dataclass
-class HeadAccuracy:
-    """Argmax-attention correspondence accuracy per layer, head and direction.
-
-    acc, disp_acc: float ``(layers, heads, 2)`` (last axis: ``directions`` = ("12", "21")), all
-        sources / the displaced subset; NaN where no site covers that direction.
-    hits, disp_hits: long, same shape. counts, disp_counts: long ``(2,)``: scored source patches.
-    chance, disp_chance: float ``(2,)``: exact expected accuracy of a uniformly random target.
-    same_position: float ``(2,)``: accuracy of guessing the source's own patch position
-        (0 on the displaced subset by construction).
-    layers: the model's layer index of each row; heads: head indices.
-    """
-
-    acc: Tensor
-    disp_acc: Tensor
-    hits: Tensor
-    disp_hits: Tensor
-    counts: Tensor
-    disp_counts: Tensor
-    chance: Tensor
-    disp_chance: Tensor
-    same_position: Tensor
-    layers: tuple[int, ...]
-    heads: tuple[int, ...]
-    directions: tuple[str, ...] = ("12", "21")
-    label: str = ""
-    num_pairs: int = 0
-    per_pair: dict | None = None  # the same tallies per pair (see :meth:`subset_pairs`); None if not kept
-
-    def subset_pairs(self, idx) -> "HeadAccuracy":
-        """The table over a subset of the pairs (indices, repeats allowed: a bootstrap resample), from
-        the per-pair tallies ``per_pair`` (``hits``/``disp_hits`` ``(N, layers, heads, 2)``,
-        ``counts``/``disp_counts``/``same``/``expected``/``disp_expected`` ``(N, 2)``)."""
-        if self.per_pair is None:
-            raise ValueError("this HeadAccuracy has no per-pair tallies: recompute it with attention_accuracy")
-        idx = torch.as_tensor(idx, dtype=torch.long)
-        pp = {k: v[idx].sum(0) for k, v in self.per_pair.items()}
-        covered = torch.isfinite(self.acc)
-        nan = torch.tensor(math.nan)
-        c, dc = pp["counts"].clamp(min=1), pp["disp_counts"].clamp(min=1)
-        return dataclasses.replace(
-            self, acc=torch.where(covered, pp["hits"] / c, nan).float(),
-            disp_acc=torch.where(covered, pp["disp_hits"] / dc, nan).float(), hits=pp["hits"],
-            disp_hits=pp["disp_hits"], counts=pp["counts"], disp_counts=pp["disp_counts"],
-            chance=(pp["expected"] / c).float(), disp_chance=(pp["disp_expected"] / dc).float(),
-            same_position=(pp["same"] / c).float(), num_pairs=len(idx),
-            per_pair={k: v[idx] for k, v in self.per_pair.items()})
-
-    def pair_hits(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> tuple[Tensor, Tensor]:
-        """Per-pair hits and scored sources ``(N,)``, ``(N,)`` of one head (for intervals over pairs)."""
-        if self.per_pair is None:
-            raise ValueError("this HeadAccuracy has no per-pair tallies: recompute it with attention_accuracy")
-        i, h, k = self.layers.index(layer), self.heads.index(head), self.directions.index(direction)
-        hits = self.per_pair["hits" if subset == "all" else "disp_hits"][:, i, h, k]
-        return hits, self.per_pair["counts" if subset == "all" else "disp_counts"][:, k]
-
-    def _table(self, subset: str) -> Tensor:
-        if subset not in ("all", "displaced"):
-            raise ValueError(f"subset must be 'all' or 'displaced'; got {subset!r}")
-        return self.acc if subset == "all" else self.disp_acc
-
-    def _scores(self, direction: str, subset: str) -> Tensor:
-        t = self._table(subset)
-        if direction in ("mean", "both"):
-            return t.nanmean(-1)
-        if direction == "min":
-            return torch.nan_to_num(t, nan=-1.0).amin(-1)
-        return t[..., self.directions.index(direction)]
-
-    def top(self, k: int = 5, direction: str = "mean", subset: str = "all") -> list[tuple[int, int]]:
-        """The ``k`` best ``(layer, head)`` pairs (model layer index, head index), best first.
-
-        direction: "12", "21", "mean" (of both directions) or "min" (worst direction).
-        """
-        s = torch.nan_to_num(self._scores(direction, subset), nan=-1.0)
-        order = torch.argsort(s.flatten(), descending=True, stable=True)[:k]
-        return [(self.layers[i // len(self.heads)], self.heads[i % len(self.heads)])
-                for i in order.tolist()]
-
-    def value(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> float:
-        """Accuracy of one head; direction "12", "21", "mean" or "min"."""
-        return float(self._scores(direction, subset)[self.layers.index(layer), self.heads.index(head)])
-
-    def per_layer(self, reduce: str = "max", subset: str = "all") -> Tensor:
-        """``(layers, 2)``: the best ("max") or average ("mean") head of each layer."""
-        t = self._table(subset)
-        return t.amax(1) if reduce == "max" else t.nanmean(1)
-
-    def layer_scores(self, subset: str = "all", direction: str = "mean") -> Tensor:
-        """``(layers,)``: the best head of each layer, heads ranked as in :meth:`top`."""
-        return torch.nan_to_num(self._scores(direction, subset), nan=-1.0).amax(1)
-
-    def best(self, subset: str = "all", direction: str = "mean") -> tuple[int, int, float]:
-        """``(layer, head, score)`` of the best head (score as :meth:`top` ranks it)."""
-        (layer, head), = self.top(1, direction, subset)
-        return layer, head, self.value(layer, head, direction, subset)
-
-    def symmetry(self, subset: str = "all") -> float:
-        """Pearson correlation of forward and reverse accuracy over all (layer, head) cells."""
-        t = self._table(subset)
-        a, b = t[..., 0].flatten(), t[..., 1].flatten()
-        ok = torch.isfinite(a) & torch.isfinite(b)
-        if ok.sum() < 2:
-            return math.nan
-        return float(torch.corrcoef(torch.stack([a[ok], b[ok]]))[0, 1])
-
-    def heatmap(self, ax, direction: str = "12", subset: str = "all", vmax: float | None = None,
-                cmap: str = "viridis", colorbar: bool = True):
-        """Draw the layer x head accuracy map (rows: layers, as the study) on ``ax``; returns the image."""
-        t = self._scores(direction, subset).numpy()
-        d = self.directions.index(direction) if direction in self.directions else 0
-        chance = float((self.chance if subset == "all" else self.disp_chance)[d])
-        im = ax.imshow(t, aspect="auto", cmap=cmap, vmin=0.0,
-                       vmax=vmax if vmax is not None else max(float(np.nanmax(t)), 1e-6),
-                       interpolation="nearest")
-        ax.set_xlabel("head")
-        ax.set_ylabel("layer")
-        step = max(1, len(self.layers) // 12)
-        ax.set_yticks(range(0, len(self.layers), step), [str(x) for x in self.layers[::step]])
-        hstep = max(1, len(self.heads) // 16)
-        ax.set_xticks(range(0, len(self.heads), hstep), [str(x) for x in self.heads[::hstep]])
-        name = DIRECTION_LABELS.get(direction, direction)
-        sub = "" if subset == "all" else ", displaced"
-        ax.set_title(f"{self.label + ': ' if self.label else ''}{name}{sub}\nchance {chance:.3f}",
-                     fontsize=9)
-        if colorbar:
-            cb = ax.figure.colorbar(im, ax=ax, fraction=0.046, pad=0.04)
-            cb.ax.axhline(chance, color="w", lw=1.5)
-            cb.set_label("argmax hit rate")
-        return im
-
-    def save(self, path) -> None:
-        """Write the table to ``path`` (``torch.save`` of a plain dict of tensors and tuples)."""
-        torch.save({k: getattr(self, k) for k in self.__dataclass_fields__}, path)
-
-    @classmethod
-    def load(cls, path) -> "HeadAccuracy":
-        return cls(**torch.load(path, weights_only=False))
-
-    def summary(self, k: int = 5, direction: str = "mean", subset: str = "all") -> str:
-        """Text table of the top ``k`` heads with both directions and the chance levels."""
-        lines = [f"{self.label or 'model'}: {self.num_pairs} pairs, scored sources "
-                 f"F {int(self.counts[0])} / R {int(self.counts[1])} "
-                 f"(displaced F {int(self.disp_counts[0])} / R {int(self.disp_counts[1])})",
-                 f"chance F {float(self.chance[0]):.4f} R {float(self.chance[1]):.4f}; "
-                 f"displaced chance F {float(self.disp_chance[0]):.4f} R {float(self.disp_chance[1]):.4f}; "
-                 f"same-position guess F {float(self.same_position[0]):.3f} R {float(self.same_position[1]):.3f}",
-                 f"{'layer':>5} {'head':>4} {'acc F':>7} {'acc R':>7} {'disp F':>7} {'disp R':>7} {'x chance':>8}"]
-        for layer, head in self.top(k, direction, subset):
-            i, h = self.layers.index(layer), self.heads.index(head)
-            a, dsp = self.acc[i, h], self.disp_acc[i, h]
-            ratio = float(torch.nanmean(a / self.chance))
-            lines.append(f"{layer:>5} {head:>4} {float(a[0]):7.3f} {float(a[1]):7.3f} "
-                         f"{float(dsp[0]):7.3f} {float(dsp[1]):7.3f} {ratio:8.1f}")
-        return "\n".join(lines)
-
-
-@dataclass
-class FeatureAccuracy:
-    """Cosine nearest-neighbour matching of ``layers.{i}.hook_features`` per layer and direction.
-
-    acc: float ``(layers, 2)``; hits long ``(layers, 2)``; counts long ``(2,)``; chance float
-    ``(2,)`` (exact, for the dilated map); same_position float ``(2,)``: the trivial guess "the
-    source's own position" under the same radius rule; disp_acc / disp_counts / disp_chance: the
-    same on the displaced subset (matches >= 2 patches from the source's position); radius and
-    metric of the hit rule.
-    """
-
-    acc: Tensor
-    hits: Tensor
-    counts: Tensor
-    chance: Tensor
-    layers: tuple[int, ...]
-    radius: float
-    metric: str
-    same_position: Tensor | None = None
-    disp_acc: Tensor | None = None
-    disp_counts: Tensor | None = None
-    disp_chance: Tensor | None = None
-    directions: tuple[str, ...] = ("12", "21")
-    label: str = ""
-    num_pairs: int = 0
-
-    def best_layer(self, direction: str = "mean", subset: str = "all") -> int:
-        t = self.acc if subset == "all" else self.disp_acc
-        s = t.mean(-1) if direction == "mean" else t[:, self.directions.index(direction)]
-        return self.layers[int(torch.nan_to_num(s, nan=-1).argmax())]
+def sample_batches(samples: Sequence, batch_size: int) -> Iterator[list]:
+    """Consecutive batches of at most ``batch_size`` samples, each of one image size (a batch ends
+    early where the size changes, so every batch stacks into one model input)."""
+    for _, run in itertools.groupby(samples, key=lambda s: np.shape(s.images)):
+        run = list(run)
+        for sl in batch_slices(len(run), batch_size):
+            yield run[sl]
 
 
 # ----------------------------------------------------------------------------------------------
 # the measurements
 # ----------------------------------------------------------------------------------------------
-
-def _model_device(model) -> torch.device:
-    try:
-        return next(model.parameters()).device
-    except StopIteration:
-        return torch.device("cpu")
-
 
 def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, batch_size: int = 4,
                        displaced_min: int = 2, label: str = "", progress: bool = False) -> HeadAccuracy:
@@ -561,7 +303,7 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     samples = list(samples)
     if not samples:
         raise ValueError("attention_accuracy needs at least one pair")
-    device = _model_device(model)
+    device = model_device(model)
     acc_hits: dict[tuple[int, str], Tensor] = {}
     acc_disp: dict[tuple[int, str], Tensor] = {}
     counts = torch.zeros(2, dtype=torch.long)
@@ -572,14 +314,15 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     per_pair: dict[str, list] = {k: [] for k in ("counts", "disp_counts", "same", "expected", "disp_expected")}
     pair_hits: dict[tuple[int, str], list] = {}
     pair_disp: dict[tuple[int, str], list] = {}
-    batches = list(_batches(samples, batch_size))
+    batches = list(sample_batches(samples, batch_size))
     if progress:
         from tqdm.auto import tqdm
         batches = tqdm(batches, desc="attention accuracy")
     for batch in batches:
         views = views_from_samples(batch).to(device)
         hw = tuple(views.shape[-2:])
-        sites, grid, ps = _geometry(model, hw, patch_size)
+        ps, grid = patch_geometry(model, hw, patch_size)
+        sites = model.attention_sites(2, hw)
         maps = [patch_maps_for(s, ps, grid) for s in batch]
         pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
         tally = {k: [] for k in per_pair}
@@ -616,7 +359,7 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     disp_hits = torch.zeros_like(hits)
     covered = torch.zeros(len(layers), 1, 2, dtype=torch.bool)
     for (layer, d), v in acc_hits.items():
-        i, k = layers.index(layer), list(DIRECTIONS).index(d)
+        i, k = layers.index(layer), DIRECTIONS.index(d)
         hits[i, : v.numel(), k] = v
         disp_hits[i, : v.numel(), k] = acc_disp[(layer, d)]
         covered[i, 0, k] = True
@@ -628,7 +371,7 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
         t = torch.zeros(len(samples), len(layers), num_heads, 2, dtype=torch.long)
         for (layer, d), v in src.items():
             v = torch.cat(v)
-            t[:, layers.index(layer), : v.shape[1], list(DIRECTIONS).index(d)] = v
+            t[:, layers.index(layer), : v.shape[1], DIRECTIONS.index(d)] = v
         pp[name] = t
     return HeadAccuracy(acc=acc.float(), disp_acc=disp_acc.float(), hits=hits, disp_hits=disp_hits,
                         counts=counts, disp_counts=dcounts,
@@ -649,7 +392,7 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
     valid target. Works on PairSamples (geometric) and :class:`SemanticPair` s (semantic).
     """
     samples = list(samples)
-    device = _model_device(model)
+    device = model_device(model)
     hits: dict[str, Tensor] = {}
     counts = torch.zeros(2, dtype=torch.long)
     exp = torch.zeros(2, dtype=torch.float64)
@@ -657,9 +400,9 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
     dhits: dict[str, Tensor] = {}
     dcounts = torch.zeros(2, dtype=torch.long)
     dexp = torch.zeros(2, dtype=torch.float64)
-    for batch in _batches(samples, batch_size):
+    for batch in sample_batches(samples, batch_size):
         views = views_from_samples(batch).to(device)
-        _, grid, ps = _geometry(model, tuple(views.shape[-2:]), patch_size)
+        ps, grid = patch_geometry(model, tuple(views.shape[-2:]), patch_size)
         maps = [patch_maps_for(s, ps, grid) for s in batch]
         pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
         for k, d in enumerate(DIRECTIONS):
@@ -687,110 +430,7 @@ def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = 
 
 
 # ----------------------------------------------------------------------------------------------
-# semantic keypoints by construction on the synthetic assets
-# ----------------------------------------------------------------------------------------------
-
-def _instance_mesh(category: str, instance: int):
-    import trimesh
-
-    from helpers.data.synthetic.assets import instance_seed, make_asset
-
-    parts = make_asset(category, instance_seed(category, instance))
-    return parts, trimesh.util.concatenate([p.mesh for p in parts])
-
-
-def synthetic_semantic_pairs(categories: Sequence[str] = ("chair", "car", "mug", "airplane", "bench"),
-                             pairs_per_category: int = 2, size: int = 128, focal_mm: float = 50.0,
-                             distance: float = 3.0, elevation_deg: tuple[float, float] = (15.0, 35.0),
-                             view_change_deg: tuple[float, float] = (30.0, 90.0),
-                             num_points: int = 3000, snap_tol: float = 0.05, first_instance: int = 100,
-                             lighting: str = "three_point", seed: int = 0) -> list[SemanticPair]:
-    """Semantic keypoint pairs between two *instances* of one synthetic category, by construction.
-
-    The procedural assets (:mod:`helpers.data.synthetic.assets`) expose no part labels, so "the same part" is
-    defined geometrically in the canonical asset frame (z up, resting on z = 0, bounding sphere of
-    radius 1): a point ``X_a`` on instance A's surface, with bounding-box coordinates
-    ``u = (X_a - lo_a) / (hi_a - lo_a)``, corresponds to the point of instance B's surface nearest to
-    ``lo_b + u (hi_b - lo_b)``; pairs whose snap distance exceeds ``snap_tol`` (in units of the
-    bounding-sphere radius) are dropped, so a chair leg maps to a chair leg, not to the seat.
-    Both instances stand at the origin; A is rendered from a camera at ``distance``, elevation in
-    ``elevation_deg`` and random azimuth, B from the same camera turned about the vertical axis by
-    an angle in ``view_change_deg`` (``(0, 0)``: the very same camera). The keypoints are the
-    projections of the surface points visible (depth test) in both renders.
-
-    Instances ``first_instance, first_instance + 1, ...`` (seeds via :func:`helpers.data.synthetic.assets.instance_seed`),
-    far from the indices a training split uses. Returns pairs at ``size x size`` pixels.
-    """
-    from scipy.spatial import cKDTree
-
-    from helpers.geometry import intrinsics_from_focal, look_at
-    from helpers.data.synthetic.render import Scene, render_view
-
-    rng = np.random.default_rng(seed)
-    K = np.asarray(intrinsics_from_focal(focal_mm, size, size), np.float64).reshape(3, 3)
-    out = []
-    for category in categories:
-        for k in range(pairs_per_category):
-            ia, ib = first_instance + 2 * k, first_instance + 2 * k + 1
-            (pa, ma), (pb, mb) = _instance_mesh(category, ia), _instance_mesh(category, ib)
-            az = rng.uniform(0, 2 * np.pi)
-            el = np.radians(rng.uniform(*elevation_deg))
-            dz = np.radians(rng.uniform(*view_change_deg)) * rng.choice([-1, 1])
-            target = np.array([0.0, 0.0, 0.5 * (ma.bounds[1, 2] + mb.bounds[1, 2]) / 2])
-            renders, Ts = [], []
-            for parts, a in ((pa, az), (pb, az + dz)):
-                eye = target + distance * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
-                T = np.asarray(look_at(eye, target), np.float64).reshape(3, 4)
-                scene = Scene()
-                for p in parts:
-                    scene.add(p)
-                renders.append(render_view(scene, K, T, size, size, lighting=lighting))
-                Ts.append(T)
-            xa, _ = _sample_surface(ma, num_points, rng)
-            lo_a, hi_a, lo_b, hi_b = ma.bounds[0], ma.bounds[1], mb.bounds[0], mb.bounds[1]
-            u = (xa - lo_a) / np.maximum(hi_a - lo_a, 1e-9)
-            dense_b, _ = _sample_surface(mb, 20 * num_points, rng)
-            dist, idx = cKDTree(dense_b).query(lo_b + u * (hi_b - lo_b))
-            keep = dist < snap_tol
-            xa, xb = xa[keep], dense_b[idx[keep]]
-            ka, va = _visible_projection(xa, K, Ts[0], renders[0]["depth"])
-            kb, vb = _visible_projection(xb, K, Ts[1], renders[1]["depth"])
-            ok = va & vb
-            meta = {"dataset": "synthetic-semantic", "category": category, "instances": (ia, ib),
-                    "view_change_deg": float(np.degrees(abs(dz))), "focal_mm": focal_mm}
-            out.append(SemanticPair(np.stack([renders[0]["rgb"], renders[1]["rgb"]]),
-                                    ka[ok].astype(np.float32), kb[ok].astype(np.float32), meta))
-    return out
-
-
-def _sample_surface(mesh, n: int, rng: np.random.Generator):
-    """``n`` points uniformly on the surface (area-weighted), seeded by ``rng``."""
-    tri = np.asarray(mesh.triangles)
-    area = np.asarray(mesh.area_faces)
-    f = rng.choice(len(tri), size=n, p=area / area.sum())
-    r1, r2 = rng.random((2, n, 1))
-    s = np.sqrt(r1)
-    pts = tri[f, 0] * (1 - s) + tri[f, 1] * (s * (1 - r2)) + tri[f, 2] * (s * r2)
-    return pts, f
-
-
-def _visible_projection(X: np.ndarray, K: np.ndarray, T: np.ndarray, depth: np.ndarray,
-                        rel_tol: float = 0.01):
-    """Pixel ``(x, y)`` of world points and whether each is unoccluded (its z matches the depth map)."""
-    xc = X @ T[:, :3].T + T[:, 3]
-    z = xc[:, 2]
-    uv = (xc @ K.T)[:, :2] / np.maximum(z[:, None], 1e-9)
-    h, w = depth.shape
-    col, row = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    vis = np.zeros(len(X), bool)
-    d = depth[row[inside], col[inside]]
-    vis[inside] = np.isfinite(d) & (np.abs(d - z[inside]) < rel_tol * z[inside] + 1e-3)
-    return uv, vis
-
-
-# ----------------------------------------------------------------------------------------------
-# looking at one patch: static figure and the interactive explorer
+# one layer's patch attention, one telling source patch, any score matrices
 # ----------------------------------------------------------------------------------------------
 
 def patch_attention(model, sample, layer: int, patch_size: int | None = None) -> dict[str, Tensor]:
@@ -798,16 +438,17 @@ def patch_attention(model, sample, layer: int, patch_size: int | None = None) ->
 
     Traced with a reducer, so only this layer's patch blocks are kept.
     """
-    views = views_from_samples([sample]).to(_model_device(model))
-    sites, _, _ = _geometry(model, tuple(views.shape[-2:]), patch_size)
-    sites = [s for s in sites if s.layer == layer]
+    views = views_from_samples([sample]).to(model_device(model))
+    hw = tuple(views.shape[-2:])
+    patch_geometry(model, hw, patch_size)  # the pair must be at the model's input size
+    sites = [s for s in model.attention_sites(2, hw) if s.layer == layer]
     if not sites:
         raise ValueError(f"no cross-view attention site at layer {layer}")
 
     def reduce(pattern: Tensor, name: str) -> dict:
         site = next(s for s in sites if s.name == name)
-        return {d: site.patch_block(pattern, *sd)[0].float().cpu()
-                for d, sd in DIRECTIONS.items() if site.covers(*sd)}
+        return {d: site.patch_block(pattern, *direction_views(d))[0].float().cpu()
+                for d in DIRECTIONS if site.covers(*direction_views(d))}
 
     _, trace = model.run_with_trace(views, [s.name for s in sites], reduce=reduce)
     out: dict[str, Tensor] = {}
@@ -816,205 +457,9 @@ def patch_attention(model, sample, layer: int, patch_size: int | None = None) ->
     return out
 
 
-def plot_patch_attention(sample, attn: Mapping[str, Tensor], source: tuple[int, int], heads: Sequence[int],
-                         patch_size: int, direction: str = "12", layer: int | None = None,
-                         axes=None, fig_width: float = 11.0):
-    """Static figure: the source patch in its view, then each head's attention over the other view.
-
-    attn: :func:`patch_attention` output; source: ``(row, col)`` of the source patch; heads: which
-    heads to draw. Ground-truth target patches are outlined in white, each head's argmax in red.
-    """
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    src, dst = DIRECTIONS[direction]
-    img_src, img_dst = np.asarray(sample.images[src]), np.asarray(sample.images[dst])
-    h, w = img_dst.shape[:2]
-    grid = (h // patch_size, w // patch_size)
-    i = source[0] * grid[1] + source[1]
-    grid_hw = (img_src.shape[0] // patch_size, img_src.shape[1] // patch_size)
-    targets = patch_maps_for(sample, patch_size, grid_hw)[direction][i]
-    if axes is None:
-        fig, axes = plt.subplots(1, 1 + len(heads), figsize=(fig_width, fig_width / (1 + len(heads)) + 0.6))
-    axes = np.atleast_1d(axes)
-
-    def box(ax, j, color, lw=1.5):
-        r, c = divmod(int(j), grid[1])
-        ax.add_patch(Rectangle((c * patch_size - 0.5, r * patch_size - 0.5), patch_size, patch_size,
-                               fill=False, ec=color, lw=lw))
-
-    axes[0].imshow(img_src)
-    box(axes[0], i, "red", 2)
-    axes[0].set_title(f"view {src + 1}: patch ({source[0]}, {source[1]})", fontsize=9)
-    for ax, hd in zip(axes[1:], heads):
-        a = attn[direction][hd, i].reshape(grid).numpy()
-        ax.imshow(img_dst)
-        ax.imshow(np.kron(a, np.ones((patch_size, patch_size))), cmap="magma", alpha=0.6,
-                  extent=(-0.5, w - 0.5, h - 0.5, -0.5))
-        for j in torch.nonzero(targets).flatten().tolist():
-            box(ax, j, "white", 1)
-        box(ax, int(a.argmax()), "red", 1.5)
-        hit = bool(targets[int(a.argmax())])
-        ax.set_title(f"view {dst + 1}{'' if layer is None else f', layer {layer}'}, head {hd}"
-                     f"\nmax {a.max():.2f} ({'hit' if hit else 'miss'})", fontsize=9)
-    for ax in axes:
-        ax.set_xticks([])
-        ax.set_yticks([])
-    return axes
-
-
-def is_interactive() -> bool:
-    """True in a live Jupyter session with ipywidgets (not under papermill/nbclient or a script).
-
-    Jupyter Server starts kernels with ``JPY_SESSION_NAME`` set; papermill and nbclient do not.
-    ``BOOK_INTERACTIVE=1`` / ``0`` overrides.
-    """
-    flag = os.environ.get("BOOK_INTERACTIVE")
-    if flag is not None:
-        return flag not in ("0", "", "false", "False")
-    try:
-        import ipywidgets  # noqa: F401
-        from IPython import get_ipython
-    except ImportError:
-        return False
-    ip = get_ipython()
-    return ip is not None and "IPKernelApp" in ip.config and "JPY_SESSION_NAME" in os.environ
-
-
-def attention_explorer(model, sample, layers: Sequence[int] | None = None, patch_size: int | None = None):
-    """An ipywidgets panel: pick a view-1 patch (row/col sliders), a layer, a head and a direction;
-    see that head's attention over the other view. Layers are traced on demand and cached.
-
-    Returns the widget (display it), or None when ipywidgets is missing.
-    """
-    try:
-        import ipywidgets as W
-    except ImportError:
-        return None
-    import matplotlib.pyplot as plt
-
-    views = views_from_samples([sample])
-    sites, grid, ps = _geometry(model, tuple(views.shape[-2:]), patch_size)
-    layers = list(layers) if layers is not None else sorted({s.layer for s in sites})
-    cache: dict[int, dict] = {}
-    heads = None
-    first = patch_attention(model, sample, layers[0], ps)
-    cache[layers[0]] = first
-    heads = next(iter(first.values())).shape[0]
-    layer_w = W.SelectionSlider(options=layers, value=layers[len(layers) // 2], description="layer")
-    head_w = W.IntSlider(0, 0, heads - 1, description="head")
-    row_w = W.IntSlider(grid[0] // 2, 0, grid[0] - 1, description="patch row")
-    col_w = W.IntSlider(grid[1] // 2, 0, grid[1] - 1, description="patch col")
-    dir_w = W.Dropdown(options=[("forward 1→2", "12"), ("reverse 2→1", "21")], value="12",
-                       description="direction")
-    out = W.Output()
-
-    def draw(*_):
-        layer = layer_w.value
-        if layer not in cache:
-            cache[layer] = patch_attention(model, sample, layer, ps)
-        with out:
-            out.clear_output(wait=True)
-            fig, axes = plt.subplots(1, 2, figsize=(8, 4.2))
-            plot_patch_attention(sample, cache[layer], (row_w.value, col_w.value), [head_w.value], ps,
-                                 dir_w.value, layer, axes=axes)
-            plt.show()
-
-    for w in (layer_w, head_w, row_w, col_w, dir_w):
-        w.observe(draw, names="value")
-    draw()
-    return W.VBox([W.HBox([layer_w, head_w, dir_w]), W.HBox([row_w, col_w]), out])
-
-
-
-# ----------------------------------------------------------------------------------------------
-# the chapter's data and plots
-# ----------------------------------------------------------------------------------------------
-
-def study_pairs(scale: str = "ci", resolution: int = 128, root=None, focal_mm: float = 50.0,
-                split: str = "test_small", seed: int = 0) -> list:
-    """The study's pairs for sec. 4.2: the small test split (5 scenes of 5 categories), every
-    camera configuration, at ``focal_mm`` = 50 mm, rendered at the model's ``resolution``.
-
-    ``root``: a folder to read the split from, or to cache it to (``data_scripts/make_synthetic``
-    layout, through :func:`helpers.data.synthetic_split`); that split's focal lengths (drawn
-    per pair from 24-100 mm) are kept, not replaced by 50 mm.
-    """
-    if root is not None:
-        from helpers.data import synthetic_split
-
-        return list(synthetic_split(split, scale=scale, root=root, resolution=resolution, seed=seed))
-    from helpers.data.synthetic.scenes import render_pair, split_specs
-
-    out = []
-    for spec in split_specs(split, scale, seed=seed, resolution=resolution):
-        spec = {k: v for k, v in spec.items() if k != "pair_id"}
-        spec["focal_mm"] = focal_mm
-        out.append(render_pair(**spec))
-    return out
-
-
-def plot_layer_curves(ax, results: Mapping[str, HeadAccuracy], direction: str = "12",
-                      subset: str = "all", reduce: str = "max", baselines: bool = True):
-    """Best (or mean) head per layer for each model in ``results``, with chance and the
-    same-position guess of the first result as dashed lines."""
-    k = ("12", "21").index(direction)
-    first = None
-    for label, r in results.items():
-        first = first or r
-        y = r.per_layer(reduce, subset)[:, k].numpy()
-        ax.plot(r.layers, y, marker="o", ms=3, label=label)
-    if baselines and first is not None:
-        chance = float((first.chance if subset == "all" else first.disp_chance)[k])
-        ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
-        if subset == "all":
-            sp = float(first.same_position[k])
-            ax.axhline(sp, color="gray", ls="--", lw=1, label=f"same-position guess ({sp:.3f})")
-    ax.set_xlabel("layer")
-    ax.set_ylabel(f"{'best' if reduce == 'max' else 'mean'} head accuracy")
-    ax.set_title(f"{DIRECTION_LABELS[direction]}{'' if subset == 'all' else ', displaced'}", fontsize=9)
-    ax.set_ylim(bottom=0)
-    return ax
-
-
-def plot_feature_curves(ax, results: Mapping[str, FeatureAccuracy], title: str = "",
-                        subset: str = "all"):
-    """Per-layer feature-NN accuracy (solid forward, dashed reverse), chance and same-position lines."""
-    first = None
-    for n, (label, r) in enumerate(results.items()):
-        first = first or r
-        color = f"C{n}"
-        t = r.acc if subset == "all" else r.disp_acc
-        ax.plot(r.layers, t[:, 0].numpy(), color=color, marker="o", ms=3, label=f"{label} F")
-        ax.plot(r.layers, t[:, 1].numpy(), color=color, ls="--", marker="s", ms=3, label=f"{label} R")
-    if first is not None:
-        chance = float((first.chance if subset == "all" else first.disp_chance).mean())
-        ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
-        if first.same_position is not None and subset == "all":
-            sp = float(first.same_position.mean())
-            ax.axhline(sp, color="gray", ls="--", lw=1, label=f"same-position guess ({sp:.3f})")
-    ax.set_xlabel("layer")
-    ax.set_ylabel(f"NN within {first.radius:g} patches" if first else "accuracy")
-    ax.set_ylim(0, 1.02)
-    ax.set_title(title, fontsize=9)
-    return ax
-
-
-def model_resolution(model, default: int = 224) -> int:
-    """The square input size a chapter renders its pairs at: ``model.image_size`` (the hook
-    interface's default resolution), else the config's nominal training size (``image_size`` /
-    ``img_size``, first entry of a tuple), rounded down to a patch multiple."""
-    cfg = getattr(model, "cfg", None) or getattr(model, "config", None)
-    size = (getattr(model, "image_size", 0) or getattr(cfg, "image_size", None)
-            or getattr(cfg, "img_size", None) or default)
-    size = int(size[0] if isinstance(size, (tuple, list)) else size)
-    p = int(getattr(model, "patch_size", 1) or 1)
-    return max(p, size // p * p)
-
-
 def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: Mapping[str, Tensor] | None = None,
                          head: int | None = None, direction: str = "12") -> tuple[int, int]:
-    """A telling source patch ``(row, col)`` for :func:`plot_patch_attention`.
+    """A telling source patch ``(row, col)`` for :func:`helpers.viz.attention.plot_patch_attention`.
 
     Preference, in order: a valid source, displaced (matches >= 2 patches away), on the object
     (``sample.ids >= 2`` on most of its pixels, when the pair has ids), where ``head`` of ``attn``
@@ -1026,7 +471,7 @@ def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: M
     ids = getattr(sample, "ids", None)
     cover = torch.zeros(len(valid))
     if ids is not None:
-        src = DIRECTIONS[direction][0]
+        src = direction_views(direction)[0]
         obj = torch.from_numpy(np.asarray(ids[src]) >= 2).float()
         rows, cols = grid
         cover = obj[: rows * patch_size, : cols * patch_size].reshape(rows, patch_size, cols, patch_size)

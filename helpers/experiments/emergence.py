@@ -2,14 +2,13 @@
 snapshot of one run, as data, and the rule that says when each quantity appears.
 
 Nothing here measures in its own way: each snapshot goes through chapter 4's probes
-(:mod:`helpers.experiments.probing`), chapter 5's attention test (:func:`helpers.experiments.attention.attention_accuracy`),
-chapter 3's camera scoring (:func:`helpers.scoring`; one forward pass serves the test split's
-probe features and its cameras, and a test checks both against ``extract_layer_features`` and
-``camera_rows``) and chapter 6's knockouts (:func:`helpers.experiments.knockout.knockout_effect`). What this
-module adds is the loop over snapshots, one record per snapshot (:class:`SnapshotRecord`, plain
-arrays, JSON round trip), the series derived from the records with their bootstrap replicates
-(:class:`Series`), and the **onset rule**,
-fixed here before any run:
+(:mod:`helpers.experiments.probing`), chapter 5's attention test
+(:func:`helpers.experiments.attention.attention_accuracy`), chapter 3's camera scoring
+(:func:`helpers.scoring.score_run`, on the test split the probes are tested on) and chapter 6's
+knockouts (:func:`helpers.experiments.knockout.knockout_effect`). What this module adds is the loop
+over snapshots, one record per snapshot (:class:`SnapshotRecord`, plain arrays, JSON round trip), the
+series derived from the records with their bootstrap replicates (:class:`Series`), and the **onset
+rule**, fixed here before any run:
 
     A quantity's onset is the first snapshot from which its statistic stays beyond its threshold
     (baseline + margin) at every later snapshot, provided that at the last snapshot the whole 95 %
@@ -24,8 +23,7 @@ Public API
 -> ``(SnapshotRecord, features)``; ``probe_snapshots(records, features, data, ...)`` (all snapshots'
 probes trained in one stack); ``measure_all(...)``; ``save_records`` / ``load_records``
 ``THRESHOLDS``; ``series(records, data)`` -> ``dict[name, Series]``; ``onset(series)`` -> :class:`Onset`
-``order_claims(onsets)`` -> ``list[Evidence]``; plots: ``plot_probe_heatmap``, ``plot_series``,
-``plot_clears``, ``plot_onsets``
+``order_claims(onsets)`` -> ``list[Evidence]``. The plots: :mod:`helpers.viz.emergence`.
 """
 
 from __future__ import annotations
@@ -48,7 +46,7 @@ from helpers.claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, dec
 from helpers.experiments.attention import attention_accuracy
 from helpers.data.pairs import views_from_samples
 from helpers.models import load
-from helpers.models.organism import available_checkpoints, read_checkpoint, resolve_checkpoint
+from helpers.models.organism import available_checkpoints, read_organism_checkpoint, resolve_checkpoint
 from helpers.verdicts import ATTENTION, scene_groups
 
 N_BOOT = 1000
@@ -100,7 +98,8 @@ def snapshot_list(model_name: str, checkpoints: Sequence[str | Path] | None = No
         path = resolve_checkpoint(c) if model_name == "organism" else Path(c)
         if not path.is_file():
             raise FileNotFoundError(f"snapshot {c} does not exist: give local checkpoint files")
-        meta_step = json.loads(read_checkpoint(path)[1].get("step", "null")) if model_name == "organism" else None
+        meta_step = (json.loads(read_organism_checkpoint(path)[1].get("step", "null")) if model_name == "organism"
+                     else None)
         name = str(c) if model_name == "organism" and not Path(str(c)).suffix else path.stem
         out.append(Snapshot(name, _step_of(path, meta_step), str(path)))
     if len(out) < 2:
@@ -154,7 +153,7 @@ class EmergenceData:
 
 def _in_test_order(rows: list[dict], test: Sequence) -> list[dict]:
     """``fixed_pose_per_config_rows`` lists the test pairs configuration by configuration: undo that."""
-    configs = [ev._config(s) for s in test]
+    configs = [ev.pair_config(s) for s in test]
     order = [i for c in dict.fromkeys(configs) for i, x in enumerate(configs) if x == c]
     if len(order) != len(rows):
         raise ValueError(f"{len(rows)} blind rows for {len(test)} test pairs: a configuration has no train pairs")
@@ -246,60 +245,24 @@ def matching_heads(acc, num_layers: int, n_heads: int | None = None, seed: int =
 
 
 @torch.no_grad()
-def features_and_cameras(model, views: torch.Tensor, hook: str, batch_size: int = 8
-                         ) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
-    """:func:`helpers.experiments.probing.extract_layer_features` ``(N, L, S, C)`` and
-    :func:`helpers.scoring.predict_cameras` of the same views from one forward pass (the test split
-    is both probed and scored; a test checks both against the functions they stand for)."""
-    name = "layers.*.hook_camera_token" if hook == "camera_token" else "layers.*.hook_features"
-    reduce = (lambda x, n: x.detach().float().cpu()) if hook == "camera_token" else \
-        (lambda x, n: x.detach().float().mean(2).cpu())
-    device = next(model.parameters()).device
-    feats, ext, K, valid = [], [], [], []
-    for b in range(0, len(views), batch_size):
-        pred, trace = model.run_with_trace(views[b:b + batch_size].to(device), name, reduce=reduce)
-        feats.append(trace.stack(name).transpose(0, 1))
-        ext.append(ev._np(pred.extrinsics))
-        K.append(ev._np(pred.intrinsics))
-        valid.append(pred.valid.cpu().numpy())
-    return torch.cat(feats).contiguous(), {"extrinsics": np.concatenate(ext), "intrinsics": np.concatenate(K),
-                                           "valid": np.concatenate(valid)}
-
-
-def camera_scores(cams: dict[str, np.ndarray], samples: Sequence) -> list[dict]:
-    """:func:`helpers.scoring.camera_rows` from cameras already predicted (``predict_cameras`` output)."""
-    rows = []
-    for k, s in enumerate(samples):
-        e = ev.pose_errors(cams["extrinsics"][k:k + 1], np.asarray(s.extrinsics)[None])
-        F = ev.pose_fundamental(cams["intrinsics"][k, 0], cams["extrinsics"][k, 0],
-                                cams["intrinsics"][k, 1], cams["extrinsics"][k, 1])
-        ok = bool(cams["valid"][k]) and bool(np.isfinite(F).all())
-        rows.append({"method": "model", "config": ev._config(s), "rot_err": float(e["rot_err"][0]),
-                     "trans_err": float(e["trans_err"][0]), "valid": ok,
-                     "sampson": ev.sampson_rms(s.pts1, s.pts2, F) if ok else float("nan")})
-    return rows
-
-
-@torch.no_grad()
 def measure_snapshot(model, snap: Snapshot, data: EmergenceData, *, knockout: bool = False, seed: int = 0,
                      batch_size: int = 8) -> tuple[SnapshotRecord, dict[str, torch.Tensor]]:
     """Chapters 3, 5 (and 6 with ``knockout``) on one snapshot, and its probe features.
 
     Returns the record (probe fields empty) and ``{split: (N, L, S, C)}`` camera-token features
-    (chapter 4's :func:`helpers.experiments.probing.extract_layer_features`, read once per snapshot).
+    (chapter 4's :func:`helpers.experiments.probing.extract_layer_features`, read once per snapshot; the
+    test split's cameras come from a second forward pass, :func:`helpers.scoring.score_run`).
     """
     device = next(model.parameters()).device
     feats = {k: torch.cat([P.extract_layer_features(model, v[b:b + batch_size].to(device), data.probe[k].hook)
-                           for b in range(0, len(v), batch_size)]) for k, v in data.views.items() if k != "test"}
-    feats["test"], cams = features_and_cameras(model, data.views["test"], data.probe["test"].hook, batch_size)
-    rows = camera_scores(cams, data.test)
+                           for b in range(0, len(v), batch_size)]) for k, v in data.views.items()}
+    cams = ev.score_run(model, data.test, batch_size=batch_size, device=device)
     acc = attention_accuracy(model, data.pairs, batch_size=batch_size)
     pp = acc.per_pair
     rec = SnapshotRecord(snap.name, snap.step, list(acc.layers), pp["hits"][..., 0].numpy(),
                          pp["disp_hits"][..., 0].numpy(), pp["counts"][:, 0].numpy(), pp["disp_counts"][:, 0].numpy(),
                          pp["expected"][:, 0].numpy(), pp["disp_expected"][:, 0].numpy(), pp["same"][:, 0].numpy(),
-                         np.array([r["rot_err"] for r in rows]), np.array([r["sampson"] for r in rows]),
-                         np.array([r["valid"] for r in rows]), matching_heads(acc, model.num_layers, seed=seed))
+                         cams.rot_err, cams.errors, cams.valid, matching_heads(acc, model.num_layers, seed=seed))
     if knockout:
         clean = ko.clean_run(model, data.pairs, batch_size)
         rec.knockout = {"clean": np.where(clean.valid, clean.errors, np.nan)}
@@ -481,7 +444,7 @@ def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: 
         out[key] = Series(key, steps, value, np.stack([_boot(f, npairs, pg, n_boot, seed + 1) for f in fns]), thr, True,
                           len(set(pg)), label, f"{THRESHOLDS['matching']:g}x chance and the untrained snapshot")
 
-    moving = np.array([ev._config(s) != "stereo" for s in data.test])
+    moving = np.array([ev.pair_config(s) != "stereo" for s in data.test])
     blind = data.blind_rot
     def cam_gain(rot):
         return lambda i: 1 - _med(rot, i, moving) / _med(blind, i, moving)
@@ -545,75 +508,3 @@ def order_claims(onsets: dict[str, Onset]) -> list[Evidence]:
             out[k] = dataclasses.replace(out[k], verdict=INCONCLUSIVE,
                                          note=f"{' and '.join(missing)}: no onset within training at this scale")
     return out
-
-
-# ============================================================================ plots (no measuring below)
-def plot_probe_heatmap(ax, records: Sequence[SnapshotRecord], constant_median: float):
-    """Median probe error per (snapshot, layer): one row per snapshot in step order (the snapshots are
-    log-spaced, so the rows are a log-spaced steps axis), blue below the constant F, red above."""
-    from matplotlib.colors import TwoSlopeNorm
-
-    med = np.array([np.median(r.probe_err, 1) for r in records])            # (S, L)
-    span = max(float(np.abs(med - constant_median).max()), 1e-6)
-    norm = TwoSlopeNorm(vcenter=constant_median, vmin=constant_median - span, vmax=constant_median + span)
-    im = ax.imshow(med, cmap="RdBu_r", norm=norm, aspect="auto", origin="lower", interpolation="nearest")
-    ax.set_yticks(range(len(records)), [f"{r.name} ({r.step})" if r.name != f"step-{r.step}" else str(r.step)
-                                        for r in records])
-    ax.set(xlabel="layer", ylabel="snapshot (training step)",
-           title=f"F probe: median test error (px); white = constant F ({constant_median:.2f})")
-    ax.figure.colorbar(im, ax=ax, label="px")
-    return im
-
-
-def plot_series(ax, s: Series, onset_: Onset | None = None, color: str = "C0", label: str | None = None):
-    """A series over steps (log axis, init at 1) with its 95% band, threshold and onset."""
-    steps = np.maximum(s.steps, 1)
-    iv = s.interval()
-    ax.fill_between(steps, iv[:, 0], iv[:, 1], color=color, alpha=0.2, lw=0)
-    ax.plot(steps, s.value, "o-", color=color, label=label or s.label)
-    ax.axhline(s.threshold, color=color, ls=":", lw=1)
-    if onset_ is not None and onset_.index is not None:
-        ax.axvline(max(onset_.step, 1), color=color, ls="--", lw=1)
-    ax.set_xscale("log")
-    ax.set_xlabel("training step (init at 1)")
-
-
-def plot_clears(ax, series_: Sequence[Series], all_steps: Sequence[int]):
-    """Quantity x snapshot grid: below the threshold (white), beyond it on the full sample (light) or
-    with the whole 95% interval beyond it (dark); grey where a quantity was not measured."""
-    from matplotlib.colors import ListedColormap
-
-    grid = np.full((len(series_), len(all_steps)), np.nan)
-    for y, s in enumerate(series_):
-        level = s.beyond(s.value).astype(float) + s.clears()
-        for st, v in zip(s.steps, level):
-            grid[y, list(all_steps).index(int(st))] = v
-    cmap = ListedColormap(["white", "#9ecae1", "#08519c"])
-    cmap.set_bad("0.85")
-    ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, vmin=-0.5, vmax=2.5, aspect="auto", interpolation="nearest")
-    ax.set_xticks(range(len(all_steps)), [str(s) for s in all_steps], rotation=45, fontsize=9)
-    ax.set_yticks(range(len(series_)), [s.name for s in series_])
-    ax.set_xticks(np.arange(len(all_steps) + 1) - 0.5, minor=True)
-    ax.set_yticks(np.arange(len(series_) + 1) - 0.5, minor=True)
-    ax.grid(which="minor", color="0.6", lw=0.5)
-    ax.tick_params(which="minor", length=0)
-    ax.set(xlabel="training step", title="beyond the threshold: light = estimate, dark = whole interval")
-
-
-def plot_onsets(ax, onsets: Sequence[Onset], all_steps: Sequence[int]):
-    """The order of events: each quantity's onset (dot) and its 95% resampling interval (bar)."""
-    top = max(all_steps) * 1.6
-    for y, o in enumerate(onsets):
-        lo = max(o.lo_step, 1) if np.isfinite(o.lo_step) else top
-        hi = max(o.hi_step, 1) if np.isfinite(o.hi_step) else top
-        ax.plot([lo, hi], [y, y], lw=6, alpha=0.35, color=f"C{y}", solid_capstyle="butt")
-        if o.step is not None:
-            ax.plot(max(o.step, 1), y, "o", color=f"C{y}", ms=8)
-        else:
-            ax.text(top, y, " none", va="center", fontsize=9)
-    for st in all_steps:
-        ax.axvline(max(st, 1), color="0.85", lw=0.8, zorder=0)
-    ax.axvline(top, color="0.5", lw=0.8, ls=":")
-    ax.set(xscale="log", yticks=range(len(onsets)), yticklabels=[o.name for o in onsets],
-           xlabel="training step (init at 1; dotted: after the last snapshot)", title="order of events")
-    ax.set_ylim(-0.6, len(onsets) - 0.4)

@@ -2,7 +2,7 @@
 
 Chapter 5 (:mod:`helpers.experiments.attention`) scores a cross-view head by the argmax of its post-softmax
 pattern over the other view's patches. This module asks three further questions, results as data
-(plotting in separate ``plot_*`` functions):
+(their figures: :mod:`helpers.viz.head_matching`):
 
 * **Pre vs post softmax** -- :func:`head_matching` reads, for every cross-view head, both the raw scores
   ``s = q k^T / sqrt(Dh)`` (``attn.hook_scores``) and the pattern ``p = softmax(s)`` over the *whole* row
@@ -29,7 +29,7 @@ pattern over the other view's patches. This module asks three further questions,
 * **A head as a matcher** -- :func:`cost_volumes` averages the chosen heads' patterns (or scores) into
   one view1->view2 and one view2->view1 volume; :func:`mutual_nearest` keeps the mutual patch matches,
   :func:`patch_centres` turns them into points (the centre of each patch: a patch-level matcher is
-  quantised to the patch grid), and :func:`score_matches` fits F by RANSAC (OpenCV, as
+  quantised to the patch grid), and :func:`helpers.scoring.match_scores` fits F by RANSAC (OpenCV, as
   :mod:`helpers.geometry.matching`) and scores it by the Sampson error against the dense ground truth and the
   rotation error of the pose it implies. :func:`sift_rows` is SIFT + ratio test + RANSAC scored the same way.
 
@@ -47,12 +47,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from helpers import geometry, stats
-from helpers.experiments.attention import (DIRECTIONS, _batches, _geometry, _model_device, chance_level, dilate_patch_map,
-                             patch_maps_for)
-from helpers.data.pairs import views_from_samples
-from helpers.scoring import relative_pose, rotation_error_deg, sampson_rms
-from helpers.geometry.matching import estimate_fundamental, sift_matches
+from helpers import scoring, stats
+from helpers.data.pairs import DIRECTIONS, direction_views, pixel_to_patch, views_from_samples
+from helpers.experiments.attention import chance_level, dilate_patch_map, patch_maps_for, sample_batches
+from helpers.models import model_device, patch_geometry
 
 #: metric -> (numerator tally, denominator tally) of :class:`HeadMatching`
 METRICS: dict[str, tuple[str, str]] = {
@@ -241,15 +239,17 @@ def head_matching(model, samples: Sequence, batch_size: int = 4, label: str = ""
     samples = list(samples)
     if not samples:
         raise ValueError("head_matching needs at least one pair")
-    device = _model_device(model)
+    device = model_device(model)
     names = set(model.hook_names())
     per_pair: dict[tuple[int, str, str], list[Tensor]] = {}
     consts: dict[str, list[Tensor]] = {k: [] for k in ("sources", "expected", "expected3", "mutual_expected")}
     has_scores = True
     grid = ps = None
-    for batch in _batches(samples, batch_size):
+    for batch in sample_batches(samples, batch_size):
         views = views_from_samples(batch).to(device)
-        sites, grid, ps = _geometry(model, tuple(views.shape[-2:]), None)
+        hw = tuple(views.shape[-2:])
+        ps, grid = patch_geometry(model, hw)
+        sites = model.attention_sites(2, hw)
         maps = [patch_maps_for(s, ps, grid) for s in batch]
         pm = {d: torch.stack([m[d] for m in maps]).to(device) for d in DIRECTIONS}
         near = {d: dilate_patch_map(m, grid, neighbourhood) for d, m in pm.items()}
@@ -265,7 +265,7 @@ def head_matching(model, samples: Sequence, batch_size: int = 4, label: str = ""
         fns = {}
         for site in sites:
             base = site.name.rsplit(".", 1)[0]
-            covered = [(d, sd) for d, sd in DIRECTIONS.items() if site.covers(*sd)]
+            covered = [(d, direction_views(d)) for d in DIRECTIONS if site.covers(*direction_views(d))]
             if f"{base}.hook_scores" in names:
                 def keep_scores(x, n, base=base):
                     cache[base] = x
@@ -298,7 +298,7 @@ def head_matching(model, samples: Sequence, batch_size: int = 4, label: str = ""
     for (layer, d, name), v in per_pair.items():
         t = tallies.setdefault(name, torch.full((n, len(layers), num_heads, 2), math.nan, dtype=torch.float64))
         v = torch.cat(v)
-        t[:, layers.index(layer), : v.shape[1], list(DIRECTIONS).index(d)] = v
+        t[:, layers.index(layer), : v.shape[1], DIRECTIONS.index(d)] = v
     return HeadMatching(tallies=tallies, consts={k: torch.cat(v) for k, v in consts.items()}, layers=layers,
                         heads=tuple(range(num_heads)), grid=tuple(grid), patch_size=int(ps), has_scores=has_scores,
                         label=label)
@@ -321,11 +321,13 @@ def cost_volumes(model, samples: Sequence, heads: Sequence[tuple[int, int]], sou
     heads = [(int(l), int(h)) for l, h in heads]
     if not heads:
         raise ValueError("cost_volumes needs at least one (layer, head)")
-    device = _model_device(model)
+    device = model_device(model)
     out12, out21 = [], []
-    for batch in _batches(list(samples), batch_size):
+    for batch in sample_batches(list(samples), batch_size):
         views = views_from_samples(batch).to(device)
-        sites, _, _ = _geometry(model, tuple(views.shape[-2:]), None)
+        hw = tuple(views.shape[-2:])
+        patch_geometry(model, hw)  # the pairs must be at the model's input size
+        sites = model.attention_sites(2, hw)
         acc = {d: 0.0 for d in DIRECTIONS}
         fns = {}
         for site in sites:
@@ -335,7 +337,8 @@ def cost_volumes(model, samples: Sequence, heads: Sequence[tuple[int, int]], sou
             name = site.name if source == "pattern" else site.name.rsplit(".", 1)[0] + ".hook_scores"
 
             def reduce(x, n, site=site, chosen=chosen):
-                for d, (src, dst) in DIRECTIONS.items():
+                for d in DIRECTIONS:
+                    src, dst = direction_views(d)
                     if site.covers(src, dst):
                         acc[d] = acc[d] + site.patch_block(x, src, dst)[:, chosen].float().sum(1)
             fns[name] = reduce
@@ -376,30 +379,6 @@ def match_points(c12: Tensor, c21: Tensor, grid: tuple[int, int], patch_size: in
     return patch_centres(pairs[:, 0], grid, patch_size), patch_centres(pairs[:, 1], grid, patch_size), pairs
 
 
-def score_matches(sample, pts1: np.ndarray, pts2: np.ndarray, threshold: float, seed: int = 0) -> dict:
-    """RANSAC F from matches (``helpers.geometry.matching.estimate_fundamental``), scored against the pair's truth.
-
-    Returns ``{"matches", "inliers", "valid", "sampson" (px, mean root Sampson over the dense ground-truth
-    correspondences), "rot_err" (deg, of the pose from E = K2^T F K1 with the true intrinsics)}``;
-    ``sampson`` and ``rot_err`` are NaN when no F is found (fewer than 8 matches, degenerate).
-    """
-    F, inl = estimate_fundamental(pts1, pts2, method="ransac", threshold=threshold, seed=seed)
-    row = {"matches": int(len(pts1)), "inliers": 0 if inl is None else int(inl.sum()), "valid": F is not None,
-           "sampson": math.nan, "rot_err": math.nan}
-    if F is None:
-        return row
-    row["sampson"] = sampson_rms(sample.pts1, sample.pts2, F)
-    K1, K2 = np.asarray(sample.K[0], np.float64), np.asarray(sample.K[1], np.float64)
-    E = K2.T @ F @ K1
-    try:
-        R, _, _ = geometry.pose_from_essential(E, pts1[inl], pts2[inl], K1, K2)
-        R_gt, _ = relative_pose(np.asarray(sample.extrinsics[0]), np.asarray(sample.extrinsics[1]))
-        row["rot_err"] = float(rotation_error_deg(np.asarray(R)[None], R_gt[None])[0])
-    except ValueError:  # E of rank < 2 or no pose puts the matches in front: no pose from this F
-        pass
-    return row
-
-
 def volume_rows(samples: Sequence, c12: Tensor, c21: Tensor, grid: tuple[int, int], patch_size: int,
                 label: str, threshold: float | None = None, seed: int = 0) -> list[dict]:
     """Per pair: mutual-nearest patch matches of the volumes -> patch centres -> F by RANSAC -> scores.
@@ -415,7 +394,7 @@ def volume_rows(samples: Sequence, c12: Tensor, c21: Tensor, grid: tuple[int, in
         m = patch_maps_for(s, patch_size, grid)["12"]
         correct = float(m[pairs[:, 0], pairs[:, 1]].float().mean()) if len(pairs) else math.nan
         rows.append({"method": label, "config": str(s.meta.get("config", "all")), "correct": correct,
-                     **score_matches(s, p1, p2, thr, seed)})
+                     **scoring.match_scores(s, p1, p2, "ransac", thr, seed, pose=True)})
     return rows
 
 
@@ -426,10 +405,9 @@ def oracle_patch_matches(pts1: np.ndarray, pts2: np.ndarray, grid: tuple[int, in
     (from dense ground truth ``pts1, pts2 (N, 2)``). Its F error is what patch-centre quantisation alone costs.
     """
     p1, p2 = np.asarray(pts1, np.float64), np.asarray(pts2, np.float64)
-    c1, c2 = np.floor((p1 + 0.5) / patch_size).astype(int), np.floor((p2 + 0.5) / patch_size).astype(int)
-    rows, cols = grid
-    ok = (c1 >= 0).all(1) & (c1[:, 0] < cols) & (c1[:, 1] < rows) & (c2 >= 0).all(1) & (c2[:, 0] < cols) & (c2[:, 1] < rows)
-    i, j = c1[ok, 1] * cols + c1[ok, 0], c2[ok, 1] * cols + c2[ok, 0]
+    i, j = pixel_to_patch(p1, patch_size, grid), pixel_to_patch(p2, patch_size, grid)
+    ok = (i >= 0) & (j >= 0)                      # both points inside the patch grid
+    i, j = i[ok], j[ok]
     dist = np.abs(p1[ok] - patch_centres(i, grid, patch_size)).sum(1)
     order = np.lexsort((dist, i))                 # by patch, nearest to its centre first
     first = np.unique(i[order], return_index=True)[1]
@@ -450,13 +428,14 @@ def oracle_rows(samples: Sequence, patch_size: int, grid: tuple[int, int] | None
         pairs = oracle_patch_matches(s.pts1, s.pts2, g, patch_size)
         p1, p2 = patch_centres(pairs[:, 0], g, patch_size), patch_centres(pairs[:, 1], g, patch_size)
         rows.append({"method": f"true patch matches ({patch_size} px cells)", "config": str(s.meta.get("config", "all")),
-                     "correct": 1.0, **score_matches(s, p1, p2, thr, seed)})
+                     "correct": 1.0, **scoring.match_scores(s, p1, p2, "ransac", thr, seed, pose=True)})
     return rows
 
 
 def sift_rows(samples: Sequence, upsample: int = 1, threshold: float = 1.0, ratio: float = 0.8,
               seed: int = 0, hires: Sequence | None = None) -> list[dict]:
-    """SIFT + Lowe's ratio test + RANSAC (``helpers.geometry.matching``) per pair, scored as :func:`volume_rows`.
+    """SIFT + Lowe's ratio test + RANSAC per pair (:func:`helpers.scoring.sift_rows`), scored as
+    :func:`volume_rows` (with the rotation error of the pose from its F, and ``correct`` NaN).
 
     upsample: SIFT runs on images enlarged this many times (small renders give it few keypoints); the
         keypoints are mapped back to the original pixels (``x = (x_big + 0.5) / u - 0.5``).
@@ -464,27 +443,9 @@ def sift_rows(samples: Sequence, upsample: int = 1, threshold: float = 1.0, rati
         :func:`helpers.data.synthetic.scenes.render_pair` does): SIFT runs on those images instead, its keypoints are
         mapped back the same way, and F is scored on ``samples``' ground truth.
     """
-    import cv2
-
-    if hires is not None and len(hires) != len(samples):
-        raise ValueError(f"hires has {len(hires)} pairs for {len(samples)} samples: render the same pairs")
-    rows = []
-    for k, s in enumerate(samples):
-        im1, im2 = np.asarray(s.images[0]), np.asarray(s.images[1])
-        u = upsample
-        if hires is not None:
-            im1, im2 = np.asarray(hires[k].images[0]), np.asarray(hires[k].images[1])
-            u = im1.shape[1] / s.images[0].shape[1]
-        elif upsample > 1:
-            im1, im2 = (cv2.resize(im, None, fx=upsample, fy=upsample, interpolation=cv2.INTER_CUBIC)
-                        for im in (im1, im2))
-        p1, p2 = sift_matches(im1, im2, ratio=ratio)
-        p1, p2 = ((p + 0.5) / u - 0.5 for p in (p1.astype(np.float64), p2.astype(np.float64)))
-        label = ("SIFT" + (f" ({upsample}x upsampled)" if upsample > 1 else "")) if hires is None \
-            else f"SIFT ({u:g}x renders)"
-        rows.append({"method": label, "config": str(s.meta.get("config", "all")), "correct": math.nan,
-                     **score_matches(s, p1, p2, threshold, seed)})
-    return rows
+    rows = scoring.sift_rows(samples, "ransac", threshold, upsample, ratio=ratio, seed=seed, hires=hires,
+                             label="SIFT", pose=True, keypoint_dtype=np.float64)
+    return [{"method": r["method"], "config": r["config"], "correct": math.nan, **r} for r in rows]
 
 
 def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], key: str = "sampson", n_boot: int = 2000,
@@ -510,116 +471,3 @@ def compare(rows_a: Sequence[dict], rows_b: Sequence[dict], key: str = "sampson"
     else:
         out.update(diff=math.nan, lo=math.nan, hi=math.nan, median_a=math.nan, median_b=math.nan, wins_a=math.nan)
     return out
-
-
-# ----------------------------------------------------------------------------------------------
-# figures (each takes the results above; no computation of its own)
-# ----------------------------------------------------------------------------------------------
-
-CONFIG_COLOURS = {"stereo": "C0", "small": "C1", "medium": "C2", "large": "C3"}
-
-
-def plot_pre_post(ax, hm: HeadMatching, neighbourhood: bool = False, direction: int = 0):
-    """Per layer, the best head's soft accuracy from the scores (softmax over the other view) and from the
-    model's pattern (whole-row softmax), with the argmax accuracy (identical for both) and chance."""
-    sfx = "3" if neighbourhood else ""
-    for metric, style, lab in ((f"soft_pre{sfx}", "-o", "pre-softmax scores (softmax over view 2)"),
-                               (f"soft_post{sfx}", "-s", "post-softmax pattern (whole row)"),
-                               ("argmax_post", ":^", "argmax hit rate (pre = post)")):
-        ax.plot(hm.layers, hm.per_layer(metric)[:, direction].numpy(), style, ms=4, label=lab)
-    chance = float(hm.chance(f"soft_post{sfx}")[direction])
-    ax.axhline(chance, color="k", ls=":", lw=1, label=f"chance ({chance:.3f})")
-    ax.set_xlabel("layer")
-    ax.set_ylabel("mass on the true patch" + (" or its 3x3 neighbours" if neighbourhood else "") + "\n(best head)")
-    ax.set_ylim(0, 1)
-    return ax
-
-
-def plot_mutual(axes, hm: HeadMatching, direction: int = 0):
-    """Left: per layer, the best head's mutual fraction with its chance. Right: every head's accuracy over
-    its mutual matches against over all its matches (colour: the mutual fraction)."""
-    ax = axes[0]
-    ax.plot(hm.layers, hm.per_layer("mutual_fraction")[:, direction].numpy(), "-o", ms=4, label="best head")
-    ax.plot(hm.layers, hm.per_layer("mutual_fraction", "mean")[:, direction].numpy(), "--s", ms=3, label="mean head")
-    ch = float(hm.chance("mutual_fraction")[direction])
-    ax.axhline(ch, color="k", ls=":", lw=1, label=f"chance 1/P ({ch:.4f})")
-    ax.set_xlabel("layer")
-    ax.set_ylabel("fraction of sources that are mutual")
-    ax.set_ylim(bottom=0)
-    ax.legend(fontsize=9)
-    ax = axes[1]
-    a = hm.rate("argmax_post")[..., direction].flatten().numpy()
-    mu = hm.rate("mutual_accuracy")[..., direction].flatten().numpy()
-    fr = hm.rate("mutual_fraction")[..., direction].flatten().numpy()
-    sc = ax.scatter(a, mu, c=fr, cmap="viridis", s=25, vmin=0)
-    ax.plot([0, 1], [0, 1], color="gray", lw=1, ls="--")
-    ax.axhline(float(hm.chance("mutual_accuracy")[direction]), color="k", ls=":", lw=1)
-    ax.set_xlabel("accuracy, all argmax matches")
-    ax.set_ylabel("accuracy, mutual matches only")
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1.02)
-    ax.figure.colorbar(sc, ax=ax, fraction=0.046, pad=0.04).set_label("mutual fraction")
-    return axes
-
-
-def plot_pairs_scatter(ax, rows_a: Sequence[dict], rows_b: Sequence[dict], key: str = "sampson",
-                       floor: float = 0.01):
-    """Per pair, method a's error (y) against b's (x), log axes, coloured by camera configuration;
-    failures (no F) drawn at the top / right edge as crosses."""
-    a = np.array([r[key] for r in rows_a], float)
-    b = np.array([r[key] for r in rows_b], float)
-    hi = float(np.nanmax(np.concatenate([a, b, [1.0]]))) * 2
-    for cfg, col in CONFIG_COLOURS.items():
-        sel = np.array([r["config"] == cfg for r in rows_a])
-        if not sel.any():
-            continue
-        x, y = np.clip(b[sel], floor, None), np.clip(a[sel], floor, None)
-        fail = ~np.isfinite(x) | ~np.isfinite(y)
-        ax.scatter(x[~fail], y[~fail], s=18, color=col, label=cfg)
-        ax.scatter(np.where(np.isfinite(x), x, hi)[fail], np.where(np.isfinite(y), y, hi)[fail], s=30,
-                   color=col, marker="x")
-    ax.plot([floor, hi], [floor, hi], color="gray", ls="--", lw=1)
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel(f"{rows_b[0]['method']}: {key} error")
-    ax.set_ylabel(f"{rows_a[0]['method']}: {key} error")
-    ax.legend(fontsize=9, title="below the diagonal: y is better", title_fontsize=9)
-    return ax
-
-
-def plot_differences(ax, comparisons: dict[str, dict], unit: str = "px"):
-    """Paired median differences (matcher - baseline) with their bootstrap intervals, one bar per comparison."""
-    labels = list(comparisons)
-    d = np.array([comparisons[k]["diff"] for k in labels])
-    lo = np.array([comparisons[k]["lo"] for k in labels])
-    hi = np.array([comparisons[k]["hi"] for k in labels])
-    y = np.arange(len(labels))
-    ax.barh(y, d, color=["C2" if h < 0 else "C3" if l > 0 else "C7" for l, h in zip(lo, hi)])
-    ax.errorbar(d, y, xerr=[d - lo, hi - d], fmt="none", ecolor="k", capsize=3)
-    ax.axvline(0, color="k", lw=1)
-    ax.set_yticks(y, [f"{k}\n(n={comparisons[k]['n']})" for k in labels], fontsize=9)
-    ax.set_xlabel(f"paired median difference ({unit}); < 0: the attention matcher is better")
-    return ax
-
-
-def plot_matches(axes, sample, pts1: np.ndarray, pts2: np.ndarray, correct: np.ndarray | None = None,
-                 patch_size: int | None = None, max_lines: int = 60, seed: int = 0):
-    """The two views side by side on ``axes[0]`` with match lines (green: a true patch match, red: not)."""
-    ax = axes if not isinstance(axes, (list, tuple, np.ndarray)) else np.atleast_1d(axes)[0]
-    im1, im2 = np.asarray(sample.images[0]), np.asarray(sample.images[1])
-    w = im1.shape[1]
-    ax.imshow(np.concatenate([im1, im2], 1))
-    idx = np.arange(len(pts1))
-    if len(idx) > max_lines:
-        idx = np.sort(np.random.default_rng(seed).choice(idx, max_lines, replace=False))
-    for k in idx:
-        ok = True if correct is None else bool(correct[k])
-        ax.plot([pts1[k, 0], pts2[k, 0] + w], [pts1[k, 1], pts2[k, 1]], color="lime" if ok else "red", lw=0.8)
-    if patch_size:
-        for x in range(0, 2 * w + 1, patch_size):
-            ax.axvline(x - 0.5, color="w", lw=0.2, alpha=0.5)
-        for yv in range(0, im1.shape[0] + 1, patch_size):
-            ax.axhline(yv - 0.5, color="w", lw=0.2, alpha=0.5)
-    ax.set_xticks([])
-    ax.set_yticks([])
-    return ax

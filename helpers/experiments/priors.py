@@ -7,33 +7,30 @@ The perturbations:
 * lighting variants, repetition scenes and focal lengths are rendered by :mod:`helpers.data.synthetic.scenes`
   (``render_pair(..., lighting=(name1, name2), copies=k, focal_mm=f)``).
 
-The methods compared on every perturbation, each scored the same way (:func:`summarize`): the
-model (F from its predicted cameras), SIFT + 8-point + RANSAC, SIFT + USAC MAGSAC (OpenCV), and
-LoFTR (kornia) when its weights are present locally. A **failure** is an invalid output or a
-Sampson error above 10 px, as the study defines it; the median error is taken over successes.
+The methods compared on every perturbation (:func:`compare_methods`), each scored the same way by
+:mod:`helpers.scoring` (a :class:`~helpers.scoring.PairScores` per method): the model (F from its
+predicted cameras, :func:`~helpers.scoring.score_run`), SIFT + 8-point + RANSAC and SIFT + USAC MAGSAC
+(OpenCV, :func:`~helpers.scoring.sift_rows`), and LoFTR (kornia, :class:`LoFTRMatcher`, through
+:func:`~helpers.scoring.matcher_rows`) when its weights are present locally. A **failure** is an invalid
+output or a Sampson error above 10 px at 518 px, as the study defines it
+(:func:`helpers.scoring.failure_summary`); the median error is taken over successes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 import torch
 
 from helpers import stats
+from helpers.data.pairs import patch_correspondences, views_from_samples
+from helpers.scoring import (PairScores, failure_summary, failure_threshold_px, matcher_rows, score_run,
+                             sift_rows)
 
-FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error, at its 518 px images
-STUDY_WIDTH_PX = 518
-
-
-def failure_threshold_px(width: int) -> float:
-    """The study's 10 px failure threshold scaled to an image ``width`` px wide (the same fraction of
-    the image: 10 px at 518 px is ~1.9 px at 96 px)."""
-    if width <= 0:
-        raise ValueError(f"image width must be positive, got {width}")
-    return FAILURE_PX * width / STUDY_WIDTH_PX
+BASELINES = {"sift_ransac": "ransac", "sift_magsac": "magsac"}  # name -> OpenCV method of the SIFT baseline
 
 
 # ----------------------------------------------------------------------------------------------
@@ -69,8 +66,6 @@ def occlude(sample, patch_size: int, n_patches: int, rng: np.random.Generator, n
         on_object: prefer source patches whose pixels see an object rather than the floor
             (``sample.ids`` > 1 where the renderer provides ids).
     """
-    from helpers.data import patch_correspondences
-
     corr = np.asarray(patch_correspondences(sample, patch_size, "12"))
     candidates = np.flatnonzero(corr.any(1))
     if on_object and getattr(sample, "ids", None) is not None:
@@ -114,8 +109,6 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
     Returns:
         bool ``(layers, heads, n)``; sum over the first two axes for "number of matching heads".
     """
-    from helpers.data import views_from_samples
-
     views = views_from_samples([sample], device)
     sites = [s for s in model.attention_sites(2, tuple(views.shape[-2:])) if s.covers(0, 1)]
     src = torch.as_tensor(sources, device=device)
@@ -136,52 +129,6 @@ def matched_heads(model, sample, sources: np.ndarray, targets: np.ndarray, devic
 # ----------------------------------------------------------------------------------------------
 # methods, scored the same way
 # ----------------------------------------------------------------------------------------------
-
-def mean_root_sampson(F: np.ndarray, sample) -> float:
-    """Mean root Sampson distance (px) of ``F`` on the pair's ground-truth correspondences:
-    :func:`helpers.scoring.sampson_rms`, the per-pair score every chapter uses."""
-    from helpers.scoring import sampson_rms
-
-    return sampson_rms(sample.pts1, sample.pts2, F)
-
-
-@torch.no_grad()
-def model_errors(model, samples: Sequence, batch_size: int = 8, device="cpu") -> tuple[np.ndarray, np.ndarray]:
-    """Sampson error (px) of the F from the model's predicted cameras, and validity, per pair."""
-    from helpers.data import views_from_samples
-    from helpers.experiments.knockout import pair_errors
-
-    errors, valid = [], []
-    for start in range(0, len(samples), batch_size):
-        chunk = samples[start:start + batch_size]
-        pred = model(views_from_samples(chunk, device))
-        e, v = pair_errors(pred, chunk)
-        errors.append(e)
-        valid.append(v)
-    return np.concatenate(errors), np.concatenate(valid)
-
-
-BASELINES = ("sift_ransac", "sift_magsac")
-
-
-def baseline_errors(samples: Sequence, method: str = "sift_ransac", upsample: int = 1,
-                    threshold_px: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """SIFT matches then F by OpenCV: ``"sift_ransac"`` (8-point inside RANSAC) or ``"sift_magsac"``.
-
-    The classical baseline of chapter 3 (:func:`helpers.scoring.sift_rows`) as arrays.
-    upsample: SIFT runs on images enlarged by this factor (points scaled back), since it finds
-        few keypoints in the small images the organism uses; 1 = the images as the model sees them.
-    Returns ``(errors (N,), valid (N,))``; no F (too few matches, RANSAC failure) is invalid.
-    """
-    from helpers.scoring import sift_rows
-
-    cv_method = {"sift_ransac": "ransac", "sift_magsac": "magsac"}
-    if method not in cv_method:
-        raise ValueError(f"unknown baseline {method!r}; choose one of {BASELINES}")
-    rows = sift_rows(samples, method=cv_method[method], threshold=threshold_px, upsample=upsample)
-    errors = np.array([r["sampson"] for r in rows], float).reshape(len(samples))
-    return errors, np.isfinite(errors)
-
 
 class LoFTRMatcher:
     """LoFTR (kornia) loaded from a local checkpoint; kornia's own download is never used."""
@@ -210,33 +157,6 @@ class LoFTRMatcher:
         return out["keypoints0"][keep].cpu().numpy(), out["keypoints1"][keep].cpu().numpy()
 
 
-def matcher_errors(samples: Sequence, matcher: LoFTRMatcher, threshold_px: float = 1.0):
-    """Errors and validity of LoFTR matches + MAGSAC, scored as :func:`baseline_errors`."""
-    from helpers.geometry.matching import estimate_fundamental
-
-    errors = np.full(len(samples), np.nan)
-    valid = np.zeros(len(samples), bool)
-    for i, s in enumerate(samples):
-        pts1, pts2 = matcher.match(s.images[0], s.images[1])
-        if len(pts1) < 8:
-            continue
-        F, _ = estimate_fundamental(pts1, pts2, method="magsac", threshold=threshold_px)
-        if F is not None and np.all(np.isfinite(F)):
-            errors[i] = mean_root_sampson(F, s)
-            valid[i] = np.isfinite(errors[i])
-    return errors, valid
-
-
-def summarize(errors: np.ndarray, valid: np.ndarray, threshold_px: float = FAILURE_PX) -> dict:
-    """Median error over successes and the failure rate (invalid or error > ``threshold_px``)."""
-    errors, valid = np.asarray(errors, float), np.asarray(valid, bool)
-    success = valid & (errors <= threshold_px)
-    return dict(n=int(len(errors)),
-                failure_rate=float(1.0 - success.mean()) if len(errors) else float("nan"),
-                median_px=float(np.median(errors[success])) if success.any() else float("nan"),
-                median_all_valid_px=float(np.median(errors[valid])) if valid.any() else float("nan"))
-
-
 def failure_whiskers(results: Sequence[dict], level: float = 0.95) -> np.ndarray:
     """``(2, len(results))`` distances below / above each result's failure rate to its Clopper-Pearson
     interval (matplotlib's ``yerr``), from the per-pair ``failed`` flags of :func:`compare_methods`."""
@@ -249,20 +169,29 @@ def failure_whiskers(results: Sequence[dict], level: float = 0.95) -> np.ndarray
     return out
 
 
+def failure_table(scores: Mapping[str, PairScores], threshold_px: float) -> dict[str, dict]:
+    """``{method: failure_summary(...) | {"errors", "valid", "threshold_px"}}`` of each method's scores
+    (:func:`helpers.scoring.failure_summary`: ``failed (N,)`` invalid or above ``threshold_px``)."""
+    return {name: dict(failure_summary(s.errors, s.valid, threshold_px), errors=s.errors, valid=s.valid,
+                       threshold_px=threshold_px) for name, s in scores.items()}
+
+
 def compare_methods(model, samples: Sequence, *, sift_upsample: int = 1, matcher: LoFTRMatcher | None = None,
                     device="cpu", threshold_px: float | None = None) -> dict[str, dict]:
-    """Every method on the same pairs: ``{method: summarize(...) | {"errors", "valid", "failed"}}``.
+    """Every method on the same pairs: :func:`failure_table` of the model, :data:`BASELINES` (SIFT on
+    images ``sift_upsample`` times enlarged, since it finds few keypoints in the organism's small
+    images) and, with a ``matcher``, LoFTR + MAGSAC.
 
-    ``failed (N,)`` bool: invalid, or Sampson error above ``threshold_px`` (default: the study's 10 px
-    scaled to the pairs' image width, :func:`failure_threshold_px`).
+    ``threshold_px``: default the study's 10 px scaled to the pairs' image width
+    (:func:`helpers.scoring.failure_threshold_px`).
     """
     samples = list(samples)
     if threshold_px is None:
         threshold_px = failure_threshold_px(np.asarray(samples[0].images).shape[2])
-    results = {"model": model_errors(model, samples, device=device)}
-    for method in BASELINES:
-        results[method] = baseline_errors(samples, method, upsample=sift_upsample)
+    scores = {"model": score_run(model, samples, device=device)}
+    for name, method in BASELINES.items():
+        scores[name] = PairScores.from_rows(sift_rows(samples, method=method, upsample=sift_upsample))
     if matcher is not None:
-        results["loftr_magsac"] = matcher_errors(samples, matcher)
-    return {name: dict(summarize(e, v, threshold_px), errors=e, valid=v, failed=~(v & (e <= threshold_px)),
-                       threshold_px=threshold_px) for name, (e, v) in results.items()}
+        scores["loftr_magsac"] = PairScores.from_rows(matcher_rows(samples, matcher.match, "magsac",
+                                                                   label="LoFTR+MAGSAC"))
+    return failure_table(scores, threshold_px)

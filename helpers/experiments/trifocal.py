@@ -73,7 +73,7 @@ def triplet_points(samples: Sequence, num_points: int = 128, seed: int = 0) -> t
 
 # ============================================================================ probe targets and loss
 @dataclass
-class TripletTargets:
+class TripletTargets(P.TensorBatch):
     """What the trifocal loss needs for N triplets, in normalised coordinates (float32)."""
 
     x0: Tensor      # (N, M, 3) homogeneous normalised points of view 0
@@ -85,15 +85,6 @@ class TripletTargets:
     cap: Tensor     # (N,) max(H, W) px: a transfer error is capped here when reported
     T: Tensor       # (N, 27) ground-truth T_n (unit norm)
     Nm: Tensor      # (N, 3, 3) pixel -> normalised map
-
-    def __len__(self) -> int:
-        return self.x0.shape[0]
-
-    def index(self, idx: Tensor) -> "TripletTargets":
-        return TripletTargets(*(getattr(self, k)[idx] for k in self.__dataclass_fields__))
-
-    def to(self, device) -> "TripletTargets":
-        return TripletTargets(*(getattr(self, k).to(device) for k in self.__dataclass_fields__))
 
 
 def make_triplet_targets(fs: P.FeatureSet, pts: Tensor, valid: Tensor) -> TripletTargets:
@@ -201,21 +192,11 @@ def train_trifocal_probes(X: Tensor, targets: TripletTargets, X_val: Tensor, val
     Returns:
         :class:`helpers.experiments.probing.TrainedProbes` (``head="trifocal"``; history in px of the robust loss).
     """
-    if kind not in ("mlp", "linear"):
-        raise ValueError(f"kind must be 'mlp' or 'linear'; got {kind!r}")
-    if X.dim() != 3 or X.shape[1] != len(targets):
-        raise ValueError(f"X must be (G, N, D) with N = {len(targets)} training triplets; got {tuple(X.shape)}")
     t0 = time.perf_counter()
-    G, N, D = X.shape
-    probe = P.StackedProbe(G, D, hidden if kind == "mlp" else 0, 27, seed).to(device)
-    X, X_val = X.float().to(device), X_val.float().to(device)
-    targets, val_targets = targets.to(device), val_targets.to(device)
-    if init_T is not None:
-        with torch.no_grad():
-            probe.weights[-1].mul_(init_scale)
-            probe.biases[-1].copy_(init_T.reshape(1, 1, 27).float().to(device))
-    probe.mean.copy_(X.mean(1, keepdim=True))
-    probe.std.copy_(X.std(1, keepdim=True).clamp_min(1e-6) if N > 1 else torch.ones_like(probe.std))
+    probe, (X, targets), (X_val, val_targets) = P.setup_probes(
+        (X, targets), (X_val, val_targets), kind=kind, hidden=hidden, out=27, init=init_T, init_scale=init_scale,
+        seed=seed, device=device, what="triplets")
+    G, N, _ = X.shape
     opt = torch.optim.Adam(probe.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_size, gamma=gamma)
     gen = torch.Generator().manual_seed(seed)

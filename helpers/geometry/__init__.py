@@ -20,6 +20,7 @@ cheirality), ``homography``, ``rectification``, ``bundle``, ``trifocal`` (three 
 package: ``from helpers import geometry as G; G.eight_point(pts1, pts2)``.
 """
 
+from helpers.geometry._core import to_numpy
 from helpers.geometry.cameras import (
     intrinsics_from_focal, look_at, relative_pose, project, camera_angle_deg, rotation_angle_deg,
     projection_matrix,
@@ -43,6 +44,7 @@ from helpers.geometry.trifocal import (
 from helpers.geometry.solvers import _smallest_eigenvector  # noqa: F401  (tested directly)
 
 __all__ = [
+    "to_numpy",
     "intrinsics_from_focal",
     "look_at",
     "relative_pose",

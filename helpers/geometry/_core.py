@@ -13,21 +13,26 @@ import torch
 from torch import Tensor
 
 
-def _to_numpy(obj: Any) -> Any:
+def to_numpy(obj: Any) -> Any:
+    """Tensors -> numpy arrays (detached, on the CPU), recursively through tuples, lists and dicts;
+    anything else (numpy arrays, numbers, None) is returned unchanged."""
     if isinstance(obj, Tensor):
         return obj.detach().cpu().numpy()
     if isinstance(obj, tuple):
-        return tuple(_to_numpy(o) for o in obj)
+        return tuple(to_numpy(o) for o in obj)
     if isinstance(obj, list):
-        return [_to_numpy(o) for o in obj]
+        return [to_numpy(o) for o in obj]
     if isinstance(obj, dict):
-        return {k: _to_numpy(v) for k, v in obj.items()}
+        return {k: to_numpy(v) for k, v in obj.items()}
     return obj
 
 
 def _to_torch(obj: Any, like: Tensor | None = None) -> Any:
     if isinstance(obj, np.ndarray):
-        t = torch.from_numpy(np.ascontiguousarray(obj))
+        arr = np.ascontiguousarray(obj)
+        if not arr.flags.writeable:  # e.g. read from an npz or memory-mapped: torch cannot wrap it safely
+            arr = arr.copy()
+        t = torch.from_numpy(arr)
         if t.dtype == torch.bool:
             return t if like is None else t.to(like.device)
         return t.double() if like is None else t.to(like.device, like.dtype)
@@ -49,7 +54,7 @@ def numpy_io(fn: Callable) -> Callable:
         args = tuple(_to_torch(a, like) for a in args)
         kwargs = {k: _to_torch(v, like) for k, v in kwargs.items()}
         out = fn(*args, **kwargs)
-        return out if like is not None else _to_numpy(out)
+        return out if like is not None else to_numpy(out)
 
     return wrapper
 
@@ -107,7 +112,7 @@ def _constructor(fn: Callable) -> Callable:
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         out = fn(*args, **kwargs)  # the function builds float64 tensors from non-tensor input
-        return out if any(isinstance(a, Tensor) for a in (*args, *kwargs.values())) else _to_numpy(out)
+        return out if any(isinstance(a, Tensor) for a in (*args, *kwargs.values())) else to_numpy(out)
 
     return wrapper
 

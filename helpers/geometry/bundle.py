@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from torch import Tensor
 
-from helpers.geometry._core import _to_numpy
+from helpers.geometry._core import to_numpy
 
 
 def _float64(x: Any, name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
@@ -74,8 +74,8 @@ def bundle_adjust(K, T_init, X_init, observations, fix_first: bool = True, fix_s
         raise ValueError(f"K must be a finite (3, 3) or ({C}, 3, 3) array, got shape {Kn.shape}")
     if not isinstance(observations, (tuple, list)) or len(observations) != 3:
         raise ValueError("observations must be a tuple (camera_index (M,), point_index (M,), pixels (M, 2))")
-    cam = np.asarray(_to_numpy(observations[0])).astype(np.int64).ravel()
-    pt = np.asarray(_to_numpy(observations[1])).astype(np.int64).ravel()
+    cam = np.asarray(to_numpy(observations[0])).astype(np.int64).ravel()
+    pt = np.asarray(to_numpy(observations[1])).astype(np.int64).ravel()
     uv = _float64(observations[2], "pixels", (2,))
     M = uv.shape[0]
     if cam.shape != (M,) or pt.shape != (M,):

@@ -9,21 +9,19 @@ and where to download it.
 from __future__ import annotations
 
 import copy
-import importlib
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from helpers.models.da3 import load_da3
+from helpers.models.dust3r import load_dust3r
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Knockout, Patch, Prediction, Trace
+from helpers.models.organism import load_organism
+from helpers.models.vggt import load_vggt
 
-# name -> "module:function"; each loader takes (checkpoint: Path | None, **config).
-_LOADERS = {
-    "organism": "helpers.models.organism:load_organism",
-    "vggt": "helpers.models.vggt:load_vggt",
-    "dust3r": "helpers.models.dust3r:load_dust3r",
-    "da3": "helpers.models.da3:load_da3",
-}
+# name -> loader; each takes (checkpoint: Path | None, **config). (helpers.models.<name> is its module.)
+_LOADERS = {"organism": load_organism, "vggt": load_vggt, "dust3r": load_dust3r, "da3": load_da3}
 MODELS = tuple(_LOADERS)
 
 
@@ -31,14 +29,7 @@ def load(name: str, checkpoint: str | Path | None = None, **config) -> HookedMod
     """Build model ``name`` and load its weights from ``checkpoint`` (a local path)."""
     if name not in _LOADERS:
         raise ValueError(f"unknown model {name!r}; choose one of {MODELS}")
-    module, fn = _LOADERS[name].split(":")
-    try:
-        loader = getattr(importlib.import_module(module), fn)
-    except ModuleNotFoundError as err:
-        if err.name == module:
-            raise NotImplementedError(f"model {name!r} is not built yet ({module} is missing)") from None
-        raise
-    model = loader(None if checkpoint is None else Path(checkpoint), **config)
+    model = _LOADERS[name](None if checkpoint is None else Path(checkpoint), **config)
     return model.eval()
 
 
@@ -79,8 +70,6 @@ def load_or_untrained(name: str, checkpoint: str | Path | None = None) -> tuple[
     except FileNotFoundError as err:
         if name != "organism":
             raise
-        from helpers.models.organism import load_organism
-
         return load_organism(pretrained=False), f"WARNING: {err}. Using an untrained organism."
 
 
@@ -102,5 +91,47 @@ def untrained_twin(model: HookedModel, name: str, checkpoint: str | Path | None 
     return random_weights_like(model, seed=seed), "a re-initialised copy (random_weights_like)"
 
 
-__all__ = ["load", "MODELS", "load_or_untrained", "random_weights_like", "untrained_twin", "AttentionSite", "HookedModel", "HookPoint", "Knockout", "Patch",
+def model_device(model) -> torch.device:
+    """The device of ``model``'s first parameter (the CPU for a model without parameters)."""
+    try:
+        return next(model.parameters()).device
+    except StopIteration:
+        return torch.device("cpu")
+
+
+def model_resolution(model, default: int = 224) -> int:
+    """The square input size a chapter renders its pairs at: ``model.image_size`` (the hook
+    interface's default resolution), else the config's nominal training size (``image_size`` /
+    ``img_size``, first entry of a tuple), rounded down to a patch multiple."""
+    cfg = getattr(model, "cfg", None) or getattr(model, "config", None)
+    size = (getattr(model, "image_size", 0) or getattr(cfg, "image_size", None)
+            or getattr(cfg, "img_size", None) or default)
+    size = int(size[0] if isinstance(size, (tuple, list)) else size)
+    p = int(getattr(model, "patch_size", 1) or 1)
+    return max(p, size // p * p)
+
+
+def patch_geometry(model, hw: tuple[int, int], patch_size: int | None = None) -> tuple[int, tuple[int, int]]:
+    """``(patch_size, grid)`` of two ``hw = (H, W)`` views in ``model``'s cross-view attention.
+
+    ``grid = (rows, cols)`` is the patch grid of the model's first cross-view attention site
+    (``model.attention_sites(2, hw)``); ``patch_size`` defaults to ``model.patch_size``, else
+    ``H // rows``. Raises ValueError when the model lists no cross-view site, or when the images
+    cut into ``patch_size`` patches do not give the model's grid (pairs not at its input size).
+    """
+    sites = model.attention_sites(2, hw)
+    if not sites:
+        raise ValueError(f"{type(model).__name__} lists no cross-view attention sites")
+    grid = tuple(sites[0].grid)
+    if patch_size is None:
+        patch_size = getattr(model, "patch_size", None) or hw[0] // grid[0]
+    if (hw[0] // patch_size, hw[1] // patch_size) != grid:
+        raise ValueError(f"images {hw[0]}x{hw[1]} with patch size {patch_size} give a "
+                         f"{hw[0] // patch_size}x{hw[1] // patch_size} grid, but the model's attention "
+                         f"grid is {grid}: render or resize the pairs to the model's input size")
+    return patch_size, grid
+
+
+__all__ = ["load", "MODELS", "load_or_untrained", "random_weights_like", "untrained_twin", "model_device",
+           "model_resolution", "patch_geometry", "AttentionSite", "HookedModel", "HookPoint", "Knockout", "Patch",
            "Prediction", "Trace"]

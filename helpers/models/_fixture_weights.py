@@ -50,10 +50,20 @@ def rule_of(model: nn.Module, key: str, shape: Iterable[int]) -> str:
     return "normal"
 
 
-def rule_state_dict(model: nn.Module) -> dict[str, torch.Tensor]:
-    """The rule applied to every entry of ``model.state_dict()`` (keys in state-dict order)."""
-    out = {}
-    for key, value in model.state_dict().items():
+def rule_state_dict(model: nn.Module, share_aliases: bool = False) -> dict[str, torch.Tensor]:
+    """The rule applied to every entry of ``model.state_dict()`` (keys in state-dict order).
+
+    ``share_aliases``: a tensor registered under several keys (DUSt3R's DPT ``layer_rn`` convs) gets
+    the value of its first key, the fixtures' ``alias_of`` rule; without it every key gets its own
+    draw (DA3's fixtures, loaded with ``assign=True``, keep the last key's).
+    """
+    out: dict[str, torch.Tensor] = {}
+    first: dict[int, str] = {}
+    for key, value in model.state_dict(keep_vars=True).items():
+        if share_aliases and id(value) in first:
+            out[key] = out[first[id(value)]]
+            continue
+        first.setdefault(id(value), key)
         out[key] = torch.from_numpy(rule_tensor(key, value.shape, rule_of(model, key, value.shape)))
     return out
 

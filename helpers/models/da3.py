@@ -37,10 +37,12 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from helpers.models._fixture_weights import rule_state_dict
+from helpers.models.checkpoints import CheckpointError, load_state_dict_checked, read_checkpoint
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from helpers.models.vggt import CheckpointError, _relative_to_first, load_state_dict_checked, read_checkpoint
+from helpers.models.pose_encoding import relative_to_first
 
-__all__ = ["DA3", "load_da3", "build_da3_net", "infer_da3_preset", "DA3_PRESETS", "DOWNLOAD_HINT", "CheckpointError"]
+__all__ = ["DA3", "load_da3", "build_da3_net", "infer_da3_preset", "DA3_PRESETS", "DOWNLOAD_HINT"]
 
 DA3_PRESETS = ("da3-small", "da3-base", "da3-large", "da3-giant")
 _HF = {"da3-small": "DA3-SMALL", "da3-base": "DA3-BASE", "da3-large": "DA3-LARGE", "da3-giant": "DA3-GIANT"}
@@ -174,7 +176,7 @@ class DA3(HookedModel):
         E_raw, K = out.extrinsics[..., :3, :4], out.intrinsics.clone()
         K[..., 0, 2] -= 0.5
         K[..., 1, 2] -= 0.5
-        E = _relative_to_first(E_raw)
+        E = relative_to_first(E_raw)
         valid = torch.isfinite(E).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
         extras = {"pose_enc": self._pose_enc, "extrinsics_da3": E_raw}
         if self.with_depth:
@@ -239,7 +241,7 @@ def load_da3(checkpoint: Path | str | None = None, preset: str | None = None, wi
         with_depth: also run the depth head in ``forward``.
     """
     if checkpoint is not None:
-        sd = read_checkpoint(Path(checkpoint), what=f"DA3 ({preset or 'any preset'})", hint=DOWNLOAD_HINT)
+        sd = read_checkpoint(Path(checkpoint), what=f"DA3 ({preset or 'any preset'})", hint=DOWNLOAD_HINT).state_dict
         if sd and all(k.startswith("model.") for k in sd):
             sd = {k[len("model."):]: v for k, v in sd.items()}
         fits = infer_da3_preset(sd)
@@ -250,7 +252,6 @@ def load_da3(checkpoint: Path | str | None = None, preset: str | None = None, wi
     preset = preset or "da3-small"
     net = build_da3_net(preset, device="meta")  # no memory until the weights are assigned (it has no buffers)
     if checkpoint is None:
-        from helpers.models._fixture_weights import rule_state_dict
         net.load_state_dict(rule_state_dict(net), strict=True, assign=True)
     else:
         load_state_dict_checked(net, sd, Path(checkpoint), what=f"DA3 ({preset})",

@@ -44,12 +44,15 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
+from safetensors.torch import save_file
 from torch import Tensor, nn
 
-from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from helpers.models.vggt import Block, patch_positions, quat_to_mat, mat_to_quat  # noqa: F401  (re-exported)
-from helpers.models.vggt import extri_intri_to_pose_encoding as _vggt_cams_to_enc
-from helpers.models.vggt import pose_encoding_to_extri_intri as _vggt_enc_to_cams
+from helpers.models.checkpoints import CheckpointError, read_checkpoint
+from helpers.models.hooks import AttentionSite, HookedModel, LayerHooks, Prediction, check_views
+from helpers.models.pose_encoding import extri_intri_to_pose_encoding as _vggt_cams_to_enc
+from helpers.models.pose_encoding import pose_encoding_to_extri_intri as _vggt_enc_to_cams
+from helpers.models.rope import patch_positions
+from helpers.models.vggt import Block
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 FINAL = "final"
@@ -154,7 +157,7 @@ def _expand_slots(token: Tensor, b: int, s: int) -> Tensor:
 def pose_encoding_to_extri_intri(enc: Tensor, image_hw: tuple[int, int]) -> tuple[Tensor, Tensor]:
     """``(*, 9)`` -> extrinsics ``(*, 3, 4)``, intrinsics ``(*, 3, 3)`` in the book's pixel convention.
 
-    VGGT's conversion (:func:`helpers.models.vggt.pose_encoding_to_extri_intri`), with the principal
+    VGGT's conversion (:func:`helpers.models.pose_encoding.pose_encoding_to_extri_intri`), with the principal
     point moved from VGGT's ``(W/2, H/2)`` (pixel-corner origin) to ``((W-1)/2, (H-1)/2)``.
     """
     ext, K = _vggt_enc_to_cams(enc, image_hw)
@@ -274,8 +277,6 @@ class Organism(HookedModel):
 
 def save_checkpoint(model: Organism, path: str | Path, meta: dict | None = None, half: bool = True) -> Path:
     """Write ``model``'s weights (fp16 unless ``half=False``) and config to ``path`` atomically."""
-    from safetensors.torch import save_file
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {k: (v.half() if half and v.is_floating_point() else v).contiguous()
@@ -322,24 +323,20 @@ def resolve_checkpoint(checkpoint: str | Path | None, weights_dir: str | Path = 
         "or pass the path of a checkpoint written by data_scripts/train_organism.py.")
 
 
-def read_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, str]]:
-    """State dict (float32) and metadata of an organism safetensors file, with clear errors."""
-    from safetensors import safe_open
+REEXPORT_HINT = "Re-copy it from the repository (helpers/weights/) or re-export it with data_scripts/train_organism.py."
 
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"organism checkpoint {path} does not exist")
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            state = {k: f.get_tensor(k).float() for k in f.keys()}
-    except Exception as err:  # safetensors raises its own error types for truncated headers/data
-        raise ValueError(f"organism checkpoint {path} is truncated or not a safetensors file "
-                         f"({type(err).__name__}: {err}); re-copy it from the repository "
-                         "(helpers/weights/) or re-export it with data_scripts/train_organism.py") from None
-    if meta.get("format") != "organism-v1":
-        raise ValueError(f"{path} is not an organism checkpoint (metadata format {meta.get('format')!r})")
-    return state, meta
+
+def read_organism_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[str, str]]:
+    """State dict (float32) and metadata (config, training step, ...) of an organism safetensors file.
+
+    Read with :func:`helpers.models.checkpoints.read_checkpoint` (its errors); a file without the
+    organism's metadata format is a :class:`~helpers.models.checkpoints.CheckpointError` too.
+    """
+    ckpt = read_checkpoint(path, "organism", REEXPORT_HINT)
+    if ckpt.metadata.get("format") != "organism-v1":
+        raise CheckpointError(f"{path} is not an organism checkpoint (metadata format "
+                              f"{ckpt.metadata.get('format')!r}). {REEXPORT_HINT}")
+    return {k: v.float() for k, v in ckpt.state_dict.items()}, ckpt.metadata
 
 
 def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = True, **config) -> Organism:
@@ -357,7 +354,7 @@ def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = Tr
         raise TypeError(f"load_organism: config overrides {sorted(config)} need pretrained=False; "
                         "a checkpoint carries its own config")
     path = resolve_checkpoint(checkpoint)
-    state, meta = read_checkpoint(path)
+    state, meta = read_organism_checkpoint(path)
     cfg_dict = json.loads(meta["config"])
     cfg_dict["stem_channels"] = tuple(cfg_dict["stem_channels"])
     cfg_dict.setdefault("match_head", any(k.startswith("match_head.") for k in state))

@@ -43,7 +43,7 @@ from torch import Tensor, nn
 from helpers import geometry
 from helpers.data.pairs import patch_correspondences
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from helpers.models.vggt import mat_to_quat, quat_to_mat
+from helpers.models.pose_encoding import mat_to_quat, quat_to_mat
 
 __all__ = ["PlantedModel", "IgnoresViewTwo", "load_planted"]
 

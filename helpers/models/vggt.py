@@ -1,12 +1,10 @@
 """VGGT (Wang et al., CVPR 2025) in one readable file, hookable, checkpoint-compatible.
 
 What is here, top to bottom (nanoGPT style; every piece is importable on its own, e.g. by the
-model organism at a small config):
+model organism at a small config), and what it uses from its neighbours:
 
 * :class:`VGGTConfig` and :data:`PRESETS` (``"1b"``: the released VGGT-1B; ``"tiny"``: the fixture
   config of ``../shared/fixtures/README.md``).
-* :func:`rope_2d`: 2D rotary position embedding (base 100; first half of the head dim rotated by the
-  row, second half by the column, "rotate half" pairing).
 * :class:`Attention` (optional q/k LayerNorm over the head dim, optional RoPE; the pattern goes
   through :func:`helpers.models.hooks.attention`, so it is materialised only when hooked),
   :class:`Mlp`, :class:`LayerScale`, :class:`Block` (pre-norm, LayerScale on both residuals).
@@ -16,12 +14,14 @@ model organism at a small config):
   Layer i returns ``concat(frame block i output, global block i output)`` ``(B, S, P, 2C)``.
 * :class:`CameraHead`: trunk of plain blocks over the S camera tokens, adaLN modulation by the
   current pose encoding, 4 refinement iterations.
-* Pose encodings ``[T (3), quaternion x y z w (3..6), fov_h, fov_w]``:
-  :func:`pose_encoding_to_extri_intri`, :func:`extri_intri_to_pose_encoding`, :func:`quat_to_mat`,
-  :func:`mat_to_quat` (the official conventions: principal point at (W/2, H/2), pixel-corner origin).
-* :class:`DPTHead` (optional, ``VGGTConfig(dense_heads=True)``): the depth and point heads.
 * :class:`VGGT` (:class:`~helpers.models.hooks.HookedModel`): ``forward(views) -> Prediction`` in the
   book's conventions, and :func:`load_vggt`, the ``helpers.models.load("vggt", ...)`` entry point.
+
+Elsewhere: :mod:`helpers.models.rope` (2D RoPE, base 100, and the tokens' positions),
+:mod:`helpers.models.pose_encoding` (the camera head's 9-vector ``[T, quaternion x y z w, fov_h,
+fov_w]`` <-> extrinsics and intrinsics, official conventions), :mod:`helpers.models.dpt` (the
+optional depth and point heads, ``VGGTConfig(dense_heads=True)``) and
+:mod:`helpers.models.checkpoints` (reading and strictly loading the weight file).
 
 State-dict keys, shapes and order equal the official ``facebookresearch/vggt`` ones (commit
 44b3afb) for ``aggregator.*`` and ``camera_head.*`` and, with ``dense_heads=True``,
@@ -59,13 +59,17 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from helpers.models._fixture_weights import rule_state_dict
+from helpers.models.checkpoints import load_state_dict_checked, read_checkpoint
+from helpers.models.dpt import DPTHead
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
+from helpers.models.pose_encoding import pose_encoding_to_extri_intri, relative_to_first
+from helpers.models.rope import patch_positions, rope_2d
 
 __all__ = [
-    "VGGTConfig", "PRESETS", "rope_2d", "patch_positions", "Attention", "Mlp", "LayerScale", "Block",
-    "PatchEmbed", "DinoVisionTransformer", "Aggregator", "CameraHead", "DPTHead", "activate_pose", "quat_to_mat",
-    "mat_to_quat", "pose_encoding_to_extri_intri", "extri_intri_to_pose_encoding", "VGGT", "load_vggt",
-    "CheckpointError", "HEAD_PREFIXES", "DOWNLOAD_HINT",
+    "VGGTConfig", "PRESETS", "Attention", "Mlp", "LayerScale", "Block", "PatchEmbed", "DinoVisionTransformer",
+    "Aggregator", "CameraHead", "activate_pose", "VGGT", "load_vggt", "HEAD_PREFIXES",
+    "DOWNLOAD_HINT",
 ]
 
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -115,38 +119,6 @@ PRESETS = {
 
 
 # ----------------------------------------------------------------------------- building blocks
-
-def patch_positions(batch: int, rows: int, cols: int, num_special: int, device=None) -> Tensor:
-    """``(batch, num_special + rows*cols, 2)`` int64 (y, x) RoPE positions of one frame's tokens.
-
-    Patch tokens get ``(row + 1, col + 1)`` (row-major), the special tokens (camera, registers) ``(0, 0)``.
-    """
-    y, x = torch.meshgrid(torch.arange(rows, device=device), torch.arange(cols, device=device), indexing="ij")
-    pos = torch.stack([y.flatten(), x.flatten()], dim=-1) + (1 if num_special > 0 else 0)
-    pos = torch.cat([pos.new_zeros(num_special, 2), pos], dim=0)
-    return pos[None].expand(batch, -1, -1)
-
-
-def _rotate_half(x: Tensor) -> Tensor:
-    x1, x2 = x.chunk(2, dim=-1)
-    return torch.cat((-x2, x1), dim=-1)
-
-
-def rope_2d(x: Tensor, pos: Tensor, base: float = 100.0) -> Tensor:
-    """2D RoPE: ``x (B, heads, N, Dh)``, ``pos (B, N, 2)`` integer (y, x) -> rotated ``x``.
-
-    The first half of the head dim is rotated by y, the second by x. Within a half of size D,
-    element j pairs with j + D/2 at frequency ``base ** (-2j / D)`` (the official RoPE2D).
-    """
-    d = x.shape[-1] // 2
-    inv_freq = 1.0 / (base ** (torch.arange(0, d, 2, device=x.device).float() / d))
-    out = []
-    for half, p in zip(x.chunk(2, dim=-1), (pos[..., 0], pos[..., 1])):
-        angles = (p.float()[..., None] * inv_freq).to(x.dtype)
-        angles = torch.cat((angles, angles), dim=-1)[:, None]  # (B, 1, N, D)
-        out.append(half * angles.cos() + _rotate_half(half) * angles.sin())
-    return torch.cat(out, dim=-1)
-
 
 class Attention(nn.Module):
     """Multi-head self-attention with optional q/k LayerNorm (over the head dim) and 2D RoPE.
@@ -418,181 +390,6 @@ class CameraHead(nn.Module):
         return out
 
 
-# ----------------------------------------------------------------------------- DPT dense heads
-
-def uv_grid(width: int, height: int, aspect_ratio: float, dtype=None, device=None) -> Tensor:
-    """``(height, width, 2)`` normalised view-plane coordinates: the image diagonal spans [-1, 1] (MoGe)."""
-    diag = (aspect_ratio ** 2 + 1.0) ** 0.5
-    sx, sy = aspect_ratio / diag, 1.0 / diag
-    x = torch.linspace(-sx * (width - 1) / width, sx * (width - 1) / width, width, dtype=dtype, device=device)
-    y = torch.linspace(-sy * (height - 1) / height, sy * (height - 1) / height, height, dtype=dtype, device=device)
-    uu, vv = torch.meshgrid(x, y, indexing="xy")
-    return torch.stack((uu, vv), dim=-1)
-
-
-def _sincos(dim: int, pos: Tensor, omega_0: float = 100.0) -> Tensor:
-    omega = torch.arange(dim // 2, dtype=torch.double, device=pos.device) / (dim / 2.0)
-    out = pos.reshape(-1)[:, None] * (1.0 / omega_0 ** omega)[None]
-    return torch.cat([out.sin(), out.cos()], dim=1).float()
-
-
-def grid_embedding(x: Tensor, W: int, H: int, ratio: float = 0.1) -> Tensor:
-    """``x (N, C, h, w)`` plus ``ratio`` x a sin-cos embedding of the uv grid (x in the first C/2 channels)."""
-    h, w, c = x.shape[-2], x.shape[-1], x.shape[1]
-    uv = uv_grid(w, h, W / H, dtype=x.dtype, device=x.device).reshape(-1, 2)
-    emb = torch.cat([_sincos(c // 2, uv[:, 0]), _sincos(c // 2, uv[:, 1])], dim=-1).view(h, w, c)
-    return x + (emb * ratio).permute(2, 0, 1)[None].to(x.dtype)
-
-
-class ResidualConvUnit(nn.Module):
-    """``conv2(relu(conv1(relu(x)))) + relu(x)``: the official unit applies an in-place ReLU to its
-    input, so its skip connection carries ``relu(x)``; we write that out."""
-
-    def __init__(self, features: int) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(features, features, 3, padding=1)
-        self.conv2 = nn.Conv2d(features, features, 3, padding=1)
-
-    def forward(self, x: Tensor) -> Tensor:
-        x = F.relu(x)
-        return self.conv2(F.relu(self.conv1(x))) + x
-
-
-class FeatureFusionBlock(nn.Module):
-    """``out_conv(upsample(rcu2(x + rcu1(skip))))`` (bilinear, align_corners), as DPT's RefineNet."""
-
-    def __init__(self, features: int, has_residual: bool = True) -> None:
-        super().__init__()
-        self.out_conv = nn.Conv2d(features, features, 1)
-        if has_residual:
-            self.resConfUnit1 = ResidualConvUnit(features)
-        self.has_residual = has_residual
-        self.resConfUnit2 = ResidualConvUnit(features)
-
-    def forward(self, x: Tensor, skip: Tensor | None = None, size=None) -> Tensor:
-        if self.has_residual:
-            x = x + self.resConfUnit1(skip)
-        x = self.resConfUnit2(x)
-        if size is None:
-            x = F.interpolate(x, scale_factor=2, mode="bilinear", align_corners=True)
-        else:
-            x = F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=True)
-        return self.out_conv(x)
-
-
-class DPTHead(nn.Module):
-    """VGGT's dense head: four aggregator layers -> a per-pixel map and a confidence.
-
-    ``forward(outputs, image_hw, patch_start_idx)`` reads ``outputs[i]`` for ``i`` in ``layers``
-    (``(B, S, T, 2C)``) and returns ``(pred (B, S, H, W, output_dim - 1), conf (B, S, H, W))``;
-    ``activation`` is ``"exp"`` for the depth head and ``"inv_log"`` for the point head, the
-    confidence is ``1 + exp``. Keys as the official ``DPTHead``.
-    """
-
-    def __init__(self, dim_in: int, patch_size: int = 14, output_dim: int = 4, activation: str = "inv_log",
-                 features: int = 256, out_channels: Sequence[int] = (256, 512, 1024, 1024),
-                 layers: Sequence[int] = (4, 11, 17, 23)) -> None:
-        super().__init__()
-        self.patch_size, self.activation, self.layers = patch_size, activation, tuple(layers)
-        self.norm = nn.LayerNorm(dim_in)
-        self.projects = nn.ModuleList(nn.Conv2d(dim_in, oc, 1) for oc in out_channels)
-        self.resize_layers = nn.ModuleList([
-            nn.ConvTranspose2d(out_channels[0], out_channels[0], kernel_size=4, stride=4),
-            nn.ConvTranspose2d(out_channels[1], out_channels[1], kernel_size=2, stride=2),
-            nn.Identity(),
-            nn.Conv2d(out_channels[3], out_channels[3], kernel_size=3, stride=2, padding=1)])
-        self.scratch = nn.Module()
-        for i, oc in enumerate(out_channels):
-            setattr(self.scratch, f"layer{i + 1}_rn", nn.Conv2d(oc, features, 3, padding=1, bias=False))
-        for i in range(1, 5):
-            setattr(self.scratch, f"refinenet{i}", FeatureFusionBlock(features, has_residual=i != 4))
-        self.scratch.output_conv1 = nn.Conv2d(features, features // 2, 3, padding=1)
-        self.scratch.output_conv2 = nn.Sequential(nn.Conv2d(features // 2, 32, 3, padding=1), nn.ReLU(),
-                                                  nn.Conv2d(32, output_dim, 1))
-
-    def forward(self, outputs: Sequence[Tensor], image_hw: tuple[int, int], patch_start_idx: int) -> tuple[Tensor, Tensor]:
-        H, W = image_hw
-        h, w = H // self.patch_size, W // self.patch_size
-        B, S = outputs[self.layers[0]].shape[:2]
-        maps = []
-        for k, layer in enumerate(self.layers):
-            x = self.norm(outputs[layer][:, :, patch_start_idx:].reshape(B * S, h * w, -1))
-            x = x.permute(0, 2, 1).reshape(B * S, -1, h, w)
-            x = grid_embedding(self.projects[k](x), W, H)
-            maps.append(self.resize_layers[k](x))
-        sc = self.scratch
-        l1, l2, l3, l4 = (getattr(sc, f"layer{i + 1}_rn")(m) for i, m in enumerate(maps))
-        x = sc.refinenet4(l4, size=l3.shape[2:])
-        x = sc.refinenet3(x, l3, size=l2.shape[2:])
-        x = sc.refinenet2(x, l2, size=l1.shape[2:])
-        x = sc.output_conv1(sc.refinenet1(x, l1))
-        x = F.interpolate(x, size=(h * self.patch_size, w * self.patch_size), mode="bilinear", align_corners=True)
-        x = sc.output_conv2(grid_embedding(x, W, H)).permute(0, 2, 3, 1)  # (B*S, H, W, output_dim)
-        pred, conf = x[..., :-1], 1 + x[..., -1].exp()
-        if self.activation == "exp":
-            pred = pred.exp()
-        elif self.activation == "inv_log":
-            pred = torch.sign(pred) * torch.expm1(pred.abs())
-        else:
-            raise ValueError(f"unknown DPT activation {self.activation!r}")
-        return pred.reshape(B, S, *pred.shape[1:]), conf.reshape(B, S, *conf.shape[1:])
-
-
-# ----------------------------------------------------------------------------- pose encodings
-
-def quat_to_mat(quat: Tensor) -> Tensor:
-    """``(*, 4)`` quaternion x, y, z, w (scalar last, any norm) -> ``(*, 3, 3)`` rotation."""
-    i, j, k, r = torch.unbind(quat, -1)
-    two_s = 2.0 / (quat * quat).sum(-1)
-    o = torch.stack((1 - two_s * (j * j + k * k), two_s * (i * j - k * r), two_s * (i * k + j * r),
-                     two_s * (i * j + k * r), 1 - two_s * (i * i + k * k), two_s * (j * k - i * r),
-                     two_s * (i * k - j * r), two_s * (j * k + i * r), 1 - two_s * (i * i + j * j)), -1)
-    return o.reshape(quat.shape[:-1] + (3, 3))
-
-
-def mat_to_quat(R: Tensor) -> Tensor:
-    """``(*, 3, 3)`` rotation -> ``(*, 4)`` unit quaternion x, y, z, w with w >= 0 (best-conditioned branch)."""
-    batch = R.shape[:-2]
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = torch.unbind(R.reshape(batch + (9,)), -1)
-    q2 = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
-    q_abs = torch.where(q2 > 0, torch.sqrt(q2.clamp_min(0)), torch.zeros_like(q2))
-    cand = torch.stack([
-        torch.stack([q_abs[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01], -1),
-        torch.stack([m21 - m12, q_abs[..., 1] ** 2, m10 + m01, m02 + m20], -1),
-        torch.stack([m02 - m20, m10 + m01, q_abs[..., 2] ** 2, m12 + m21], -1),
-        torch.stack([m10 - m01, m20 + m02, m21 + m12, q_abs[..., 3] ** 2], -1)], -2)  # rows: r, i, j, k
-    cand = cand / (2.0 * q_abs[..., None].clamp_min(0.1))
-    best = q_abs.argmax(-1)
-    q = torch.gather(cand, -2, best[..., None, None].expand(batch + (1, 4))).squeeze(-2)[..., [1, 2, 3, 0]]
-    return torch.where(q[..., 3:4] < 0, -q, q)
-
-
-def pose_encoding_to_extri_intri(pose_enc: Tensor, image_size_hw: tuple[int, int]) -> tuple[Tensor, Tensor]:
-    """``(B, S, 9)`` -> extrinsics ``(B, S, 3, 4)`` camera-from-world and intrinsics ``(B, S, 3, 3)``.
-
-    The official convention: ``fx = (W/2) / tan(fov_w/2)``, ``fy = (H/2) / tan(fov_h/2)``,
-    principal point ``(W/2, H/2)`` with the origin at the corner of the top-left pixel. A FoV of 0
-    (ReLU'd negative prediction) gives an infinite focal length, as the official code does.
-    """
-    H, W = image_size_hw
-    R = quat_to_mat(pose_enc[..., 3:7])
-    extrinsics = torch.cat([R, pose_enc[..., :3, None]], dim=-1)
-    fy = (H / 2.0) / torch.tan(pose_enc[..., 7] / 2.0)
-    fx = (W / 2.0) / torch.tan(pose_enc[..., 8] / 2.0)
-    K = pose_enc.new_zeros(pose_enc.shape[:-1] + (3, 3))
-    K[..., 0, 0], K[..., 1, 1], K[..., 0, 2], K[..., 1, 2], K[..., 2, 2] = fx, fy, W / 2, H / 2, 1.0
-    return extrinsics, K
-
-
-def extri_intri_to_pose_encoding(extrinsics: Tensor, intrinsics: Tensor, image_size_hw: tuple[int, int]) -> Tensor:
-    """Inverse of :func:`pose_encoding_to_extri_intri` (quaternion normalised, w >= 0)."""
-    H, W = image_size_hw
-    quat = mat_to_quat(extrinsics[..., :3, :3])
-    fov_h = 2 * torch.atan((H / 2) / intrinsics[..., 1, 1])
-    fov_w = 2 * torch.atan((W / 2) / intrinsics[..., 0, 0])
-    return torch.cat([extrinsics[..., :3, 3], quat, fov_h[..., None], fov_w[..., None]], dim=-1).float()
-
-
 # ----------------------------------------------------------------------------- the hooked model
 
 class VGGT(HookedModel):
@@ -647,7 +444,7 @@ class VGGT(HookedModel):
         K = K.clone()
         K[..., 0, 2] -= 0.5
         K[..., 1, 2] -= 0.5
-        E = _relative_to_first(raw_E)
+        E = relative_to_first(raw_E)
         if "world_points" in dense:  # VGGT's world frame -> view 0's predicted camera frame, as E
             R0, t0 = raw_E[:, 0, :, :3], raw_E[:, 0, :, 3]
             dense["world_points"] = torch.einsum("bij,bshwj->bshwi", R0, dense["world_points"]) + t0[:, None, None, None]
@@ -669,15 +466,6 @@ class VGGT(HookedModel):
                 for i in range(self.num_layers)]
 
 
-def _relative_to_first(E: Tensor) -> Tensor:
-    """``(B, S, 3, 4)`` camera-from-world -> the same cameras with world = camera 0's frame."""
-    R, t = E[..., :3, :3], E[..., :3, 3:]
-    R0, t0 = R[:, :1], t[:, :1]
-    R_rel = R @ R0.transpose(-1, -2)
-    t_rel = t - R_rel @ t0
-    return torch.cat([R_rel, t_rel], dim=-1)
-
-
 # ----------------------------------------------------------------------------- loading
 
 HEAD_PREFIXES = ("depth_head.", "point_head.", "track_head.")
@@ -685,73 +473,6 @@ DOWNLOAD_HINT = ("Download the official VGGT-1B weights, the file model.pt (or m
                  "Hugging Face model repository facebook/VGGT-1B (https://huggingface.co/facebook/VGGT-1B), put "
                  "it anywhere on this machine and pass its path, e.g. load('vggt', checkpoint='/path/model.pt') "
                  "or papermill ... -p MODEL vggt -p CHECKPOINT /path/model.pt.")
-
-
-class CheckpointError(ValueError):
-    """A checkpoint file that cannot be used: the message names the file, what was expected, where to get it."""
-
-
-def read_checkpoint(path: Path, what: str = "VGGT", hint: str = DOWNLOAD_HINT) -> dict[str, Tensor]:
-    """A state dict from ``.pt``/``.pth`` (``torch.load(weights_only=True)``) or ``.safetensors``.
-
-    Unwraps ``{"model": ...}`` / ``{"state_dict": ...}`` and a ``module.`` prefix. Raises
-    ``FileNotFoundError`` or :class:`CheckpointError` with the file, the expectation and ``hint``.
-    """
-    path = Path(path).expanduser()
-    if not path.is_file():
-        raise FileNotFoundError(f"{what} checkpoint not found: {path} does not exist. {hint}")
-    try:
-        if path.suffix == ".safetensors":
-            from safetensors.torch import load_file
-            sd = load_file(str(path))
-        else:
-            try:
-                sd = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-            except RuntimeError as err:
-                if "mmap" not in str(err):
-                    raise
-                sd = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # truncated, corrupt, or not a weights file
-        raise CheckpointError(f"could not read {what} checkpoint {path} ({path.stat().st_size:,} bytes): "
-                              f"{type(err).__name__}: {str(err)[:200]}. The file is probably truncated or "
-                              f"not a PyTorch/safetensors weights file (expected the {what} state dict, "
-                              f"read with torch.load(weights_only=True) or safetensors). {hint}") from None
-    for wrapper in ("model", "state_dict"):
-        if isinstance(sd, dict) and wrapper in sd and isinstance(sd[wrapper], dict):
-            sd = sd[wrapper]
-    if not isinstance(sd, dict) or not all(isinstance(v, Tensor) for v in sd.values()):
-        raise CheckpointError(f"{path} does not hold a state dict of tensors (got {type(sd).__name__}); "
-                              f"expected the {what} weights. {hint}")
-    if sd and all(k.startswith("module.") for k in sd):
-        sd = {k[len("module."):]: v for k, v in sd.items()}
-    return sd
-
-
-def load_state_dict_checked(model: nn.Module, sd: dict[str, Tensor], path: Path, what: str = "VGGT",
-                            ignore_prefixes: Sequence[str] = HEAD_PREFIXES, hint: str = DOWNLOAD_HINT,
-                            assign: bool = False) -> list[str]:
-    """Strict load of every key of ``model``; keys under ``ignore_prefixes`` may be extra. Returns those.
-
-    ``assign=True`` makes the loaded tensors the parameters (no copy: a model built on the meta
-    device then needs no memory beyond the checkpoint's), cast to the model's dtype.
-    """
-    own = model.state_dict()
-    missing = [k for k in own if k not in sd]
-    extra = [k for k in sd if k not in own]
-    ignored = [k for k in extra if k.startswith(tuple(ignore_prefixes))]
-    unexpected = [k for k in extra if k not in ignored]
-    if missing or unexpected:
-        raise CheckpointError(
-            f"{path} is not a {what} checkpoint: {len(missing)} of the {len(own)} expected tensors are missing "
-            f"(e.g. {missing[:3]}) and {len(unexpected)} keys are unexpected (e.g. {unexpected[:3]}). "
-            f"Expected keys like {list(own)[:2] + list(own)[-1:]}. {hint}")
-    bad = [(k, tuple(sd[k].shape), tuple(v.shape)) for k, v in own.items() if tuple(sd[k].shape) != tuple(v.shape)]
-    if bad:
-        raise CheckpointError(f"{path} has {what} keys with the wrong shapes for this config "
-                              f"(key, file, model): {bad[:3]}. Check the config (preset='1b' for VGGT-1B). {hint}")
-    model.load_state_dict({k: sd[k] if sd[k].dtype == v.dtype else sd[k].to(v.dtype) for k, v in own.items()},
-                          strict=True, assign=assign)
-    return ignored
 
 
 def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, **config) -> VGGT:
@@ -776,17 +497,18 @@ def load_vggt(checkpoint: Path | str | None = None, preset: str | None = None, *
         raise TypeError(f"unknown VGGT config fields {sorted(set(config) - known)}; known: {sorted(known)}")
     cfg = replace(PRESETS[preset], **config)
     if checkpoint is None:
-        from helpers.models._fixture_weights import rule_state_dict
         with torch.device("meta"):
             model = VGGT(cfg)
         model.load_state_dict(rule_state_dict(model), strict=True, assign=True)
     else:
         path = Path(checkpoint)
-        sd = read_checkpoint(path)  # read first: a missing file fails before building a 5 GB model
+        sd = read_checkpoint(path, "VGGT", DOWNLOAD_HINT).state_dict  # read first: fail before building 5 GB
         with torch.device("meta"):  # no memory until the checkpoint's tensors are assigned
             model = VGGT(cfg)
         skip = ("track_head.",) + (() if cfg.dense_heads else ("depth_head.", "point_head."))
-        model.ignored_keys = load_state_dict_checked(model, sd, path, ignore_prefixes=skip, assign=True)
+        model.ignored_keys = load_state_dict_checked(
+            model, sd, path, "VGGT", ignore_prefixes=skip, hint=DOWNLOAD_HINT,
+            config_hint="Check the config (preset='1b' for VGGT-1B).", assign=True)
     # the non-persistent buffers are in no state dict: create them on the CPU
     model.aggregator.register_buffer("_resnet_mean", torch.tensor(_IMAGENET_MEAN).view(1, 1, 3, 1, 1), persistent=False)
     model.aggregator.register_buffer("_resnet_std", torch.tensor(_IMAGENET_STD).view(1, 1, 3, 1, 1), persistent=False)

@@ -21,13 +21,17 @@ angle bin); :func:`angle_bin_label` names the bin of a pair.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from helpers.data.pairs import PairSample, camera_angle_np, fundamental_np, sampson_np
-from helpers.data.real.views import ANGLE_BINS, _scale_K, sample_pairs_by_angle
+from helpers import geometry
+from helpers.data.pairs import PairSample, sha256, write_json_atomic
+from helpers.data.real.middlebury import read_rgb
+from helpers.data.real.motorcycle import load_motorcycle
+from helpers.data.real.views import ANGLE_BINS, _scale_K, load_middlebury, sample_pairs_by_angle
+from helpers.geometry import matching
 
 __all__ = ["square_window", "motorcycle_pairs", "temple_ring_pairs", "write_pairs", "data_kind",
            "load_pairs", "angle_bin_label", "angle_bin_order", "correspondence_kinds", "SIFT_GT_F", "DISPARITY"]
@@ -60,7 +64,6 @@ def square_window(K, x0: int, y0: int, side: int, size: int):
 
 
 def _cut(img, x0, y0, side, size):
-    import cv2
     return cv2.resize(np.ascontiguousarray(img[y0:y0 + side, x0:x0 + side]), (size, size),
                       interpolation=cv2.INTER_AREA)
 
@@ -97,8 +100,6 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
     Correspondences: every window pixel of view 1 whose source pixel has a visible ground-truth
     disparity, matched to ``x - d`` on the same row of view 2 (dense; meta ``correspondences``).
     """
-    from helpers.data.real.motorcycle import load_motorcycle
-
     d = load_motorcycle()
     H, W = d["images"].shape[1:3]
     side = min(H, W)
@@ -120,7 +121,7 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
         keep = _inside(w1, size) & _inside(w2, size)
         T = np.asarray(d["extrinsics"], np.float64)
         K = np.stack([K1, K2])
-        F = fundamental_np(K[0], T[0], K[1], T[1])
+        F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1])
         meta = {"dataset": "middlebury2014", "scene": "motorcycle", "category": "motorcycle", "instance": 0,
                 "pair_id": f"motorcycle_w{k}", "window": [int(x0), 0, int(side)], "angle_deg": 0.0,
                 "rectified": True, "correspondences": DISPARITY, "image_size": [[size, size], [size, size]],
@@ -146,9 +147,6 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
     ``min_matches`` such matches inside both windows are dropped (wide or 180-degree-rotated pairs
     often have none). Yields ``PairSample`` (generator, so a writer can resume).
     """
-    from helpers.geometry import matching
-    from helpers.data.real.views import _read_rgb, load_middlebury
-
     views = load_middlebury(root)
     C = np.stack([-T[:, :3].T @ T[:, 3] for T in views.extrinsics])
     pairs = (sample_pairs_by_angle(views.extrinsics, per_bin, bins, seed) if per_bin is not None
@@ -157,14 +155,14 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
     for i, j in pairs:
         if np.linalg.norm(C[i] - C[j]) < 1e-6 * max(1.0, np.linalg.norm(C[i])):
             continue  # one camera centre: no epipolar geometry
-        ims = [_read_rgb(views.image_paths[k]) for k in (i, j)]
+        ims = [read_rgb(views.image_paths[k]) for k in (i, j)]
         H, W = ims[0].shape[:2]
         side = min(H, W)
         x0, y0 = (W - side) // 2, (H - side) // 2
         T = np.stack([views.extrinsics[i], views.extrinsics[j]]).astype(np.float64)
-        F_full = fundamental_np(views.K[i], T[0], views.K[j], T[1])
+        F_full = geometry.fundamental_from_cameras(views.K[i], T[0], views.K[j], T[1])
         p1, p2 = matching.sift_matches(ims[0], ims[1])
-        good = sampson_np(p1, p2, F_full) < max_sampson_px
+        good = geometry.sampson_distance(p1, p2, F_full, squared=False) < max_sampson_px
         K1, to_w = square_window(views.K[i], x0, y0, side, size)
         K2, _ = square_window(views.K[j], x0, y0, side, size)
         w1, w2 = to_w(p1[good]), to_w(p2[good])
@@ -172,11 +170,11 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
         if keep.sum() < min_matches:
             continue
         K = np.stack([K1, K2])
-        F = fundamental_np(K[0], T[0], K[1], T[1])
+        F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1])
         names = [views.names[i], views.names[j]]
         meta = {"dataset": "middlebury_mview", "scene": scene, "category": scene, "instance": 0,
                 "pair_id": f"{Path(names[0]).stem}__{Path(names[1]).stem}", "names": names,
-                "views": [int(i), int(j)], "angle_deg": round(camera_angle_np(T[0], T[1]), 4),
+                "views": [int(i), int(j)], "angle_deg": round(float(geometry.camera_angle_deg(T[0], T[1])), 4),
                 "correspondences": SIFT_GT_F, "max_sampson_px": max_sampson_px,
                 "image_size": [[size, size], [size, size]], "n_corr": int(keep.sum()), "direction": "12",
                 "window": [int(x0), int(y0), int(side)]}
@@ -189,18 +187,10 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
 # writing and reading pair folders
 # --------------------------------------------------------------------------------------------
 
-def _write_json(path: Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
-
-
 def write_pairs(samples, out_dir, header: dict) -> dict:
     """Write pairs to ``out_dir/<pair_id>.npz`` (atomic) with ``manifest.json`` (sha256 per file,
     ``header``). Resumable: a folder written with another header raises; the manifest is updated
     after every pair, so an interrupted run keeps what it wrote. ``samples`` may be a generator."""
-    from helpers.data.synthetic.splits import sha256
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     mpath = out / "manifest.json"
@@ -216,10 +206,10 @@ def write_pairs(samples, out_dir, header: dict) -> dict:
             continue
         s.to_npz(out / name)
         manifest["files"][name] = sha256(out / name)
-        _write_json(mpath, manifest)
+        write_json_atomic(mpath, manifest)
     manifest["files"] = dict(sorted(manifest["files"].items()))
     manifest["num_pairs"] = len(manifest["files"])
-    _write_json(mpath, manifest)
+    write_json_atomic(mpath, manifest)
     return manifest
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from helpers import geometry
 
-__all__ = ["read_middlebury_par", "load_middlebury_pair", "ring_neighbours", "DOWNLOAD_HINT"]
+__all__ = ["read_middlebury_par", "load_middlebury_pair", "ring_neighbours", "read_rgb", "DOWNLOAD_HINT"]
 
 DOWNLOAD_HINT = ("download templeSparseRing.zip from https://vision.middlebury.edu/mview/data/ and "
                  "unzip it (a folder with templeSR0001.png ... and templeSR_par.txt)")
@@ -82,10 +82,12 @@ def ring_neighbours(path: str | Path) -> list[tuple[str, str]]:
     return [(order[i], order[(i + 1) % len(order)]) for i in range(len(order))]
 
 
-def _read_rgb(path: Path) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+def read_rgb(path, hint: str = "") -> np.ndarray:
+    """An image file as RGB ``(H, W, 3)`` uint8, the raster as stored (EXIF rotation ignored: COLMAP's
+    and the datasets' image sizes ignore it). ``hint``: what to do when it is missing, for the error."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
-        raise FileNotFoundError(f"cannot read image {path}: {DOWNLOAD_HINT}")
+        raise FileNotFoundError(f"cannot read image {path}" + (f": {hint}" if hint else ""))
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -104,7 +106,7 @@ def load_middlebury_pair(root: str | Path, name1: str, name2: str) -> dict:
             raise KeyError(f"{name} is not in {_par_file(root)} (has {list(cams)[:3]} ...)")
     K = np.stack([cams[name1][0], cams[name2][0]])
     T = np.stack([np.concatenate([cams[n][1], cams[n][2][:, None]], 1) for n in (name1, name2)])
-    images = np.stack([_read_rgb(root / name1), _read_rgb(root / name2)])
+    images = np.stack([read_rgb(root / name1, DOWNLOAD_HINT), read_rgb(root / name2, DOWNLOAD_HINT)])
     F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1])
     meta = {"dataset": "middlebury", "names": (name1, name2),
             "angle_deg": float(geometry.camera_angle_deg(T[0], T[1]))}

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from helpers.experiments.attention import SemanticPair
+from helpers.data.semantic import SemanticPair
 
 DOWNLOAD_HINT = ("download SPair-71k.tar.gz from https://cvlab.postech.ac.kr/research/SPair-71k/ , "
                  "extract it and pass the folder containing PairAnnotation/ as root")
@@ -82,7 +82,7 @@ def _load_view(path: Path, kps: np.ndarray, box, size_hw, crop: bool, margin: fl
 def load_spair(root: str | Path, split: str = "test", size: int | tuple[int, int] = 128,
                category: str | None = None, limit: int | None = None, crop: bool = True,
                margin: float = 0.1, layout: str = "large") -> list[SemanticPair]:
-    """SPair-71k pairs as :class:`helpers.experiments.attention.SemanticPair` at ``size`` (H, W) pixels.
+    """SPair-71k pairs as :class:`helpers.data.semantic.SemanticPair` at ``size`` (H, W) pixels.
 
     Args:
         root: the extracted SPair-71k folder (with ``PairAnnotation/``, ``JPEGImages/``).

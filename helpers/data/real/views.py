@@ -2,7 +2,8 @@
 ``*_par.txt`` sets, DTU (MVSNet cameras + depth), and pair sampling by angular distance.
 
 Every loader returns :class:`Views` (all cameras of one scene, in the book's conventions);
-``views.pair(i, j)`` makes a :class:`PairSample`. Correspondences are
+``views.pair(i, j)`` makes a :class:`PairSample`, the whole frame or (``size=``) the centred square
+resized to a model's input size. Correspondences are
 
 * dense and visibility-checked where depth exists (DTU: MVSNet depth maps, as the study),
 * sparse where only a COLMAP model exists (the observations of the 3D points both images see).
@@ -13,20 +14,29 @@ and samples per scene 75 pairs per bin (DTU) or 100 (MipNeRF360); ETH3D keeps al
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from helpers.data.pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
+from helpers import geometry
+from helpers.data.pairs import PairSample, dense_correspondences
+from helpers.data.real.middlebury import _par_file, read_middlebury_par, read_rgb
 
 __all__ = ["ANGLE_BINS", "PAIRS_PER_BIN", "Views", "pair_angles", "bin_pairs_by_angle",
            "sample_pairs_by_angle", "load_colmap", "load_middlebury", "read_dtu_cam", "write_dtu_cam",
-           "read_pfm", "write_pfm", "load_dtu", "pair_angle_histogram", "export_pairs",
-           "dtu_cam_image_size", "DTU_VAL", "DTU_TEST"]
+           "read_pfm", "write_pfm", "load_dtu", "pair_angle_histogram", "centre_square",
+           "window_intrinsics", "to_window", "resample", "dtu_cam_image_size", "DTU_VAL", "DTU_TEST",
+           "DENSE_DEPTH", "SPARSE_TRACKS"]
 
 ANGLE_BINS = (15, 30, 45, 60, 75, 90, 105, 120)
 PAIRS_PER_BIN = {"dtu": 75, "mipnerf360": 100}
+
+#: how the two kinds of ground-truth correspondences are named in the pairs' meta
+DENSE_DEPTH = "dense, from the MVSNet depth maps (visibility-checked)"
+SPARSE_TRACKS = "sparse: the COLMAP 3D points (points3D tracks) both images observe"
 
 
 # --------------------------------------------------------------------------------------------
@@ -74,22 +84,8 @@ def pair_angle_histogram(angles, bins=ANGLE_BINS):
 
 
 # --------------------------------------------------------------------------------------------
-# a scene's views
+# a window of a frame, resized (pixel centres at integers, CONTRIBUTING.md)
 # --------------------------------------------------------------------------------------------
-
-def _read_rgb(path) -> np.ndarray:
-    import cv2
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FileNotFoundError(f"cannot read image {path}")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def _resize(img, size_hw, nearest=False):
-    import cv2
-    h, w = size_hw
-    return cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
-
 
 def _scale_K(K, sx, sy):
     """Intrinsics after resizing an image by (sx, sy), with pixel centres at integers."""
@@ -101,11 +97,80 @@ def _scale_K(K, sx, sy):
     return K
 
 
+def centre_square(hw) -> tuple[int, int, int, int]:
+    """The centred square window ``(x0, y0, side, side)`` of an ``(H, W)`` frame, ``side = min(H, W)``."""
+    H, W = (int(v) for v in hw)
+    s = min(H, W)
+    return (W - s) // 2, (H - s) // 2, s, s
+
+
+def window_intrinsics(K, window, out_hw) -> np.ndarray:
+    """``K (3, 3)`` of the image made by cutting ``window = (x0, y0, w, h)`` (pixels ``x0 .. x0+w-1``,
+    ``y0 .. y0+h-1``) out of a frame and resizing it to ``out_hw = (H', W')``: the cut shifts the
+    principal point by ``(-x0, -y0)``, the resize scales ``fx`` and ``cx + 1/2`` by ``W'/w`` (``fy``,
+    ``cy + 1/2`` by ``H'/h``), since pixel centres sit at integers."""
+    x0, y0, w, h = window
+    Kc = np.array(K, np.float64)
+    Kc[0, 2] -= x0
+    Kc[1, 2] -= y0
+    return _scale_K(Kc, out_hw[1] / w, out_hw[0] / h)
+
+
+def to_window(pts, window, out_hw) -> np.ndarray:
+    """Frame pixel coordinates ``(N, 2)`` -> the resized window's (as :func:`window_intrinsics`)."""
+    p = np.asarray(pts, np.float64).reshape(-1, 2)
+    x0, y0, w, h = window
+    return np.stack([(p[:, 0] - x0 + 0.5) * out_hw[1] / w - 0.5, (p[:, 1] - y0 + 0.5) * out_hw[0] / h - 0.5], 1)
+
+
+def _inside(p, hw) -> np.ndarray:
+    return (p[:, 0] > -0.5) & (p[:, 0] < hw[1] - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < hw[0] - 0.5)
+
+
+def resample(raster, frame_hw, window, out_hw, nearest: bool = False) -> np.ndarray:
+    """``window`` of a frame of size ``frame_hw`` (the size the intrinsics refer to), resized to
+    ``out_hw``, from a raster ``(Hr, Wr[, C])`` that covers the whole frame at its own resolution
+    (an image file of another size, a depth map). ``nearest``: the raster pixel nearest each output
+    pixel centre (depth: surfaces are not mixed); else area averaging (images)."""
+    Hr, Wr = raster.shape[:2]
+    H, W = frame_hw
+    if abs((Wr / Hr) / (W / H) - 1) > 0.01 + 1 / Hr + 1 / Wr:  # allow a downscaled copy's rounded sizes
+        raise ValueError(f"a {Wr}x{Hr} raster does not cover a {W}x{H} camera frame (other aspect ratio): "
+                         "the image or depth map does not belong to these intrinsics")
+    x0, y0, w, h = window
+    oh, ow = out_hw
+    sx, sy = Wr / W, Hr / H
+    ax, bx = w / ow * sx, (x0 + 0.5 * w / ow) * sx - 0.5    # output pixel u -> raster coordinate ax u + bx
+    ay, by = h / oh * sy, (y0 + 0.5 * h / oh) * sy - 0.5
+    if nearest:
+        xi = np.clip(np.floor(ax * np.arange(ow) + bx + 0.5).astype(int), 0, Wr - 1)
+        yi = np.clip(np.floor(ay * np.arange(oh) + by + 0.5).astype(int), 0, Hr - 1)
+        return raster[yi[:, None], xi[None, :]]
+    r = [x0 * sx, y0 * sy, w * sx, h * sy]
+    if all(abs(v - round(v)) < 1e-6 for v in r):  # whole raster pixels: cut, then average
+        rx0, ry0, rw, rh = (int(round(v)) for v in r)
+        cut = raster[ry0:ry0 + rh, rx0:rx0 + rw]
+        return cut if cut.shape[:2] == (oh, ow) else cv2.resize(np.ascontiguousarray(cut), (ow, oh),
+                                                                 interpolation=cv2.INTER_AREA)
+    if ax > 1 or ay > 1:  # average down to about the output's pixel size, then interpolate the sub-pixel rest
+        iw, ih = max(1, round(Wr / max(ax, 1))), max(1, round(Hr / max(ay, 1)))
+        raster = cv2.resize(np.ascontiguousarray(raster), (iw, ih), interpolation=cv2.INTER_AREA)
+        ax, bx, ay, by = ax * iw / Wr, (bx + 0.5) * iw / Wr - 0.5, ay * ih / Hr, (by + 0.5) * ih / Hr - 0.5
+    M = np.array([[ax, 0.0, bx], [0.0, ay, by]])
+    return cv2.warpAffine(np.ascontiguousarray(raster), M, (ow, oh), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+# --------------------------------------------------------------------------------------------
+# a scene's views
+# --------------------------------------------------------------------------------------------
+
 @dataclass
 class Views:
     """All cameras of one scene. ``K (N, 3, 3)``, ``extrinsics (N, 3, 4)`` camera-from-world,
-    ``sizes (N, 2)`` (H, W). Optional per view: image paths, depth (paths or loader), and sparse
-    observations ``{point id: (x, y)}`` (pixel centres at integers)."""
+    ``sizes (N, 2)`` (H, W) the intrinsics refer to. Optional per view: image paths (any resolution
+    covering the frame), depth (a loader ``k -> (h, w)``, 0 = no surface), and sparse observations
+    ``{point id: (x, y)}`` (pixel centres at integers). ``meta["correspondences"]`` names their kind."""
 
     names: list
     K: np.ndarray
@@ -116,6 +181,10 @@ class Views:
     observations: list | None = None
     meta: dict = field(default_factory=dict)
 
+    def __post_init__(self):  # a view recurs in many pairs: keep its recent rasters
+        self._raster = functools.lru_cache(maxsize=64)(self._load_raster)
+        self._depth = functools.lru_cache(maxsize=64)(lambda k: np.asarray(self.depth_loader(k), np.float32))
+
     def __len__(self):
         return len(self.names)
 
@@ -125,51 +194,75 @@ class Views:
             return [p for ps in bin_pairs_by_angle(self.extrinsics, bins).values() for p in ps]
         return sample_pairs_by_angle(self.extrinsics, per_bin, bins, seed)
 
-    def pair(self, i: int, j: int, max_side: int | None = None, load_images: bool = True) -> PairSample:
-        """PairSample of views ``i, j``; ``max_side`` resizes (K, points scaled accordingly)."""
-        K = [np.array(self.K[i], np.float64), np.array(self.K[j], np.float64)]
+    def pair_id(self, i: int, j: int) -> str:
+        """``<name i>__<name j>`` without extensions (whole names where stems repeat in the scene)."""
+        stems = [Path(n).stem for n in self.names]
+        ids = stems if len(set(stems)) == len(stems) else [n.replace("/", "_") for n in self.names]
+        return f"{ids[i]}__{ids[j]}"
+
+    def _load_raster(self, k: int, kind: str, window, out_hw):
+        frame = tuple(int(v) for v in self.sizes[k])
+        if kind == "depth":
+            return resample(self._depth(k), frame, window, out_hw, nearest=True)
+        return resample(read_rgb(self.image_paths[k]), frame, window, out_hw)
+
+    def _geometry(self, k: int, max_side, size):
+        """``(window, out_hw)`` of view ``k``: the centred square resized to ``size``, or the whole
+        frame at the depth maps' resolution (else the cameras'), longer side at most ``max_side``."""
+        H, W = (int(v) for v in self.sizes[k])
+        if size is not None:
+            return centre_square((H, W)), (int(size), int(size))
+        h, w = self._depth(k).shape[:2] if self.depth_loader is not None else (H, W)
+        s = 1.0 if max_side is None else max_side / max(h, w)
+        if s < 1:
+            h, w = int(round(h * s)), int(round(w * s))
+        return (0, 0, W, H), (int(h), int(w))
+
+    def pair(self, i: int, j: int, max_side: int | None = None, load_images: bool = True,
+             size: int | None = None) -> PairSample:
+        """PairSample of views ``i, j``.
+
+        ``size``: each view's centred square (side ``min(H, W)``) resized to ``size x size``, the
+        models' input (K follows: :func:`window_intrinsics`). Without it: the whole frame (at the
+        depth maps' resolution where there are depth maps), longer side shrunk to ``max_side``.
+        Correspondences: dense from depth at the output resolution, or the shared COLMAP
+        observations mapped into the output pixels (kept where inside both views).
+        """
+        ks = (i, j)
+        geo = [self._geometry(k, max_side, size) for k in ks]
+        K = np.stack([window_intrinsics(self.K[k], *g) for k, g in zip(ks, geo)])
         T = np.stack([self.extrinsics[i], self.extrinsics[j]]).astype(np.float64)
-        sizes = [tuple(int(v) for v in self.sizes[k]) for k in (i, j)]
-        depth = None
-        if self.depth_loader is not None:  # depth defines the working resolution
-            depth = [np.asarray(self.depth_loader(k), np.float32) for k in (i, j)]
-            for a, k in enumerate((i, j)):
-                h, w = depth[a].shape
-                K[a] = _scale_K(K[a], w / sizes[a][1], h / sizes[a][0])
-                sizes[a] = (h, w)
-        if max_side is not None:
-            for a in range(2):
-                h, w = sizes[a]
-                s = max_side / max(h, w)
-                if s < 1:
-                    nh, nw = int(round(h * s)), int(round(w * s))
-                    K[a] = _scale_K(K[a], nw / w, nh / h)
-                    if depth is not None:
-                        depth[a] = _resize(depth[a], (nh, nw), nearest=True)
-                    sizes[a] = (nh, nw)
+        sizes = [g[1] for g in geo]
         images = None
-        if load_images and self.image_paths is not None and all(Path(self.image_paths[k]).is_file() for k in (i, j)):
-            ims = [_read_rgb(self.image_paths[k]) for k in (i, j)]
-            ims = [im if im.shape[:2] == sizes[a] else _resize(im, sizes[a]) for a, im in enumerate(ims)]
+        if load_images and self.image_paths is not None and all(Path(self.image_paths[k]).is_file() for k in ks):
+            ims = [self._raster(k, "image", *g) for k, g in zip(ks, geo)]
             images = np.stack(ims) if sizes[0] == sizes[1] else np.array(ims, dtype=object)
-        K = np.stack(K)
-        if depth is not None:
-            d = [np.where(x > 0, x, np.inf).astype(np.float32) for x in depth]
+        depth = None
+        if self.depth_loader is not None:
+            d = [np.where(x > 0, x, np.inf).astype(np.float32) for x in (self._raster(k, "depth", *g)
+                                                                         for k, g in zip(ks, geo))]
             pts1, pts2 = dense_correspondences(d[0], K[0], T[0], d[1], K[1], T[1])
             depth = np.stack(d) if d[0].shape == d[1].shape else None
         elif self.observations is not None:
             o1, o2 = self.observations[i], self.observations[j]
             common = sorted(set(o1) & set(o2))
-            s1 = np.array([sizes[0][1] / self.sizes[i][1], sizes[0][0] / self.sizes[i][0]])
-            s2 = np.array([sizes[1][1] / self.sizes[j][1], sizes[1][0] / self.sizes[j][0]])
-            pts1 = ((np.array([o1[c] for c in common]).reshape(-1, 2) + 0.5) * s1 - 0.5).astype(np.float32)
-            pts2 = ((np.array([o2[c] for c in common]).reshape(-1, 2) + 0.5) * s2 - 0.5).astype(np.float32)
+            p1 = to_window(np.array([o1[c] for c in common]).reshape(-1, 2), *geo[0])
+            p2 = to_window(np.array([o2[c] for c in common]).reshape(-1, 2), *geo[1])
+            full = all(g[0] == (0, 0, int(self.sizes[k][1]), int(self.sizes[k][0])) for k, g in zip(ks, geo))
+            keep = np.ones(len(p1), bool) if full else _inside(p1, sizes[0]) & _inside(p2, sizes[1])
+            pts1, pts2 = p1[keep].astype(np.float32), p2[keep].astype(np.float32)
         else:
             pts1 = pts2 = np.zeros((0, 2), np.float32)
-        F = fundamental_np(K[0], T[0], K[1], T[1]).astype(np.float32)
+        F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1]).astype(np.float32)
+        scene = str(self.meta.get("scene", ""))
         meta = dict(self.meta, names=[self.names[i], self.names[j]], views=[int(i), int(j)],
-                    angle_deg=round(camera_angle_np(T[0], T[1]), 4), image_size=[list(sizes[0]), list(sizes[1])],
-                    n_corr=int(len(pts1)), direction="12")
+                    angle_deg=round(float(geometry.camera_angle_deg(T[0], T[1])), 4),
+                    image_size=[list(sizes[0]), list(sizes[1])], n_corr=int(len(pts1)), direction="12",
+                    pair_id=self.pair_id(i, j))
+        meta.setdefault("category", scene)
+        meta.setdefault("instance", 0)
+        if size is not None:
+            meta.update(square=int(size), window=[list(geo[0][0]), list(geo[1][0])])
         return PairSample(images, K.astype(np.float32), T.astype(np.float32), depth, F, pts1, pts2, meta)
 
 
@@ -179,24 +272,25 @@ class Views:
 
 COLMAP_HINT = ("a COLMAP model folder (cameras.txt/images.txt/points3D.txt or the .bin files): "
                "ETH3D high-res: <scene>/dslr_calibration_undistorted/; MipNeRF360: <scene>/sparse/0/")
+PINHOLE_MODELS = ("SIMPLE_PINHOLE", "PINHOLE")
 
 
 def load_colmap(model_dir, image_dir=None, name: str | None = None) -> Views:
-    """A COLMAP model (via pycolmap) as Views.
+    """A COLMAP model (via pycolmap) as Views; images at ``image_dir / <image name>``.
 
     COLMAP's pixel origin is the corner of the first pixel; the book's (OpenCV) is its centre:
     principal points and observations are shifted by -0.5 px here. Distortion parameters of
-    non-pinhole models are ignored (use undistorted models: ETH3D's ``*_undistorted``,
-    MipNeRF360's images are already undistorted).
+    non-pinhole models are ignored; ``meta["distorted_views"]`` counts the views whose camera has
+    non-zero ones (the converters refuse those: use undistorted models).
     """
-    import pycolmap
+    import pycolmap  # optional, heavy: only COLMAP users need it
 
     model_dir = Path(model_dir)
     if not model_dir.is_dir():
         raise FileNotFoundError(f"{model_dir} not found: expected {COLMAP_HINT}")
     rec = pycolmap.Reconstruction(str(model_dir))
     ids = sorted(rec.images, key=lambda k: rec.images[k].name)
-    names, Ks, Ts, sizes, obs, models = [], [], [], [], [], set()
+    names, Ks, Ts, sizes, obs, models, distorted = [], [], [], [], [], set(), 0
     for k in ids:
         im = rec.images[k]
         cam = rec.cameras[im.camera_id]
@@ -208,7 +302,10 @@ def load_colmap(model_dir, image_dir=None, name: str | None = None) -> Views:
         Ks.append(K)
         names.append(im.name)
         sizes.append((cam.height, cam.width))
-        models.add(str(cam.model).split(".")[-1])
+        model = str(cam.model).split(".")[-1]
+        models.add(model)
+        extra = np.asarray(cam.params, np.float64)[list(cam.extra_params_idxs())]
+        distorted += int(model not in PINHOLE_MODELS and bool(np.any(extra != 0)))
         o = {}
         for p in im.points2D:
             if p.has_point3D():
@@ -218,7 +315,8 @@ def load_colmap(model_dir, image_dir=None, name: str | None = None) -> Views:
     if image_dir is not None:
         paths = [str(Path(image_dir) / n) for n in names]
     return Views(names, np.stack(Ks), np.stack(Ts), np.array(sizes), paths, None, obs,
-                 {"dataset": name or "colmap", "scene": model_dir.name, "camera_models": sorted(models)})
+                 {"dataset": name or "colmap", "scene": model_dir.name, "camera_models": sorted(models),
+                  "distorted_views": distorted, "correspondences": SPARSE_TRACKS})
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,8 +327,6 @@ def load_middlebury(path) -> Views:
     """A Middlebury multi-view set (folder with ``*_par.txt`` and the PNGs) as Views.
     Views sharing a camera centre (templeSparseRing's first and last) are kept; pair them with
     care (no baseline: F is undefined)."""
-    from helpers.data.real.middlebury import _par_file, read_middlebury_par
-
     par = _par_file(path)
     cams = read_middlebury_par(par)
     names = list(cams)
@@ -239,7 +335,7 @@ def load_middlebury(path) -> Views:
     paths = [str(par.parent / n) for n in names]
     sizes = []
     for p in paths:
-        sizes.append(_read_rgb(p).shape[:2] if Path(p).is_file() else (480, 640))
+        sizes.append(read_rgb(p).shape[:2] if Path(p).is_file() else (480, 640))
     return Views(names, K, T, np.array(sizes), paths, None, None,
                  {"dataset": "middlebury", "scene": par.stem.replace("_par", "")})
 
@@ -249,7 +345,14 @@ def load_middlebury(path) -> Views:
 # --------------------------------------------------------------------------------------------
 
 DTU_HINT = ("DTU as preprocessed by MVSNet (github.com/YoYo000/MVSNet, 'dtu_training.rar': "
-            "Cameras/*_cam.txt, Depths/scanN_train/depth_map_*.pfm, Rectified/scanN_train/*.png)")
+            "Cameras/train/*_cam.txt, Depths/scanN_train/depth_map_*.pfm, Rectified/scanN_train/*.png)")
+
+DTU_SIZES = ((128, 160), (512, 640), (600, 800), (1200, 1600))
+
+#: the MVSNet split of DTU's scans (lists/dtu/{val,test}.txt of github.com/YoYo000/MVSNet);
+#: training is every other scan
+DTU_VAL = (3, 5, 17, 21, 28, 35, 37, 38, 40, 43, 56, 59, 66, 67, 82, 86, 106, 117)
+DTU_TEST = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118)
 
 
 def read_dtu_cam(path):
@@ -292,15 +395,21 @@ def write_pfm(path, img):
         np.flipud(img).astype("<f4").tofile(f)
 
 
+def dtu_cam_image_size(K) -> tuple:
+    """The DTU/MVSNet image size ``(H, W)`` a camera's intrinsics refer to (nearest principal point)."""
+    cx = float(np.asarray(K)[0, 2])
+    return min(DTU_SIZES, key=lambda s: abs(s[1] / 2 - cx))
+
+
 def load_dtu(root, scan: int | str, light: int = 3, cam_image_size="auto") -> Views:
     """One DTU scan (MVSNet layout under ``root``) as Views with dense depth.
 
-    Cameras: ``root/Cameras/{v:08d}_cam.txt`` (or ``Cameras/train/``); depth:
-    ``root/Depths/scan{N}[_train]/depth_map_{v:04d}.pfm``; images:
+    Cameras: ``root/Cameras/train/{v:08d}_cam.txt`` (else ``Cameras/``); depth:
+    ``root/Depths/scan{N}[_train]/depth_map_{v:04d}.pfm`` (0 = no surface); images:
     ``root/Rectified/scan{N}[_train]/rect_{v+1:03d}_{light}_r5000.png``. ``cam_image_size``: the
     ``(H, W)`` the cameras' intrinsics refer to (``"auto"``: the DTU/MVSNet size whose centre is
-    nearest the principal point, see ``dtu_cam_image_size``); the pair's working resolution is
-    the depth map's (K rescaled).
+    nearest the principal point, see ``dtu_cam_image_size``); depth maps and images may have any
+    resolution covering that frame (MVSNet's: 160x128 cameras and depth, 640x512 images).
     """
     root = Path(root)
     scan = f"scan{scan}" if not str(scan).startswith("scan") else str(scan)
@@ -333,57 +442,11 @@ def load_dtu(root, scan: int | str, light: int = 3, cam_image_size="auto") -> Vi
         raise FileNotFoundError(f"no depth maps in {ddir}: expected {DTU_HINT}")
     if cam_image_size == "auto":
         cam_image_size = dtu_cam_image_size(Ks[0])
-    sizes = np.array([cam_image_size] * len(names))
-    return Views(names, np.stack(Ks), np.stack(Ts), sizes, ipaths, lambda k: read_pfm(dpaths[k]), None,
-                 {"dataset": "dtu", "scene": scan})
-
-
-# --------------------------------------------------------------------------------------------
-# writing converted pairs (data_scripts/convert_*.py)
-# --------------------------------------------------------------------------------------------
-
-DTU_SIZES = ((128, 160), (512, 640), (600, 800), (1200, 1600))
-
-#: the MVSNet split of DTU's scans (lists/dtu/{val,test}.txt of github.com/YoYo000/MVSNet);
-#: training is every other scan
-DTU_VAL = (3, 5, 17, 21, 28, 35, 37, 38, 40, 43, 56, 59, 66, 67, 82, 86, 106, 117)
-DTU_TEST = (1, 4, 9, 10, 11, 12, 13, 15, 23, 24, 29, 32, 33, 34, 48, 49, 62, 75, 77, 110, 114, 118)
-
-
-def dtu_cam_image_size(K) -> tuple:
-    """The DTU/MVSNet image size ``(H, W)`` a camera's intrinsics refer to (nearest principal point)."""
-    cx = float(np.asarray(K)[0, 2])
-    return min(DTU_SIZES, key=lambda s: abs(s[1] / 2 - cx))
-
-
-def export_pairs(views: Views, pairs, out_dir, max_side: int | None = None, progress: bool = True) -> dict:
-    """Write ``views.pair(i, j)`` for each pair to ``out_dir/<i>_<j>.npz`` (atomic, resumable)
-    with ``out_dir/manifest.json`` (sha256 of every file, the scene's meta)."""
-    import json
-    import os
-
-    from helpers.data.synthetic.splits import sha256
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    mpath = out / "manifest.json"
-    manifest = json.loads(mpath.read_text()) if mpath.is_file() else {"files": {}}
-    manifest.update(meta=views.meta, max_side=max_side, num_pairs=len(pairs))
-    it = pairs
-    if progress:
-        from tqdm.auto import tqdm
-        it = tqdm(pairs, desc=str(views.meta.get("scene", "")), unit="pair")
-    for n, (i, j) in enumerate(it):
-        name = f"{views.names[i].replace('/', '_')}__{views.names[j].replace('/', '_')}.npz"
-        if name in manifest["files"] and (out / name).is_file():
-            continue
-        views.pair(i, j, max_side=max_side).to_npz(out / name)
-        manifest["files"][name] = sha256(out / name)
-        if n % 20 == 19:
-            tmp = mpath.with_name(".manifest.tmp")
-            tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str))
-            os.replace(tmp, mpath)
-    tmp = mpath.with_name(".manifest.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True, default=str))
-    os.replace(tmp, mpath)
-    return manifest
+    h, w = read_pfm(dpaths[0]).shape[:2]
+    H, W = cam_image_size
+    if abs(w * H - W * h) > 0.01 * W * h:  # MVSNet's Cameras/ (1600x1200) do not cover the cropped depth maps
+        raise ValueError(f"{camdir} refers to {W}x{H} images but the depth maps are {w}x{h} (another aspect "
+                         "ratio): use MVSNet's Cameras/train/ with Depths/scanN_train/, or give cam_image_size")
+    return Views(names, np.stack(Ks), np.stack(Ts), np.array([cam_image_size] * len(names)), ipaths,
+                 lambda k: read_pfm(dpaths[k]), None,
+                 {"dataset": "dtu", "scene": scan, "light": int(light), "correspondences": DENSE_DEPTH})

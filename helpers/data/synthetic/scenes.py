@@ -23,16 +23,18 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+import trimesh
 
-from helpers.data.synthetic import assets as _assets
 from helpers import geometry
-from helpers.data.pairs import PairSample, camera_angle_np, dense_correspondences, fundamental_np
+from helpers.data.pairs import (PairSample, dense_correspondences, meta_from_bytes, meta_to_bytes, read_npz,
+                                write_npz_deterministic)
+from helpers.data.synthetic import assets as _assets
 from helpers.data.synthetic.render import LIGHTINGS, Material, Part, Scene, lighting_preset, render_view
 
 __all__ = ["CONFIGS", "TRIPLET_CONFIGS", "TRIPLET_POSITIONS", "FOCALS_MM", "LIGHTINGS", "SPLITS",
            "SceneSpec", "TripletSample", "build_scene", "sample_pair_cameras", "render_views",
            "render_pair", "render_triplet", "split_specs", "pair_cameras", "split_angles",
-           "use_shapenet", "triplet_specs", "intrinsics", "look_at_np"]
+           "use_shapenet", "triplet_specs", "intrinsics"]
 
 CONFIGS = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
 TRIPLET_CONFIGS = {"small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 140.0)}
@@ -54,11 +56,6 @@ def _rng(*keys) -> np.random.Generator:
 def intrinsics(focal_mm: float, width: int, height: int) -> np.ndarray:
     """``K`` with ``fx = fy = focal_mm / 36 * W`` and the principal point at the image centre."""
     return np.asarray(geometry.intrinsics_from_focal(np.float64(focal_mm), int(width), int(height)))
-
-
-def look_at_np(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-from-world ``(3, 4)`` of a camera at ``eye`` looking at ``target`` (OpenCV axes)."""
-    return np.asarray(geometry.look_at(*(np.asarray(a, np.float64) for a in (eye, target, up))))
 
 
 def _unit(az, el):
@@ -95,7 +92,7 @@ def sample_pair_cameras(config: str, rng: np.random.Generator, target=(0, 0, 0.5
         u1 = _unit(rng.uniform(0, 2 * np.pi), np.radians(rng.uniform(10, 40)))
         d1 = distance * rng.uniform(0.9, 1.1)
         jit = rng.normal(0, 0.04 * distance, size=(2, 3))
-        T1 = look_at_np(target + d1 * u1, target + jit[0])
+        T1 = geometry.look_at(target + d1 * u1, target + jit[0])
         if config == "stereo":
             b = d1 * rng.uniform(0.12, 0.3) * rng.choice([-1, 1])
             T2 = T1.copy()
@@ -107,8 +104,8 @@ def sample_pair_cameras(config: str, rng: np.random.Generator, target=(0, 0, 0.5
         u2 = _rotate_towards(u1, theta, heading)
         if not 5 <= _elevation(u2) <= 75:
             continue
-        T2 = look_at_np(target + distance * rng.uniform(0.9, 1.1) * u2, target + jit[1])
-        if lo <= camera_angle_np(T1, T2) <= hi:
+        T2 = geometry.look_at(target + distance * rng.uniform(0.9, 1.1) * u2, target + jit[1])
+        if lo <= geometry.camera_angle_deg(T1, T2) <= hi:
             return T1, T2
     raise RuntimeError(f"could not sample cameras for {config}")  # pragma: no cover
 
@@ -129,7 +126,7 @@ def sample_triplet_cameras(config: str, position: str, rng, target=(0, 0, 0.5), 
         us = [u0] + [_rotate_towards(u0, o, phi) for o in offs]
         if not all(5 <= _elevation(u) <= 75 for u in us):
             continue
-        Ts = [look_at_np(target + distance * rng.uniform(0.95, 1.05) * u, target) for u in us]
+        Ts = [geometry.look_at(target + distance * rng.uniform(0.95, 1.05) * u, target) for u in us]
         return Ts
     raise RuntimeError("could not sample triplet cameras")  # pragma: no cover
 
@@ -203,7 +200,6 @@ def build_scene(spec: SceneSpec) -> Scene:
     """The ray-casting scene of ``spec`` (cached: rendering many views of one scene is cheap)."""
     scene = Scene()
     if spec.floor:
-        import trimesh
         # a disc as a polar grid (60 sectors: symmetric under the repetition scenes' 360/k
         # turns for k = 3, 4, 5, 6); one fan of long thin triangles would slow Embree down
         rings, sectors = np.array([0.0, 1.5, 3.0, 6.0, 12.0]), 60
@@ -280,8 +276,8 @@ def make_pair(images, K, T, depth, normals, ids, meta) -> PairSample:
     """A :class:`PairSample` from two rendered views: F, dense visibility-checked matches."""
     pts1, pts2, occ = dense_correspondences(depth[0], K[0], T[0], depth[1], K[1], T[1],
                                             normals1=normals[0], return_occluded=True)
-    F = fundamental_np(K[0], T[0], K[1], T[1]).astype(np.float32)
-    meta = dict(meta, angle_deg=round(camera_angle_np(T[0], T[1]), 4), n_corr=int(len(pts1)),
+    F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1]).astype(np.float32)
+    meta = dict(meta, angle_deg=round(float(geometry.camera_angle_deg(T[0], T[1])), 4), n_corr=int(len(pts1)),
                 n_occluded=int(len(occ)), direction="12", image_size=[list(depth[0].shape), list(depth[1].shape)])
     return PairSample(images, K, T, depth.astype(np.float32), F, pts1, pts2, meta,
                       normals.astype(np.float16), ids)
@@ -302,7 +298,7 @@ def pair_cameras(category: str, instance: int = 0, config: str = "small", seed: 
 def split_angles(split: str, scale: str = "ci", seed: int = 0) -> np.ndarray:
     """Angles (deg) between the optical axes of every pair of ``split``, without rendering."""
     keys = ("category", "instance", "config", "seed", "pair_index", "copies")
-    return np.array([camera_angle_np(*pair_cameras(**{k: s[k] for k in keys})[1])
+    return np.array([float(geometry.camera_angle_deg(*pair_cameras(**{k: s[k] for k in keys})[1]))
                      for s in split_specs(split, scale, seed)])
 
 
@@ -348,20 +344,14 @@ class TripletSample:
 
     def to_npz(self, path):
         """Write deterministically and atomically (as :meth:`PairSample.to_npz`)."""
-        import json
-
-        from helpers.data.pairs import _jsonable, write_npz_deterministic
         d = {k: getattr(self, k) for k in ("images", "K", "extrinsics", "depth", "normals", "ids")}
-        d["meta"] = np.frombuffer(json.dumps(_jsonable(self.meta), sort_keys=True).encode(), np.uint8)
+        d["meta"] = meta_to_bytes(self.meta)
         return write_npz_deterministic(path, d)
 
     @classmethod
     def from_npz(cls, path) -> "TripletSample":
-        import json
-
-        from helpers.data.pairs import read_npz
         d = read_npz(path)
-        meta = json.loads(bytes(d.pop("meta")).decode())
+        meta = meta_from_bytes(d.pop("meta"))
         return cls(meta=meta, **d)
 
     def pair(self, i: int, j: int) -> PairSample:
@@ -387,7 +377,7 @@ def render_triplet(category: str, instance: int = 0, config: str = "small", posi
                 instance=int(instance), config=config, position=position, focal_mm=f,
                 lighting=_lightings(lighting, 3), copies=int(copies), seed=int(seed),
                 triplet_index=int(triplet_index),
-                angles_deg=[round(camera_angle_np(T[0], T[k]), 4) for k in (1, 2)])
+                angles_deg=[round(float(geometry.camera_angle_deg(T[0], T[k])), 4) for k in (1, 2)])
     if triplet_id is not None:
         meta["triplet_id"] = triplet_id
     return TripletSample(imgs, K, T, depth.astype(np.float32), normals.astype(np.float16), ids, meta)

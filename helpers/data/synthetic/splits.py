@@ -14,58 +14,39 @@ mismatch raises instead of silently mixing data.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from pathlib import Path
 
-from helpers.data.pairs import PairSample
+from helpers.data.pairs import PairSample, sha256, write_json_atomic
+from helpers.data.synthetic import scenes
 
-__all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "render_triplet_spec", "write_split",
-           "sha256"]
+__all__ = ["synthetic_split", "synthetic_triplets", "render_spec", "render_triplet_spec", "write_split"]
 
 _MEMO: dict = {}
 
 
-def sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def render_spec(spec: dict) -> PairSample:
-    from helpers.data.synthetic.scenes import render_pair
-    return render_pair(**spec)
+    return scenes.render_pair(**spec)
 
 
-def render_triplet_spec(spec: dict):
-    from helpers.data.synthetic.scenes import render_triplet
-    return render_triplet(**spec)
+def render_triplet_spec(spec: dict) -> scenes.TripletSample:
+    return scenes.render_triplet(**spec)
 
 
 def _kind(kind):
     """(specs function, id key, renderer, folder suffix, loader) of ``"pairs"`` or ``"triplets"``."""
-    from helpers.data.synthetic.scenes import TripletSample, split_specs, triplet_specs
     if kind == "pairs":
-        return split_specs, "pair_id", render_spec, "", PairSample.from_npz
+        return scenes.split_specs, "pair_id", render_spec, "", PairSample.from_npz
     if kind == "triplets":
-        return triplet_specs, "triplet_id", render_triplet_spec, "_triplets", TripletSample.from_npz
+        return scenes.triplet_specs, "triplet_id", render_triplet_spec, "_triplets", scenes.TripletSample.from_npz
     raise ValueError(f"kind must be 'pairs' or 'triplets', got {kind!r}")
 
 
 def _manifest_header(split, scale, seed, resolution):
-    from helpers.data.synthetic.scenes import SCALES
-    res = SCALES[scale]["resolution"] if resolution is None else resolution
+    res = scenes.SCALES[scale]["resolution"] if resolution is None else resolution
     return {"format": "helpers.data.PairSample npz v1", "split": split, "scale": scale,
             "seed": int(seed), "resolution": res}
-
-
-def _write_manifest(path: Path, manifest: dict):
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
-    os.replace(tmp, path)
 
 
 def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=None,
@@ -117,14 +98,14 @@ def write_split(root, split: str, scale: str = "ci", seed: int = 0, resolution=N
         sample.to_npz(out / name)
         manifest["files"][name] = sha256(out / name)
         if i % 20 == 19 or i == len(todo) - 1:
-            _write_manifest(mpath, manifest)  # checkpoint: a kill loses at most 20 entries
+            write_json_atomic(mpath, manifest)  # checkpoint: a kill loses at most 20 entries
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
     manifest["files"] = dict(sorted(manifest["files"].items()))
     manifest["num_" + kind] = len(specs)
-    _write_manifest(mpath, manifest)
+    write_json_atomic(mpath, manifest)
     return manifest
 
 
@@ -149,30 +130,27 @@ def synthetic_split(split: str, scale: str = "ci", root=None, resolution=None, s
     root: a folder to read from / cache to (``data_scripts/make_synthetic.py --out``); None
     renders in memory (memoised for the session). resolution overrides the scale's default.
     """
-    from helpers.data.synthetic.scenes import split_specs
-
     key = (split, scale, None if root is None else str(root), str(resolution), seed)
     if root is None:
         if key not in _MEMO:
             while len(_MEMO) >= 4:  # keep a few splits in memory
                 _MEMO.pop(next(iter(_MEMO)))
-            _MEMO[key] = [render_spec(s) for s in split_specs(split, scale, seed=seed, resolution=resolution)]
+            _MEMO[key] = [render_spec(s) for s in scenes.split_specs(split, scale, seed=seed, resolution=resolution)]
         return list(_MEMO[key])
     write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, supersample=None)
     out = Path(root) / split
     return [PairSample.from_npz(out / (s["pair_id"] + ".npz"))
-            for s in split_specs(split, scale, seed=seed, resolution=resolution)]
+            for s in scenes.split_specs(split, scale, seed=seed, resolution=resolution)]
 
 
 def synthetic_triplets(split: str, scale: str = "ci", root=None, resolution=None, seed: int = 0,
                        workers: int = 1, progress: bool = False) -> list:
     """The triplets of ``split`` (``helpers.data.synthetic.scenes.triplet_specs``) as TripletSamples; ``root``
     as :func:`synthetic_split` (files under ``root/<split>_triplets/``)."""
-    from helpers.data.synthetic.scenes import triplet_specs
-    specs = triplet_specs(split, scale, seed=seed, resolution=resolution)
+    specs = scenes.triplet_specs(split, scale, seed=seed, resolution=resolution)
     if root is None:
         return [render_triplet_spec(s) for s in specs]
     write_split(root, split, scale, seed, resolution, workers=workers, progress=progress, kind="triplets",
                 supersample=None)
-    from helpers.data.synthetic.scenes import TripletSample
-    return [TripletSample.from_npz(Path(root) / (split + "_triplets") / (s["triplet_id"] + ".npz")) for s in specs]
+    folder = Path(root) / (split + "_triplets")
+    return [scenes.TripletSample.from_npz(folder / (s["triplet_id"] + ".npz")) for s in specs]

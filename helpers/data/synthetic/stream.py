@@ -9,8 +9,10 @@ view-independent and every visible point is matchable. Cameras follow the study'
 ``stereo`` (parallel, horizontal baseline), ``small`` (10-25 deg between optical axes), ``medium``
 (45-75), ``large`` (90-120), focal lengths 24-100 mm on a 36 mm sensor.
 
-Samples are :class:`helpers.data.PairSample`-shaped (a small dataclass of numpy arrays here
-so this module needs nothing else); :func:`pair` is deterministic given its seed.
+Samples are :class:`helpers.data.PairSample`-shaped (a small dataclass of numpy arrays, cheap to
+batch; :meth:`Pair.to_sample` gives the PairSample); :func:`pair` is deterministic given its seed.
+The configurations and focal lengths are those of :mod:`helpers.data.synthetic.scenes` (``CONFIGS``,
+``FOCALS_MM``).
 """
 
 from __future__ import annotations
@@ -18,10 +20,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+import torch
+from scipy.spatial import cKDTree
 
-FOCALS_MM = (24, 35, 40, 50, 70, 85, 100)
-CONFIG_ANGLES = {"stereo": (0.0, 0.0), "small": (10.0, 25.0), "medium": (45.0, 75.0), "large": (90.0, 120.0)}
-CONFIGS = tuple(CONFIG_ANGLES)
+from helpers import geometry
+from helpers.data.pairs import PairSample, depth_visible, direction_views
+from helpers.data.synthetic import assets, scenes
+from helpers.data.synthetic.render import LIGHTINGS
+from helpers.data.synthetic.scenes import CONFIGS, FOCALS_MM
+
 ORBIT_ANGLES = (3.0, 120.0)   # training pairs: any angle in this range (config "orbit"), not only the four bins
 
 
@@ -37,18 +44,17 @@ class Pair:
 
     @property
     def F(self) -> np.ndarray:
-        return fundamental(self.K[0], self.extrinsics[0], self.K[1], self.extrinsics[1])
+        """F with ``x2^T F x1 = 0`` (float64, unit Frobenius norm, sign fixed)."""
+        return geometry.fundamental_from_cameras(self.K[0], self.extrinsics[0], self.K[1], self.extrinsics[1])
 
     def correspondences(self, stride: int = 1, direction: str = "12") -> tuple[np.ndarray, np.ndarray]:
         """Visible correspondences ``(pts_src, pts_dst)`` ``(N, 2)`` from pixel centres of the source view."""
-        a, b = (0, 1) if direction == "12" else (1, 0)
+        a, b = direction_views(direction)
         return correspond(self.depth[a], self.K[a], self.extrinsics[a], self.depth[b], self.K[b],
                           self.extrinsics[b], stride)
 
     def to_sample(self):
         """This pair as a :class:`helpers.data.PairSample` (what the book's scoring code takes)."""
-        from helpers.data import PairSample
-
         p1, p2 = self.correspondences()
         return PairSample(self.images, self.K, self.extrinsics, self.depth, self.F.astype(np.float32),
                           p1, p2, dict(self.meta))
@@ -62,30 +68,14 @@ class Pair:
         return self.correspondences()[1]
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Camera-from-world ``(3, 4)``, OpenCV axes (z forward, y down)."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, float))
-    if np.linalg.norm(x) < 1e-6:
-        x = np.cross(z, np.array([0.0, 1.0, 0.0]))
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return np.concatenate([R, -R @ eye[:, None]], axis=1)
-
-
-def fundamental(K1, T1, K2, T2) -> np.ndarray:
-    """F with ``x2^T F x1 = 0`` from two cameras (camera-from-world)."""
-    R = T2[:, :3] @ T1[:, :3].T
-    t = T2[:, 3] - R @ T1[:, 3]
-    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
-    F = np.linalg.inv(K2).T @ tx @ R @ np.linalg.inv(K1)
-    return F / np.linalg.norm(F)
-
-
 def correspond(d1, K1, T1, d2, K2, T2, stride: int = 1, rel_tol: float = 0.01):
-    """Pixels of view 1 (every ``stride``) whose surface point is visible in view 2, and where it lands."""
+    """Pixels of view 1 (every ``stride``) whose surface point is visible in view 2, and where it lands.
+
+    Visible: inside view 2, in front of it, and at the depth view 2 sees there (two-sided
+    :func:`helpers.data.pairs.depth_visible`, ``rel_tol`` plus 0.02 scene units: the analytic
+    renderer's depth is exact, the slack absorbs nearest-pixel lookup on slanted surfaces).
+    Returns ``pts1, pts2 (N, 2)`` float32.
+    """
     h, w = d1.shape
     ys, xs = np.mgrid[0:h:stride, 0:w:stride]
     z = d1[ys, xs]
@@ -101,7 +91,7 @@ def correspond(d1, K1, T1, d2, K2, T2, stride: int = 1, rel_tol: float = 0.01):
     inside = front & (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
     u = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
     v = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
-    vis = inside & (np.abs(d2[v, u] - X2[:, 2]) < rel_tol * X2[:, 2] + 0.02)
+    vis = inside & depth_visible(X2[:, 2], d2[v, u], rel_tol, abs_tol=0.02)
     return (np.stack([xs, ys], -1)[vis].astype(np.float32), uv[vis].astype(np.float32))
 
 
@@ -122,7 +112,6 @@ def _texture_params(rng: np.random.Generator, centre, extent: float, n_cells: in
 def _shade_texture(p: np.ndarray, tex: dict) -> np.ndarray:
     """Solid texture at points ``p (N, 3)`` -> colours ``(N, 3)``."""
     if "tree" not in tex:
-        from scipy.spatial import cKDTree
         tex["tree"] = cKDTree(tex["seeds"])
     col = tex["colors"][tex["tree"].query(p)[1]]
     d = tex["dir"] / np.linalg.norm(tex["dir"])
@@ -254,13 +243,13 @@ def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None,
     dist = rng.uniform(3.5, 5.0) * (focal[0] / 35.0) ** 0.6
     target = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(0.0, 0.4)])
     eye1 = target + dist * np.array([np.cos(el1) * np.cos(az1), np.cos(el1) * np.sin(az1), np.sin(el1)])
-    T1 = look_at(eye1, target)
+    T1 = geometry.look_at(eye1, target)
     if config == "stereo":
         base = rng.uniform(0.2, 0.6) * (dist / 4.0)
         eye2 = eye1 + T1[0, :3] * base * rng.choice([-1, 1])
         T2 = np.concatenate([T1[:, :3], -T1[:, :3] @ eye2[:, None]], axis=1)
         return T1, T2, focal
-    lo, hi = ORBIT_ANGLES if config == "orbit" else CONFIG_ANGLES[config]
+    lo, hi = ORBIT_ANGLES if config == "orbit" else CONFIGS[config]
     if max_angle is not None:
         hi = max(lo, min(hi, max_angle))
     for attempt in range(100):
@@ -268,7 +257,7 @@ def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None,
         if attempt:  # large angles need low elevations: redraw both
             el1 = np.deg2rad(rng.uniform(10, 55 - 0.4 * attempt if attempt < 100 else 15))
             eye1 = target + dist * np.array([np.cos(el1) * np.cos(az1), np.cos(el1) * np.sin(az1), np.sin(el1)])
-            T1 = look_at(eye1, target)
+            T1 = geometry.look_at(eye1, target)
         el2 = np.clip(el1 + np.deg2rad(rng.uniform(-15, 15)), np.deg2rad(8), np.deg2rad(70))
         # azimuth step that gives the wanted angle between the viewing directions
         c = (np.cos(ang) - np.sin(el1) * np.sin(el2)) / (np.cos(el1) * np.cos(el2))
@@ -278,15 +267,10 @@ def _camera_pair(rng: np.random.Generator, config: str, max_angle: float | None,
         dist2 = dist * rng.uniform(0.85, 1.15) * (focal[1] / focal[0]) ** 0.6
         target2 = target + rng.normal(0, 0.1, 3)
         eye2 = target2 + dist2 * np.array([np.cos(el2) * np.cos(az2), np.cos(el2) * np.sin(az2), np.sin(el2)])
-        T2 = look_at(eye2, target2)
-        if lo <= angle_between(T1, T2) <= hi + 5 or attempt > 90:
+        T2 = geometry.look_at(eye2, target2)
+        if lo <= float(geometry.camera_angle_deg(T1, T2)) <= hi + 5 or attempt > 90:
             return T1, T2, focal
     raise RuntimeError(f"could not place a {config} camera pair")
-
-
-def angle_between(T1: np.ndarray, T2: np.ndarray) -> float:
-    """Angle (deg) between the optical axes of two cameras."""
-    return float(np.degrees(np.arccos(np.clip(T1[2, :3] @ T2[2, :3], -1, 1))))
 
 
 def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float | None = None,
@@ -313,8 +297,9 @@ def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float
         if overlap >= min_overlap or attempt == 7:
             break
     return Pair(images=np.stack([im1, im2]), K=K, extrinsics=np.stack([T1, T2]), depth=np.stack([d1, d2]),
-                meta={"seed": seed, "config": cfg, "focal_mm": focal, "angle_deg": angle_between(T1, T2),
-                      "overlap": overlap, "source": "organism_data"})
+                meta={"seed": seed, "config": cfg, "focal_mm": focal,
+                      "angle_deg": float(geometry.camera_angle_deg(T1, T2)), "overlap": overlap,
+                      "source": "organism_data"})
 
 
 SPLIT_SEEDS = {"train": 0, "val": 10_000_000, "test": 20_000_000}
@@ -393,8 +378,6 @@ def normalized_xy(xy: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
     """Stack pairs into torch tensors: ``views (B, 2, 3, H, W)`` in [0, 1] and the :func:`targets`."""
-    import torch
-
     tg = [targets(p, patch, stride) for p in pairs]
     out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in TARGET_KEYS}
     out["scale"] = torch.tensor([t["scale"] for t in tg])
@@ -420,10 +403,6 @@ def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None, fo
     configuration, focal lengths, lighting and scene seed). ``config_probs`` may name ``"orbit"``
     (any angle in :data:`ORBIT_ANGLES`); ``focal_mm`` fixes both focal lengths; ``vary_lighting=False``
     keeps the default three-point lighting."""
-    from helpers.data.synthetic import assets
-    from helpers.data.synthetic import scenes
-    from helpers.data.synthetic.render import LIGHTINGS
-
     rng = np.random.default_rng([seed, 7])
     probs = config_probs or {c: 0.25 for c in CONFIGS}
     config = str(rng.choice(list(probs), p=np.array(list(probs.values())) / sum(probs.values())))
@@ -440,7 +419,7 @@ def scenes_pair(seed: int, size: int = 128, config_probs: dict | None = None, fo
                            angle_range=ORBIT_ANGLES if orbit else None)
     p = from_sample(s)
     p.meta.update(source="helpers.data.synthetic.scenes", config=config, overlap=len(s.pts1) / size ** 2,
-                  angle_deg=angle_between(p.extrinsics[0], p.extrinsics[1]))
+                  angle_deg=float(geometry.camera_angle_deg(p.extrinsics[0], p.extrinsics[1])))
     return p
 
 
