@@ -1,4 +1,4 @@
-"""The batch-last 8-point path (``helpers.geometry.solvers``; large CPU batches without gradients)
+"""The batch-last 8-point path (``helpers.geometry._batch_last``; large CPU batches, no gradients)
 against a reference SVD solve and the LAPACK path, on well-conditioned and near-degenerate batches."""
 
 from __future__ import annotations
@@ -9,10 +9,11 @@ import torch
 from test_geometry import plane_scene, random_scenes
 
 from helpers import geometry as g
+from helpers.geometry import _batch_last as BL
 from helpers.geometry import solvers as S
 from helpers.geometry._core import _apply_similarity, _epipolar_design, _hartley_normalisation
 
-BATCH = max(S._BATCH_LAST_MIN_BATCH, 300)  # large enough for eight_point to take the batch-last path
+BATCH = max(BL._BATCH_LAST_MIN_BATCH, 300)  # large enough for eight_point to take the batch-last path
 
 
 def reference_eight_point(p1, p2, w=None, normalize=True):
@@ -88,7 +89,7 @@ def test_batch_last_options(took_batch_last):
 
 
 def test_batch_last_threads_agree():
-    K, T, X, p1, p2, F = random_scenes(2 * S._PAIRS_PER_THREAD, 8, seed=73, noise_px=0.5)
+    K, T, X, p1, p2, F = random_scenes(2 * BL._PAIRS_PER_THREAD, 8, seed=73, noise_px=0.5)
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -132,7 +133,7 @@ def test_rank2_batch_last_matches_svd():
         U = np.linalg.qr(rng.normal(size=(200, 3, 3)))[0]
         V = np.linalg.qr(rng.normal(size=(200, 3, 3)))[0]
         F = U @ np.diag([1.0, s2, s3]) @ V.transpose(0, 2, 1)
-        ours = S._rank2_batch_last(np.ascontiguousarray(F.reshape(200, 9).T)).T.reshape(200, 3, 3)
+        ours = BL._rank2_batch_last(np.ascontiguousarray(F.reshape(200, 9).T)).T.reshape(200, 3, 3)
         ref = g.rank2_projection(F)
         assert np.linalg.svd(ours, compute_uv=False)[:, 2].max() < 1e-14
         if s2 != s3:  # unique only when sigma2 > sigma3
@@ -148,7 +149,7 @@ def test_smallest_eigenvector_batch_last():
     lam[4, :2] = 1e-3  # two equal smallest eigenvalues: any vector of their plane is an answer
     lam[5, 0] = 0.5 * lam[5, 1]  # slow convergence (ratio 0.5): left to the caller's fallback
     M = Q @ (lam[..., None] * Q.transpose(0, 2, 1))
-    v, bad = S._smallest_eigenvector_batch_last(M.transpose(1, 2, 0).copy())
+    v, bad = BL._smallest_eigenvector_batch_last(M.transpose(1, 2, 0).copy())
     assert bad.tolist() == [5]
     for i in range(5):  # an eigenvector of the smallest eigenvalue
         np.testing.assert_allclose(M[i] @ v[:, i], lam[i, 0] * v[:, i], atol=1e-12)
