@@ -13,7 +13,7 @@ from helpers.data.real.folders import write_pairs  # noqa: E402
 
 OUTPUT_HELP = """
 Output pairs: by default each view's centred square (side min(H, W)) resized to --size px, the
-square input the chapters and the models take (chapters 4, 5 and 7 refuse other sizes, naming --size):
+square input the chapters and the models take (chapters 4-7 refuse other sizes, naming --size):
 the crop shifts the principal point, the resize scales fx, fy and cx + 1/2, cy + 1/2 (pixel
 centres at integers, CONTRIBUTING.md); correspondences outside either square are dropped.
 --full-frame keeps the whole frame instead (longer side at most --max-side), for other uses.
