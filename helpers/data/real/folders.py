@@ -30,7 +30,8 @@ from helpers import geometry
 from helpers.data.pairs import PairSample, sha256, write_json_atomic
 from helpers.data.real.middlebury import read_rgb
 from helpers.data.real.motorcycle import load_motorcycle
-from helpers.data.real.views import ANGLE_BINS, _scale_K, load_middlebury, sample_pairs_by_angle
+from helpers.data.real.views import (ANGLE_BINS, _inside, load_middlebury, sample_pairs_by_angle, to_window,
+                                     window_intrinsics)
 from helpers.geometry import matching
 
 __all__ = ["square_window", "motorcycle_pairs", "temple_ring_pairs", "write_pairs", "data_kind",
@@ -48,28 +49,16 @@ PAIR_FORMAT = "helpers.data.PairSample npz v1"
 
 def square_window(K, x0: int, y0: int, side: int, size: int):
     """Geometry of cutting the window ``[x0, x0 + side) x [y0, y0 + side)`` and resizing it to
-    ``size x size``. Returns ``(K' (3, 3), to_window)`` where ``to_window(pts (N, 2)) -> (N, 2)``
-    maps original pixel coordinates into the window's (pixel centres at integers)."""
-    Kc = np.array(K, np.float64)
-    Kc[0, 2] -= x0
-    Kc[1, 2] -= y0
-    s = size / side
-    Kw = _scale_K(Kc, s, s)
-
-    def to_window(pts):
-        p = np.asarray(pts, np.float64).reshape(-1, 2)
-        return np.stack([(p[:, 0] - x0 + 0.5) * s - 0.5, (p[:, 1] - y0 + 0.5) * s - 0.5], 1)
-
-    return Kw, to_window
+    ``size x size`` (:func:`helpers.data.real.views.window_intrinsics` / ``to_window``). Returns
+    ``(K' (3, 3), to_window)`` where ``to_window(pts (N, 2)) -> (N, 2)`` maps original pixel
+    coordinates into the window's (pixel centres at integers)."""
+    window, out_hw = (x0, y0, side, side), (size, size)
+    return window_intrinsics(K, window, out_hw), lambda pts: to_window(pts, window, out_hw)
 
 
 def _cut(img, x0, y0, side, size):
     return cv2.resize(np.ascontiguousarray(img[y0:y0 + side, x0:x0 + side]), (size, size),
                       interpolation=cv2.INTER_AREA)
-
-
-def _inside(p, size):
-    return (p[:, 0] > -0.5) & (p[:, 0] < size - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < size - 0.5)
 
 
 # --------------------------------------------------------------------------------------------
@@ -118,7 +107,7 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
         p1 = src[ok]
         p2 = p1 - np.stack([disp[yi[ok], xi[ok]], np.zeros(int(ok.sum()))], 1)
         w1, w2 = to_w(p1), to_w(p2)
-        keep = _inside(w1, size) & _inside(w2, size)
+        keep = _inside(w1, (size, size)) & _inside(w2, (size, size))
         T = np.asarray(d["extrinsics"], np.float64)
         K = np.stack([K1, K2])
         F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1])
@@ -166,7 +155,7 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
         K1, to_w = square_window(views.K[i], x0, y0, side, size)
         K2, _ = square_window(views.K[j], x0, y0, side, size)
         w1, w2 = to_w(p1[good]), to_w(p2[good])
-        keep = _inside(w1, size) & _inside(w2, size)
+        keep = _inside(w1, (size, size)) & _inside(w2, (size, size))
         if keep.sum() < min_matches:
             continue
         K = np.stack([K1, K2])
