@@ -152,3 +152,19 @@ def test_measure_snapshot_reads_features_and_cameras_with_the_chapters_functions
     np.testing.assert_array_equal(rec.valid, [r["valid"] for r in ref])
     np.testing.assert_allclose(np.stack([rec.rot_err, rec.sampson]), [[r["rot_err"] for r in ref],
                                                                       [r["sampson"] for r in ref]], rtol=1e-6)
+
+
+def test_features_come_with_the_prediction_of_the_same_pass(tiny_pairs):
+    # measure_snapshot scores the test split's cameras on the pass that reads its features: the read-only
+    # hooks leave that pass the model's own, to the bit
+    torch.manual_seed(0)
+    model = load_organism(pretrained=False, **vars(OrganismConfig.tiny()))
+    views = views_from_samples(tiny_pairs)
+    feats, pred = P.extract_layer_features(model, views, "camera_token", return_prediction=True)
+    assert torch.equal(feats, P.extract_layer_features(model, views, "camera_token"))
+    ref = model(views)
+    for k in ("extrinsics", "intrinsics", "valid"):
+        assert torch.equal(getattr(pred, k), getattr(ref, k))
+    a, b = ev.score_prediction(pred, tiny_pairs), ev.score_run(model, tiny_pairs, batch_size=len(tiny_pairs))
+    for k in ("errors", "valid", "rot_err", "trans_err"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k))

@@ -99,6 +99,20 @@ def test_transfer_error_is_invariant_to_the_scale_of_T():
         assert torch.allclose(geo.transfer_error(c * noisy, pts[0], pts[1], pts[2], F01), e, atol=1e-9)
 
 
+def test_dehomogenize_by_hand():
+    xh = torch.tensor([[[2.0, 4.0, 2.0], [-3.0, 6.0, -3.0]],          # (1, 2) and (1, -2), any scale or sign
+                       [[3.0, 0.0, 4e-7], [3.0, 0.0, -4e-7]]],        # near infinity: |z| / |xh| < eps
+                      dtype=torch.float64)
+    x = geo.dehomogenize(xh)
+    assert x.shape == (2, 2, 2)
+    assert torch.allclose(x[0], torch.tensor([[1.0, 2.0], [1.0, -2.0]], dtype=torch.float64), rtol=0, atol=1e-12)
+    # unit norm first (3 / |xh| = 1 up to 1e-14), then z replaced by eps = 1e-6 with its sign: x = +-1e6
+    assert torch.allclose(x[1], torch.tensor([[1e6, 0.0], [-1e6, 0.0]], dtype=torch.float64), rtol=1e-12)
+    assert torch.allclose(geo.dehomogenize(torch.tensor([0.0, 5.0, 0.0])), torch.tensor([0.0, 1e6]))  # z = 0: +eps
+    assert torch.allclose(geo.dehomogenize(torch.tensor([3.0, 0.0, 4e-7], dtype=torch.float64), eps=1e-8),
+                          torch.tensor([3.0 / 4e-7, 0.0], dtype=torch.float64), rtol=1e-12)      # beyond eps: x / z
+
+
 def test_consistency_and_compatibility_pass_for_a_tensor_and_fail_when_perturbed():
     K, T, _, _ = toy_triplet(4)
     Tt = geo.trifocal_from_cameras(*_cameras(K, T))

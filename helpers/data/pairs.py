@@ -17,7 +17,7 @@ import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 import numpy as np
 import torch
@@ -244,16 +244,16 @@ class PairSample:
     ``normals (2, H, W, 3)`` and ``ids (2, H, W)`` are optional extras of synthetic pairs.
     """
 
-    images: np.ndarray | None
-    K: np.ndarray
-    extrinsics: np.ndarray
-    depth: np.ndarray | None
-    F: np.ndarray
-    pts1: np.ndarray
-    pts2: np.ndarray
-    meta: dict = field(default_factory=dict)
-    normals: np.ndarray | None = None
-    ids: np.ndarray | None = None
+    images: np.ndarray | None          # (2, H, W, 3) uint8
+    K: np.ndarray                      # (2, 3, 3) intrinsics (pixels)
+    extrinsics: np.ndarray             # (2, 3, 4) camera-from-world [R | t]
+    depth: np.ndarray | None           # (2, H, W) float32 z-depth; inf / 0 where no surface
+    F: np.ndarray                      # (3, 3) x2^T F x1 = 0
+    pts1: np.ndarray                   # (N, 2) float32 points of view 1 (dense: pixel centres also seen in view 2)
+    pts2: np.ndarray                   # (N, 2) float32 their matches in view 2
+    meta: dict[str, Any] = field(default_factory=dict)   # scene id, category, config, focal_mm, angle_deg, ...
+    normals: np.ndarray | None = None  # (2, H, W, 3) world-frame unit normals (synthetic)
+    ids: np.ndarray | None = None      # (2, H, W) 0 background, 1 floor, 2 + k object instance k (synthetic)
 
     # ---- derived ground truth
     @property

@@ -4,7 +4,7 @@ snapshot of one run, as data, and the rule that says when each quantity appears.
 Nothing here measures in its own way: each snapshot goes through chapter 4's probes
 (:mod:`helpers.experiments.probing`), chapter 5's attention test
 (:func:`helpers.experiments.attention.attention_accuracy`), chapter 3's camera scoring
-(:func:`helpers.scoring.score_run`, on the test split the probes are tested on) and chapter 6's
+(:func:`helpers.scoring.score_prediction`, on the test split the probes are tested on) and chapter 6's
 knockouts (:func:`helpers.experiments.knockout.knockout_effect`). What this module adds is the loop
 over snapshots, one record per snapshot (:class:`SnapshotRecord`, plain arrays, JSON round trip), the
 series derived from the records with their bootstrap replicates (:class:`Series`), and the **onset
@@ -44,7 +44,7 @@ from helpers.experiments import probing as P
 from helpers import stats
 from helpers.claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, decide
 from helpers.experiments.attention import attention_accuracy
-from helpers.data.pairs import views_from_samples
+from helpers.data.pairs import batch_slices, views_from_samples
 from helpers.models import load
 from helpers.models.organism import available_checkpoints, read_organism_checkpoint, resolve_checkpoint
 from helpers.verdicts import ATTENTION, scene_groups
@@ -166,35 +166,29 @@ def _in_test_order(rows: list[dict], test: Sequence) -> list[dict]:
 # ============================================================================ one snapshot
 @dataclass
 class SnapshotRecord:
-    """Everything measured on one snapshot, as arrays (``L`` layers, ``H`` heads, ``N`` pairs).
-
-    ``hits``/``disp_hits`` ``(N_pairs, L, H)``: chapter 5's per-pair argmax hits (direction 1->2) on
-    all / displaced sources; ``counts``/``disp_counts``/``expected``/``disp_expected``/``same``
-    ``(N_pairs,)``: scored sources, hits expected of a random target, same-position hits.
-    ``rot_err``, ``sampson``, ``valid`` ``(N_test,)``: chapter 3's camera scores. ``probe_err``
-    ``(L, N_test)``, ``probe_val`` ``(L,)``: chapter 4's MLP probes (filled by :func:`probe_snapshots`).
-    ``head_sets``: chapter 6's head sets of this snapshot ``{set name: [(layer, head)]}``.
-    ``knockout``: ``{"clean", set name...: (N_pairs,) Sampson errors (NaN where invalid)}``, chapter 6's
-    whole-head knockout of :data:`KNOCKOUT_SETS`, or None (not measured on this snapshot).
-    """
+    """Everything measured on one snapshot, as arrays (``L`` layers, ``H`` heads; ``N_pairs`` chapter 5/6
+    pairs, ``N_test`` test-split pairs). Chapter 5's attention fields are direction 1->2."""
 
     name: str
     step: int
-    layers: list[int]
-    hits: np.ndarray
-    disp_hits: np.ndarray
-    counts: np.ndarray
-    disp_counts: np.ndarray
-    expected: np.ndarray
-    disp_expected: np.ndarray
-    same: np.ndarray
-    rot_err: np.ndarray
-    sampson: np.ndarray
-    valid: np.ndarray
-    head_sets: dict = field(default_factory=dict)
-    probe_err: np.ndarray | None = None
-    probe_val: np.ndarray | None = None
-    knockout: dict | None = None
+    layers: list[int]                  # the L layers of the attention fields
+    hits: np.ndarray                   # (N_pairs, L, H) chapter 5's per-pair argmax hits on all sources
+    disp_hits: np.ndarray              # (N_pairs, L, H) the same on displaced sources
+    counts: np.ndarray                 # (N_pairs,) scored sources
+    disp_counts: np.ndarray            # (N_pairs,) scored displaced sources
+    expected: np.ndarray               # (N_pairs,) hits expected of a random target
+    disp_expected: np.ndarray          # (N_pairs,) the same on displaced sources
+    same: np.ndarray                   # (N_pairs,) same-position hits
+    rot_err: np.ndarray                # (N_test,) chapter 3's relative-rotation error (deg) of the cameras
+    sampson: np.ndarray                # (N_test,) chapter 3's Sampson error (px); NaN where not valid
+    valid: np.ndarray                  # (N_test,) bool, chapter 3's failure rule
+    # chapter 6's head sets of this snapshot, {set name: [(layer, head)]}
+    head_sets: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    probe_err: np.ndarray | None = None   # (L, N_test) test error (px) of chapter 4's MLP probe of each layer
+    probe_val: np.ndarray | None = None   # (L,) its lowest validation loss (both filled by probe_snapshots)
+    # chapter 6's whole-head knockout of KNOCKOUT_SETS, {"clean", set name...: (N_pairs,) Sampson errors,
+    # NaN where invalid}, or None (not measured on this snapshot)
+    knockout: dict[str, np.ndarray] | None = None
 
     def best_layer(self) -> int:
         """Chapter 4's choice: the layer whose probe has the lowest validation loss."""
@@ -251,12 +245,19 @@ def measure_snapshot(model, snap: Snapshot, data: EmergenceData, *, knockout: bo
 
     Returns the record (probe fields empty) and ``{split: (N, L, S, C)}`` camera-token features
     (chapter 4's :func:`helpers.experiments.probing.extract_layer_features`, read once per snapshot; the
-    test split's cameras come from a second forward pass, :func:`helpers.scoring.score_run`).
+    test split's cameras are scored, :func:`helpers.scoring.score_prediction`, on the same forward pass).
     """
     device = next(model.parameters()).device
-    feats = {k: torch.cat([P.extract_layer_features(model, v[b:b + batch_size].to(device), data.probe[k].hook)
-                           for b in range(0, len(v), batch_size)]) for k, v in data.views.items()}
-    cams = ev.score_run(model, data.test, batch_size=batch_size, device=device)
+    feats, cams = {}, []
+    for k, v in data.views.items():
+        parts = []
+        for sl in batch_slices(len(v), batch_size):
+            f, pred = P.extract_layer_features(model, v[sl].to(device), data.probe[k].hook, return_prediction=True)
+            parts.append(f)
+            if k == "test":
+                cams.append(ev.score_prediction(pred, data.test[sl]))
+        feats[k] = torch.cat(parts)
+    cams = ev.PairScores.concat(cams)
     acc = attention_accuracy(model, data.pairs, batch_size=batch_size)
     pp = acc.per_pair
     rec = SnapshotRecord(snap.name, snap.step, list(acc.layers), pp["hits"][..., 0].numpy(),

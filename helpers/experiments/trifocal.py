@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from helpers import geometry as geo
 from helpers.geometry.trifocal import (
-    TRIFOCAL_PAIRS, _dehomogenise, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
+    TRIFOCAL_PAIRS, dehomogenize, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
     transform_trifocal, trifocal_consistency, trifocal_from_cameras,
 )
 from helpers.experiments import probing as P
@@ -112,7 +112,7 @@ def _transfer_px(out: Tensor, tg: TripletTargets) -> Tensor:
     """``out (G, B, 27)`` -> transfer error ``(G, B, M)`` in pixels."""
     T = out.reshape(*out.shape[:-1], 3, 3, 3)
     xh = torch.einsum("bmi,bmj,gbijk->gbmk", tg.x0, tg.l1, T)
-    return (_dehomogenise(xh) - tg.x2[None]).norm(dim=-1) / tg.s[None, :, None]
+    return (dehomogenize(xh) - tg.x2[None]).norm(dim=-1) / tg.s[None, :, None]
 
 
 def _robust(d: Tensor, tg: TripletTargets) -> Tensor:

@@ -36,7 +36,7 @@ from helpers.geometry.homography import homography_dlt, homography_from_plane
 from helpers.geometry.rectification import rectify_calibrated
 from helpers.geometry.bundle import bundle_adjust
 from helpers.geometry.trifocal import (
-    TRIFOCAL_PAIRS, cameras_from_trifocal, epipolar_compatibility, epipoles_from_trifocal,
+    TRIFOCAL_PAIRS, cameras_from_trifocal, dehomogenize, epipolar_compatibility, epipoles_from_trifocal,
     fundamental_from_projections, fundamentals_from_trifocal, normalize_trifocal, perpendicular_lines,
     point_line_line, point_point_point, transfer_error, transfer_point, transform_trifocal,
     trifocal_consistency, trifocal_from_cameras,
@@ -76,7 +76,7 @@ __all__ = [
     "rectify_calibrated",
     "bundle_adjust",
     "TRIFOCAL_PAIRS", "trifocal_from_cameras", "transform_trifocal", "normalize_trifocal",
-    "perpendicular_lines", "transfer_point", "transfer_error", "point_line_line", "point_point_point",
+    "perpendicular_lines", "transfer_point", "transfer_error", "dehomogenize", "point_line_line", "point_point_point",
     "epipoles_from_trifocal", "cameras_from_trifocal", "fundamental_from_projections",
     "fundamentals_from_trifocal", "trifocal_consistency", "epipolar_compatibility",
 ]

@@ -122,7 +122,15 @@ def transfer_point(T, x1, x2, F12) -> Tensor:
     return torch.einsum("...mi,...mj,...ijk->...mk", x1h, l2, T)
 
 
-def _dehomogenise(xh: Tensor, eps: float = 1e-6) -> Tensor:
+def dehomogenize(xh: Tensor, eps: float = 1e-6) -> Tensor:
+    """Euclidean points of homogeneous ones, finite even at infinity: ``(*, 3)`` -> ``(*, 2)``.
+
+    ``xh`` is first scaled to unit norm, so ``eps`` is a bound on the last coordinate of a unit
+    vector whatever the scale of ``xh``: where ``|z| < eps`` the point is divided by ``eps`` with
+    ``z``'s sign (``+eps`` for ``z = 0``) instead of by ``z``. A point at (or near) infinity then lands
+    far away, about ``1 / eps`` in its direction, rather than at inf / NaN: a transferred point
+    (:func:`transfer_point`) of a bad tensor costs a large, finite, differentiable error.
+    """
     xh = xh / xh.norm(dim=-1, keepdim=True).clamp_min(1e-30)
     z = xh[..., 2:]
     z = torch.where(z.abs() < eps, torch.full_like(z, eps) * torch.where(z < 0, -1.0, 1.0), z)
@@ -131,7 +139,7 @@ def _dehomogenise(xh: Tensor, eps: float = 1e-6) -> Tensor:
 
 def transfer_error(T, x1, x2, x3, F12) -> Tensor:
     """Euclidean distance ``|x3_transferred - x3|`` (in the points' units, e.g. px): ``(*, M)``."""
-    return (_dehomogenise(transfer_point(T, x1, x2, F12)) - torch.as_tensor(x3).to(torch.as_tensor(T).dtype)[..., :2]
+    return (dehomogenize(transfer_point(T, x1, x2, F12)) - torch.as_tensor(x3).to(torch.as_tensor(T).dtype)[..., :2]
             ).norm(dim=-1)
 
 

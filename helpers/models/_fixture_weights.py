@@ -93,9 +93,3 @@ def sha256_of(entries: Iterable[Mapping], tensors: Mapping[str, torch.Tensor]) -
         if e["rule"] in ("normal", "one_plus_normal"):
             h.update(np.ascontiguousarray(tensors[e["key"]].numpy(), dtype=np.float32).tobytes())
     return h.hexdigest()
-
-
-def fill_with_rule(model: nn.Module) -> nn.Module:
-    """Load the rule's weights into ``model`` with strict key matching; returns ``model``."""
-    model.load_state_dict(rule_state_dict(model), strict=True)
-    return model

@@ -20,7 +20,7 @@ dense ground-truth correspondences meaningful.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -383,7 +383,3 @@ def render_view(scene: Scene, K: np.ndarray, T: np.ndarray, height: int, width: 
 @lru_cache(maxsize=8)
 def _gradient(H, W):
     return (1.0 - 0.15 * np.repeat(np.arange(H), W) / max(H - 1, 1)).astype(np.float32)[:, None]
-
-
-def with_exposure(lighting: Lighting, exposure: float) -> Lighting:
-    return replace(lighting, exposure=exposure)

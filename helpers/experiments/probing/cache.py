@@ -166,20 +166,24 @@ def hook_kind(model: Any, hook: str = "auto") -> str:
 
 
 @torch.no_grad()
-def extract_layer_features(model: Any, views: Tensor, hook: str = "auto") -> Tensor:
+def extract_layer_features(model: Any, views: Tensor, hook: str = "auto",
+                           return_prediction: bool = False) -> Tensor | tuple[Tensor, Any]:
     """Per-layer vectors of every view: ``(B, S, 3, H, W)`` -> ``(B, L, S, C)`` float32.
 
     ``hook="camera_token"`` reads ``layers.{i}.hook_camera_token`` ``(B, S, C)``;
     ``"features"`` averages ``layers.{i}.hook_features`` ``(B, S, P, C)`` over patches (DUSt3R);
-    ``"auto"`` picks the camera token where the model has one.
+    ``"auto"`` picks the camera token where the model has one. The hooks only read, so the forward
+    pass is the model's own: ``return_prediction=True`` returns ``(features, prediction)``, the
+    :class:`~helpers.models.hooks.Prediction` of the same pass (no second pass to score the cameras).
     """
     kind = hook_kind(model, hook)
     if kind == "camera_token":
         name, reduce = "layers.*.hook_camera_token", lambda x, n: x.detach().float().cpu()
     else:
         name, reduce = "layers.*.hook_features", lambda x, n: x.detach().float().mean(2).cpu()
-    _, trace = model.run_with_trace(views, name, reduce=reduce)
-    return trace.stack(name).transpose(0, 1).contiguous()          # (L, B, S, C) -> (B, L, S, C)
+    pred, trace = model.run_with_trace(views, name, reduce=reduce)
+    feats = trace.stack(name).transpose(0, 1).contiguous()         # (L, B, S, C) -> (B, L, S, C)
+    return (feats, pred) if return_prediction else feats
 
 
 def parse_shard(shard: str | tuple[int, int] | None) -> tuple[int, int]:
