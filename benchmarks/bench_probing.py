@@ -1,17 +1,15 @@
 #!/usr/bin/env python
 """Batched probes: all layers in one pass (stacked weights) vs one layer at a time.
 
-Same data, same seed, same recipe, in the same run, for both of :func:`helpers.experiments.probing.train_probes`'s
-modes: the default (``fast=False``, the numbers the book's checked outputs were computed with) and
-``fast=True`` (fused Adam, and from ``STACKED_FROM`` probes the Sampson loss as matrix products over
-the stack: the same training to float rounding). Prints, per mode, the wall times (the best of
-``--repeat`` runs of each path, run alternately), the speed-up and the largest difference between
-the two results (0 in the default mode, where they are the same computation; see
+Same data, same seed, same recipe, in the same run: :func:`helpers.experiments.probing.train_probes`
+on the whole stack, and on each layer alone (its fastest one-probe path: the direct Sampson loss and
+plain matrix products). Prints, per thread count, the wall times (the best of ``--repeat`` runs of
+each path, run alternately), the speed-up and the largest difference between the two results (float
+rounding: the stack computes its loss and narrow layers as products over the stack; see
 tests/test_probing.py::test_batched_training_equals_per_layer).
 
-    .venv/bin/python benchmarks/bench_probing.py                    # 24 layers (VGGT's count), CPU
-    .venv/bin/python benchmarks/bench_probing.py --threads 2        # both cores
-    .venv/bin/python benchmarks/bench_probing.py --layers 12 --dim 1024 --device cuda
+    .venv/bin/python benchmarks/bench_probing.py                    # 24 layers (VGGT's count), CPU, 1 and 2 threads
+    .venv/bin/python benchmarks/bench_probing.py --layers 12 --dim 1024 --device cuda --threads 8
 """
 
 from __future__ import annotations
@@ -34,15 +32,14 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--kind", default="mlp", choices=("mlp", "linear"))
     ap.add_argument("--device", default="cpu")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each path; the fastest is reported")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--repeat", type=int, default=5, help="runs of each path; the fastest is reported")
     args = ap.parse_args(argv)
 
     import torch
 
     from helpers.experiments import probing as pr
 
-    torch.set_num_threads(args.threads)
     g = torch.Generator().manual_seed(0)
     n, m, L = args.pairs, args.points, args.layers
     hw = torch.full((n, 2), 224, dtype=torch.long)
@@ -69,10 +66,10 @@ def main(argv=None) -> int:
         return out, time.perf_counter() - t0
 
     print(f"{L} layers x {args.kind} probes, {n} pairs x {m} points, dim {args.dim}, {args.epochs} epochs, "
-          f"batch {args.batch_size}, {args.device}, {args.threads} thread(s), best of {args.repeat}")
-    for fast in (False, True):
-        kw = dict(kind=args.kind, epochs=args.epochs, batch_size=args.batch_size, device=args.device, seed=0,
-                  fast=fast)
+          f"batch {args.batch_size}, {args.device}, best of {args.repeat}")
+    kw = dict(kind=args.kind, epochs=args.epochs, batch_size=args.batch_size, device=args.device, seed=0)
+    for threads in args.threads:
+        torch.set_num_threads(threads)
         t_batched = t_loop = float("inf")
         for _ in range(args.repeat):      # alternately, so that a slow spell of a shared machine hits both
             batched, t = timed(lambda: pr.train_probes(X, tg, Xv, tv, **kw))
@@ -81,11 +78,9 @@ def main(argv=None) -> int:
             t_loop = min(t_loop, t)
         eb = pr.evaluate_probes(batched, Xv, tv)["mean"]
         el = torch.cat([pr.evaluate_probes(s, Xv[i:i + 1], tv)["mean"] for i, s in enumerate(singles)])
-        print(f"fast={fast}:")
-        print(f"  batched (one pass):  {t_batched:7.2f} s")
-        print(f"  one layer at a time: {t_loop:7.2f} s")
-        print(f"  speed-up: {t_loop / t_batched:5.1f}x; max |difference| of the per-layer mean error: "
-              f"{(eb - el).abs().max().item():.2e} px")
+        print(f"{threads} thread(s): batched (one pass) {t_batched:6.2f} s, one layer at a time {t_loop:6.2f} s, "
+              f"speed-up {t_loop / t_batched:4.1f}x; max |difference| of the per-layer mean error "
+              f"{(eb - el).abs().max().item():.1e} px")
     return 0
 
 

@@ -12,7 +12,9 @@ import torch
 from helpers import geometry as geo
 from helpers.experiments import probing as pr
 from helpers.experiments.probing import cache as pr_cache
-from helpers.experiments.probing.probes import STACKED_FROM, _eval_loss, _sampson_loss, _StackedSampson
+from helpers.experiments.probing.probes import (
+    STACKED_FROM, _eval_loss, _sampson_loss, _StackedLinear, _StackedSampson,
+)
 
 torch.set_num_threads(1)
 
@@ -135,7 +137,9 @@ def test_pose_head_decodes_ground_truth_and_is_rank_two():
 
 
 def test_batched_training_equals_per_layer():
-    fs = toy_featureset(48, seed=1)
+    """A stack (here of STACKED_FROM probes: the stacked loss and layers) trains each probe as it
+    trains alone (the direct loss, plain layers), to float rounding."""
+    fs = toy_featureset(48, seed=1, layers=STACKED_FROM, noise=tuple(np.linspace(0.0, 3.0, STACKED_FROM)))
     tr, va = fs.subset(range(32)), fs.subset(range(32, 48))
     X, Xv = pr.probe_inputs(tr), pr.probe_inputs(va)
     T, Tv = pr.make_targets(tr), pr.make_targets(va)
@@ -145,13 +149,13 @@ def test_batched_training_equals_per_layer():
     for layer in range(X.shape[0]):
         one = pr.train_probes(X[layer:layer + 1], T, Xv[layer:layer + 1], Tv, **kw)
         e1 = pr.evaluate_probes(one, Xv[layer:layer + 1], Tv)["error"][0]
-        assert torch.allclose(eb[layer], e1, rtol=1e-4, atol=1e-5)
+        assert torch.allclose(eb[layer], e1, rtol=1e-3, atol=1e-4)
         assert int(both.best_epoch[layer]) == int(one.best_epoch[0])
-        assert torch.allclose(both.history["val"][:, layer], one.history["val"][:, 0], rtol=1e-4)
+        assert torch.allclose(both.history["val"][:, layer], one.history["val"][:, 0], rtol=1e-3)
 
 
 def test_stacked_sampson_loss_equals_the_direct_one_with_its_gradient():
-    """fast=True's loss (matrix products over the stack, written-out backward) is sampson_px's."""
+    """The stacked loss (matrix products over the stack, written-out backward) is sampson_px's."""
     g = torch.Generator().manual_seed(0)
     tg = pr.make_targets(toy_featureset(6, seed=6, m=16))
     tg.w[0, 5:] = 0                                                   # padding is left out
@@ -160,9 +164,9 @@ def test_stacked_sampson_loss_equals_the_direct_one_with_its_gradient():
         out = torch.randn(G, len(tg), 9, generator=g)
         Kn = tg.Kn[None].expand(G, *tg.Kn.shape) if head == "pose" else None
         losses, grads = [], []
-        for fast in (False, True):
+        for stacked in (False, True):
             o = out.clone().requires_grad_()
-            loss = _sampson_loss(pr.decode_F(o, head, Kn)[0], tg, fast)
+            loss = _sampson_loss(pr.decode_F(o, head, Kn)[0], tg, stacked)
             loss.sum().backward()
             losses.append(loss.detach())
             grads.append(o.grad)
@@ -176,21 +180,16 @@ def test_stacked_sampson_loss_equals_the_direct_one_with_its_gradient():
     assert torch.autograd.gradcheck(lambda F: _StackedSampson.apply(F, x1, x2, w, s, 1e-12), (Fn,))
 
 
-def test_fast_training_is_the_same_training_to_rounding():
-    fs = toy_featureset(48, seed=1, layers=STACKED_FROM, noise=tuple(np.linspace(0.0, 3.0, STACKED_FROM)))
-    tr, va = fs.subset(range(32)), fs.subset(range(32, 48))
-    X, Xv = pr.probe_inputs(tr), pr.probe_inputs(va)
-    T, Tv = pr.make_targets(tr), pr.make_targets(va)
-    kw = dict(kind="mlp", hidden=32, epochs=3, lr=1e-3, step_size=2, batch_size=8, seed=7)
-    exact = pr.evaluate_probes(pr.train_probes(X, T, Xv, Tv, **kw), Xv, Tv)["error"]
-    both = pr.train_probes(X, T, Xv, Tv, fast=True, **kw)              # the stacked loss (G = STACKED_FROM)
-    eb = pr.evaluate_probes(both, Xv, Tv)["error"]
-    assert torch.allclose(eb, exact, rtol=1e-3, atol=1e-4)
-    for layer in range(X.shape[0]):                                    # one at a time: the direct loss
-        one = pr.train_probes(X[layer:layer + 1], T, Xv[layer:layer + 1], Tv, fast=True, **kw)
-        e1 = pr.evaluate_probes(one, Xv[layer:layer + 1], Tv)["error"][0]
-        assert torch.allclose(eb[layer], e1, rtol=1e-3, atol=1e-4)
-        assert int(both.best_epoch[layer]) == int(one.best_epoch[0])
+def test_stacked_linear_equals_baddbmm_with_its_gradient():
+    """The narrow-output layout of _StackedLinear computes x W + b and its gradients (wide and narrow)."""
+    g = torch.Generator().manual_seed(3)
+    for out in (9, 40):
+        x = torch.randn(5, 7, 12, generator=g, dtype=torch.float64, requires_grad=True)
+        W = torch.randn(5, 12, out, generator=g, dtype=torch.float64, requires_grad=True)
+        b = torch.randn(5, 1, out, generator=g, dtype=torch.float64, requires_grad=True)
+        y = _StackedLinear.apply(x, W, b)
+        assert torch.allclose(y, torch.baddbmm(b, x, W))
+        assert torch.autograd.gradcheck(lambda *a: _StackedLinear.apply(*a), (x, W, b))
 
 
 def test_early_stopping_keeps_best_validation_epoch():

@@ -1,7 +1,8 @@
 """Probes: small networks trained, with the model frozen, to read F out of one layer's cached vectors
 (:mod:`helpers.experiments.probing`). All layers (and controls) are trained at once as one
-:class:`StackedProbe`, weights stacked on a leading "probe" axis; Adam is element-wise, so this equals
-training each probe alone (tested).
+:class:`StackedProbe`, weights stacked on a leading "probe" axis; Adam is element-wise, so this is
+training each probe alone (tested: equal to float rounding, since a stack computes its loss and its
+narrow layers with matrix products laid out for the stack, :class:`_StackedSampson`, :class:`_StackedLinear`).
 
 Loss and coordinates
 --------------------
@@ -163,25 +164,28 @@ class _StackedSampson(torch.autograd.Function):
         W = Fn.new_zeros(B, 6, 4 * G)                                       # column c*G + g
         W[:, :3, :2 * G] = Fn[:, :, :2, :].permute(1, 3, 2, 0).reshape(B, 3, 2 * G)   # (F x1)_c
         W[:, 3:, 2 * G:] = Fn[:, :, :, :2].permute(1, 2, 3, 0).reshape(B, 3, 2 * G)   # (F^T x2)_c
-        q = torch.bmm(X12, W).view(B, -1, 4, G)                             # (B, M, 4, G)
-        den = q.square().sum(2)                                             # (B, M, G), normalised units
+        q = torch.bmm(X12, W)                                               # (B, M, 4G)
+        qc = q.view(B, -1, 4, G).unbind(2)
+        den = qc[0].square()                                                # (B, M, G), normalised units
+        for c in qc[1:]:
+            den.addcmul_(c, c)            # in place: no (B, M, 4, G) temporary (the cost is memory passes)
         keep = den > eps                                                    # where the clamp lets gradient through
-        den = den.clamp_min(eps) * s.square()[:, None, None]               # as sampson_px: d in px^2
-        d = r.square() / den
-        wsum = w.sum(-1, keepdim=True).clamp_min(1)
-        ctx.save_for_backward(A, X12, r, q, den, d, keep, w, wsum, s)
-        return (torch.bmm(w[:, None], d)[:, 0] / wsum).T                    # (G, B)
+        den.clamp_min_(eps).mul_(s.square()[:, None, None])                 # as sampson_px: d in px^2
+        d = r.square().div_(den)
+        wn = w / w.sum(-1, keepdim=True).clamp_min(1)                       # (B, M) weights of the mean
+        ctx.save_for_backward(A, X12, r, q, den, d, keep, wn, s)
+        return torch.bmm(wn[:, None], d)[:, 0].T                            # (G, B)
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        A, X12, r, q, den, d, keep, w, wsum, s = ctx.saved_tensors
+        A, X12, r, q, den, d, keep, wn, s = ctx.saved_tensors
         G, B = grad.shape
-        h = (w[:, :, None] * (grad.T / wsum)[:, None, :]) / den            # dloss/dd / den: (B, M, G)
-        g_r = 2 * h * r                                                     # d = r^2 / den
-        g_den = (-2 * h * d * s.square()[:, None, None]).masked_fill_(~keep, 0)
-        g_q = (g_den[:, :, None] * q).view(B, -1, 4 * G)                    # den = s^2 sum q^2
+        h = (wn[:, :, None] * grad.T[:, None, :]).div_(den)                # dloss/dd / den: (B, M, G)
+        g_r = (h * r).mul_(2)                                               # d = r^2 / den
+        g_den = h.mul_(d).mul_(-2 * s.square()[:, None, None]).masked_fill_(~keep, 0)
+        g_q = q.view(B, -1, 4, G) * g_den[:, :, None]                       # den = s^2 sum q^2
         g_F = torch.bmm(A.transpose(1, 2), g_r).permute(2, 0, 1).reshape(G, B, 3, 3)
-        g_W = torch.bmm(X12.transpose(1, 2), g_q)                           # (B, 6, 4G)
+        g_W = torch.bmm(X12.transpose(1, 2), g_q.view(B, -1, 4 * G))        # (B, 6, 4G)
         g_F[:, :, :2, :] += g_W[:, :3, :2 * G].reshape(B, 3, 2, G).permute(3, 0, 2, 1)
         g_F[:, :, :, :2] += g_W[:, 3:, 2 * G:].reshape(B, 3, 2, G).permute(3, 0, 1, 2)
         return g_F, None, None, None, None, None
@@ -190,13 +194,14 @@ class _StackedSampson(torch.autograd.Function):
 STACKED_FROM = 4   # probes in a stack from which _StackedSampson is faster than sampson_px (CPU, 1 thread)
 
 
-def _sampson_loss(Fn: Tensor, tg: Targets, fast: bool = False, eps: float = 1e-12) -> Tensor:
+def _sampson_loss(Fn: Tensor, tg: Targets, stacked: bool | None = None, eps: float = 1e-12) -> Tensor:
     """Per pair, the weighted mean of :func:`sampson_px` over its correspondences for G probes:
     ``F_n (G, B, 3, 3)`` and B pairs' targets -> ``(G, B)`` px^2 (differentiable in ``Fn``).
 
-    ``fast``: :class:`_StackedSampson` for ``G >= STACKED_FROM`` probes (below, its fixed cost, the
-    products shared by the probes, outweighs what it saves); the same loss to float rounding."""
-    if fast and Fn.shape[0] >= STACKED_FROM:
+    ``stacked``: compute it as :class:`_StackedSampson` (the same loss to float rounding); by default
+    for ``G >= STACKED_FROM`` probes (below, its fixed cost, the products shared by the probes,
+    outweighs what it saves)."""
+    if stacked if stacked is not None else Fn.shape[0] >= STACKED_FROM:
         return _StackedSampson.apply(Fn, tg.x1, tg.x2, tg.w, tg.s, eps)
     d = sampson_px(Fn, tg.x1[None], tg.x2[None], tg.s[None], eps)          # (G, B, M)
     return (d * tg.w).sum(-1) / tg.w.sum(-1).clamp_min(1)
@@ -268,10 +273,34 @@ class StackedProbe(nn.Module):
         """The probes on inputs already passed through :meth:`standardize`: ``(G, B, D) -> (G, B, out)``."""
         last = len(self.weights) - 1
         for k, (W, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, W)
+            x = _StackedLinear.apply(x, W, b) if len(W) > 1 else torch.baddbmm(b, x, W)  # (one probe: as fast)
             if k < last:
                 x = torch.relu(x)
         return x
+
+
+class _StackedLinear(torch.autograd.Function):
+    """``x (G, B, a) @ W (G, a, b) + bias (G, 1, b)``, with the matrix products laid out for a narrow
+    output: for ``b <= NARROW`` (the probes' 9 numbers) the CPU BLAS is several times faster on
+    ``(W^T x^T)^T`` than on ``x W`` (and on ``(g^T x)^T`` than on ``x^T g`` for the weight gradient;
+    ``benchmarks/bench_probing.py``). The same products, summed in another order: equal to float rounding."""
+
+    NARROW = 16
+
+    @staticmethod
+    def forward(ctx, x: Tensor, W: Tensor, bias: Tensor) -> Tensor:
+        ctx.save_for_backward(x, W)
+        if W.shape[-1] > _StackedLinear.NARROW:
+            return torch.baddbmm(bias, x, W)
+        return torch.bmm(W.transpose(1, 2), x.transpose(1, 2)).transpose(1, 2) + bias
+
+    @staticmethod
+    def backward(ctx, grad: Tensor):
+        x, W = ctx.saved_tensors
+        narrow = W.shape[-1] <= _StackedLinear.NARROW
+        g_x = torch.bmm(grad, W.transpose(1, 2)) if ctx.needs_input_grad[0] else None
+        g_W = torch.bmm(grad.transpose(1, 2), x).transpose(1, 2) if narrow else torch.bmm(x.transpose(1, 2), grad)
+        return g_x, g_W, grad.sum(1, keepdim=True)
 
 
 @dataclass
@@ -283,7 +312,7 @@ class TrainedProbes:
     seconds: float
 
 
-def _output_loss(out: Tensor, tg: Targets, head: str, gauge: float = 0.0, fast: bool = False) -> Tensor:
+def _output_loss(out: Tensor, tg: Targets, head: str, gauge: float = 0.0) -> Tensor:
     """(G, B) per-pair mean squared Sampson (px^2) over valid correspondences of the probes' raw
     outputs ``out (G, B, 9)``.
 
@@ -292,7 +321,7 @@ def _output_loss(out: Tensor, tg: Targets, head: str, gauge: float = 0.0, fast: 
     otherwise grows under Adam and shrinks the effective learning rate (scale-invariant loss).
     """
     Fn, _ = decode_F(out, head, tg.Kn[None].expand(out.shape[0], *tg.Kn.shape) if head == "pose" else None)
-    loss = _sampson_loss(Fn, tg, fast)
+    loss = _sampson_loss(Fn, tg)
     if gauge:
         scale = out.pow(2).sum(-1) if head == "F" else out[..., 6:9].pow(2).sum(-1)
         loss = loss + gauge * (scale - 1).pow(2)
@@ -300,10 +329,9 @@ def _output_loss(out: Tensor, tg: Targets, head: str, gauge: float = 0.0, fast: 
 
 
 @torch.no_grad()
-def _split_loss(probe: StackedProbe, Xs: Tensor, tg: Targets, head: str, batch: int = 256,
-                fast: bool = False) -> Tensor:
+def _split_loss(probe: StackedProbe, Xs: Tensor, tg: Targets, head: str, batch: int = 256) -> Tensor:
     """(G,) mean over a split's pairs of the loss (no gauge) of standardised inputs ``Xs (G, N, D)``."""
-    out = [_output_loss(probe.forward_standardized(Xs[:, sl]), tg.index(sl), head, fast=fast)
+    out = [_output_loss(probe.forward_standardized(Xs[:, sl]), tg.index(sl), head)
            for sl in batch_slices(len(tg), batch)]
     return torch.cat(out, 1).mean(1)
 
@@ -374,7 +402,7 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
                  step_size: int = 10, gamma: float = 0.5, batch_size: int = 32, hidden: int = 512,
                  gauge: float = 1.0, optimizer: str = "adam", init_F: Tensor | None = None,
                  init_scale: float = 0.1, seed: int = 0, device: str | torch.device = "cpu",
-                 progress: bool = False, fast: bool = False) -> TrainedProbes:
+                 progress: bool = False) -> TrainedProbes:
     """Train G probes at once (one per layer, or per layer x control) as the study does.
 
     Args:
@@ -393,11 +421,6 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
         optimizer: ``"adam"`` (the study) or ``"lbfgs"`` (full batch, ``epochs`` outer steps of 20
             iterations; probes are then coupled through the shared line search). L-BFGS shows what
             the probe *can* reach on a problem where Adam at lr 1e-4 is far from converged.
-        fast: fused Adam and, for a stack of ``STACKED_FROM`` probes or more, the Sampson loss as
-            matrix products over the stack (:class:`_StackedSampson`): the same training to float
-            rounding and some 2x faster for 24 probes on a CPU (``benchmarks/bench_probing.py``),
-            but not bit for bit the numbers of ``fast=False``, the default, which the book's checked
-            outputs were computed with (one of chapter 12's sits on a rounding boundary).
     Returns:
         :class:`TrainedProbes` holding, per probe, the weights of its best validation epoch.
     """
@@ -414,9 +437,8 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
         opt = torch.optim.LBFGS(probe.parameters(), lr=1, max_iter=20, line_search_fn="strong_wolfe")
         sched = None
     elif optimizer == "adam":
-        # foreach: the same numbers as the for-loop implementation, in fewer passes over the stacked
-        # weights; fused (fast): one pass per parameter, the same update to float rounding
-        opt = torch.optim.Adam(probe.parameters(), lr=lr, **({"fused": True} if fast else {"foreach": True}))
+        # fused: one pass over each stacked parameter per step (the for-loop update to float rounding)
+        opt = torch.optim.Adam(probe.parameters(), lr=lr, fused=True)
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=step_size, gamma=gamma)
     else:
         raise ValueError(f"optimizer must be 'adam' or 'lbfgs'; got {optimizer!r}")
@@ -424,28 +446,29 @@ def train_probes(X: Tensor, targets: Targets, X_val: Tensor, val_targets: Target
     keep = BestPerProbe(probe, G, device)
     hist_train, hist_val = [], []
     for epoch in tqdm(range(epochs), disable=not progress, desc=f"{kind} probes x{G}"):
-        perm = torch.randperm(N, generator=gen)
+        perm = torch.randperm(N, generator=gen).to(device)
         total = torch.zeros(G, device=device)
         if sched is None:                  # full-batch L-BFGS: one outer step per "epoch"
             def closure():
                 opt.zero_grad(set_to_none=True)
-                value = _output_loss(probe.forward_standardized(Xs), targets, head, gauge, fast).mean(1).sum()
+                value = _output_loss(probe.forward_standardized(Xs), targets, head, gauge).mean(1).sum()
                 value.backward()
                 return value
             opt.step(closure)
             with torch.no_grad():
-                total = _output_loss(probe.forward_standardized(Xs), targets, head, gauge, fast).mean(1) * N
-        for b in range(0, N if sched is not None else 0, batch_size):
-            idx = perm[b:b + batch_size].to(device)
-            loss = _output_loss(probe.forward_standardized(Xs[:, idx]), targets.index(idx), head, gauge,
-                                fast).mean(1)
+                total = _output_loss(probe.forward_standardized(Xs), targets, head, gauge).mean(1) * N
+        if sched is not None:              # the targets in the epoch's order at once (nine small tensors)
+            targets_epoch = targets.index(perm)
+        for sl in batch_slices(N if sched is not None else 0, batch_size):
+            loss = _output_loss(probe.forward_standardized(Xs[:, perm[sl]]), targets_epoch.index(sl), head,
+                                gauge).mean(1)
             opt.zero_grad(set_to_none=True)
             loss.sum().backward()          # sum over probes: each probe gets its own gradient
             opt.step()
-            total += loss.detach() * len(idx)      # (includes the gauge term, ~0 after a few steps)
+            total += loss.detach() * (sl.stop - sl.start)   # (includes the gauge term, ~0 after a few steps)
         if sched is not None:
             sched.step()
-        val = _split_loss(probe, Xs_val, val_targets, head, fast=fast)
+        val = _split_loss(probe, Xs_val, val_targets, head)
         hist_train.append((total / N).cpu())
         hist_val.append(val.cpu())
         keep.update(probe, val, epoch)

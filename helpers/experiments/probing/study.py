@@ -58,8 +58,7 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
                epochs: int = 30, lr: float = 1e-4, batch_size: int = 32, hidden: int = 512,
                random_weights: tuple[FeatureSet, FeatureSet, FeatureSet] | None = None,
                variants: Sequence[str] = ("mlp", "linear", "mlp_1epoch", "shuffled", "pose"),
-               init_constant: bool = True, seed: int = 0, device="cpu", progress: bool = False,
-               fast: bool = False) -> dict:
+               init_constant: bool = True, seed: int = 0, device="cpu", progress: bool = False) -> dict:
     """Every probe and control of chapter 4 for one pair of the samples, all layers at once.
 
     Returns ``{name: evaluate_probes(...) dict (+ "best_epoch", "seconds", "val_loss": the kept
@@ -68,8 +67,7 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
     ``"random_weights"`` (if its features are given), ``"pose"`` (the constrained probe) and
     ``"constant"`` (the best constant F, one value), ``"constant_pose"`` (the best constant relative
     pose, with "pose"). The MLP, shuffled and random-weights probes
-    are trained in one stacked pass (3L probes). ``fast``: :func:`train_probes`'s (faster, not bit for
-    bit the same numbers).
+    are trained in one stacked pass (3L probes).
     """
     X = [probe_inputs(f, pair, inputs) for f in (train, val, test)]
     T = [make_targets(f, pair) for f in (train, val, test)]
@@ -77,7 +75,7 @@ def run_probes(train: FeatureSet, val: FeatureSet, test: FeatureSet, *, pair: in
     Fc, _ = fit_constant_F(T[0], T[1], seed=seed)
     out = {"constant": evaluate_probes(constant_probe(Fc), torch.zeros(1, len(T[2]), 1), T[2])}
     init = Fc if init_constant else None
-    kw = dict(lr=lr, batch_size=batch_size, hidden=hidden, seed=seed, device=device, progress=progress, fast=fast)
+    kw = dict(lr=lr, batch_size=batch_size, hidden=hidden, seed=seed, device=device, progress=progress)
     stack_tr, stack_va, stack_te, names = [X[0]], [X[1]], [X[2]], ["mlp"]
     if "shuffled" in variants:
         stack_tr.append(shuffled_inputs(X[0], seed))
