@@ -9,8 +9,9 @@ parts of the experiment:
 1. **Feature caching** (:func:`cache_features`, :func:`load_features`): run a split through the
    model once and keep, per sample, one vector per layer and view plus the targets the loss needs.
 2. **Probes** (:func:`train_probes`, :func:`evaluate_probes`): MLP (hidden 512) or linear probes,
-   *all layers trained in one batched pass* (weights stacked on a leading "probe" axis and applied
-   with ``torch.baddbmm``; Adam is element-wise, so this equals training each layer alone).
+   *all layers trained in one batched pass* (weights stacked on a leading "probe" axis, applied as
+   batched matrix products; Adam is element-wise, so this is training each layer alone, to float
+   rounding; ``benchmarks/bench_probing.py`` measures the speed-up).
 3. **Controls** (:func:`shuffled_inputs`, :func:`fit_constant_F`, :func:`reinitialize`, and the
    pose-constrained head ``head="pose"``).
 

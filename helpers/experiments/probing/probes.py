@@ -281,9 +281,10 @@ class StackedProbe(nn.Module):
 
 class _StackedLinear(torch.autograd.Function):
     """``x (G, B, a) @ W (G, a, b) + bias (G, 1, b)``, with the matrix products laid out for a narrow
-    output: for ``b <= NARROW`` (the probes' 9 numbers) the CPU BLAS is several times faster on
-    ``(W^T x^T)^T`` than on ``x W`` (and on ``(g^T x)^T`` than on ``x^T g`` for the weight gradient;
-    ``benchmarks/bench_probing.py``). The same products, summed in another order: equal to float rounding."""
+    output: for ``b <= NARROW`` (the probes' 9 numbers) the CPU BLAS (MKL) is several times faster on
+    ``(W^T x^T)^T`` than on ``x W``, and on ``(g^T x)^T`` than on ``x^T g`` for the weight gradient
+    (measured ~5x and ~6x for 24 probes of ``(32, 512) x (512, 9)``, one thread). The same products,
+    summed in another order: equal to float rounding (tested)."""
 
     NARROW = 16
 
