@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from helpers import geometry as g
+from helpers.geometry import solvers
 
 
 def random_scenes(batch: int, n: int, seed: int = 0, noise_px: float = 0.0, focal_mm=None):
@@ -306,7 +307,7 @@ def test_smallest_eigenvector_fast_path_and_fallback():
     lam[3, 0] = 0.0            # exactly singular (noise-free 8 points)
     lam[4, :2] = 1e-3          # two equal smallest eigenvalues: no unique answer, falls back to eigh
     M = torch.tensor(Q @ (lam[..., None] * Q.transpose(0, 2, 1)))
-    v = g._smallest_eigenvector(M)
+    v = solvers._smallest_eigenvector(M)
     np.testing.assert_allclose(v.norm(dim=-1).numpy(), 1.0, rtol=1e-12)
     Mv = (M @ v.unsqueeze(-1))[..., 0].numpy()
     np.testing.assert_allclose(Mv, lam[:, :1] * v.numpy(), atol=1e-9)  # an eigenvector of lambda_min

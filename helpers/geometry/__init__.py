@@ -41,7 +41,6 @@ from helpers.geometry.trifocal import (
     point_line_line, point_point_point, transfer_error, transfer_point, transform_trifocal,
     trifocal_consistency, trifocal_from_cameras,
 )
-from helpers.geometry.solvers import _smallest_eigenvector  # noqa: F401  (tested directly)
 
 __all__ = [
     "to_numpy",

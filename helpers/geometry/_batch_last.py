@@ -14,7 +14,8 @@ the GIL, so that the batch can be split across ``torch.get_num_threads()`` threa
 float64 (what the agreement with OpenCV needs), no autograd: points or weights that require
 gradients take the LAPACK path.
 
-Used by :func:`helpers.geometry.solvers.eight_point` (which checks its input first); tested against
+Used by :func:`helpers.geometry.solvers.eight_point` (which checks shapes and weights; the points'
+finiteness is checked here, from the moments, so that valid input costs no extra pass); tested against
 its LAPACK path and a reference SVD solve in tests/test_geometry_solvers.py.
 """
 
@@ -28,7 +29,7 @@ import torch
 from torch import Tensor
 
 from helpers.geometry._core import _check_finite
-from helpers.geometry.epipolar import rank2_projection
+from helpers.geometry.epipolar import normalize_fundamental, rank2_projection
 
 
 _BATCH_LAST_MIN_BATCH = 256  # below ~150 pairs its fixed cost (~400 small ops) exceeds the LAPACK path's
@@ -83,12 +84,12 @@ def _eight_point_batch_last(x1: Tensor, x2: Tensor, w: Tensor | None, normalize:
         _check_finite(x1, "pts1")
         _check_finite(x2, "pts2")
         raise ValueError("the 8-point system overflows float64: the points are too large") from None
-    return torch.from_numpy(np.ascontiguousarray(F.T)).reshape(*shape, 3, 3).to(dtype)
+    return normalize_fundamental(torch.from_numpy(np.ascontiguousarray(F.T)).reshape(*shape, 3, 3)).to(dtype)
 
 
 def _eight_point_batch_last_flat(x1: np.ndarray, x2: np.ndarray, w: np.ndarray | None,
                                  normalize: bool) -> np.ndarray:
-    """The batch-last path on ``(B, N, 2)`` float64 points: unit-norm F ``(9, B)``, row-major."""
+    """The batch-last path on ``(B, N, 2)`` float64 points: F ``(9, B)``, row-major, not yet normalised."""
     moments, scale, centroid = _monomial_moments(x1, x2, w, normalize)  # (36, B), (2, B), (2, 2, B)
     if not math.isfinite(moments.sum()):  # NaN and inf reach the moments: look at the points only then
         raise _NotFinite
@@ -104,18 +105,7 @@ def _eight_point_batch_last_flat(x1: np.ndarray, x2: np.ndarray, w: np.ndarray |
         F[:, :2] *= scale[0]
         F[2] += F[0] * t[1, 0] + F[1] * t[1, 1]
         F[:2] *= scale[1]
-    return _normalize_fundamental_batch_last(F.reshape(9, -1))
-
-
-def _normalize_fundamental_batch_last(F: np.ndarray, eps: float = 1e-12) -> np.ndarray:
-    """:func:`normalize_fundamental` of ``F (9, B)``: unit Frobenius norm, the first of the
-    largest-magnitude entries positive."""
-    a = np.abs(F)
-    top = a.max(0)
-    value = F[8]
-    for k in range(7, -1, -1):  # downwards, so that the first of equal magnitudes wins
-        value = np.where(a[k] == top, F[k], value)
-    return F * (np.where(value < 0, -1.0, 1.0) / np.maximum(np.sqrt((F * F).sum(0)), eps))
+    return F.reshape(9, -1)
 
 
 def _monomial_moments(x1: np.ndarray, x2: np.ndarray, w: np.ndarray | None, normalize: bool
@@ -168,15 +158,15 @@ def _monomial_moments(x1: np.ndarray, x2: np.ndarray, w: np.ndarray | None, norm
     return C, scale, centroid
 
 
-def _smallest_eigenvector_batch_last(M: np.ndarray, tol: float = 1e-13, iters: int = 5,
-                                     more_iters: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def _smallest_eigenvector_batch_last(M: np.ndarray, tol: float = 1e-13, iters: int = 5
+                                     ) -> tuple[np.ndarray, np.ndarray]:
     """Unit eigenvector ``(n, B)`` of the smallest eigenvalue of each symmetric PSD ``M (n, n, B)``
     (overwritten), and the indices ``(k,)`` where it did not converge (for a fallback).
 
     As ``solvers._smallest_eigenvector``: inverse iteration with ``M + 1e-13 tr(M) I`` factorised once
     (here ``L D L^T``, unit-lower L), converged when ``|M v - (v^T M v) v| <= tol tr(M)``. After
     ``iters`` solves the pairs that have not converged (~1 % of noisy 64-point sets) continue on their
-    own for up to ``more_iters`` more; those still left (~0.3 %) are for the caller's eigh (~6 us per
+    own for one more; those still left (~0.3 %) are for the caller's eigh (~6 us per
     matrix, while a solve on a handful of pairs costs ~0.1 ms of op overhead).
     """
     n, B = M.shape[0], M.shape[-1]
@@ -192,17 +182,9 @@ def _smallest_eigenvector_batch_last(M: np.ndarray, tol: float = 1e-13, iters: i
     v, done = _inverse_iteration(M, inv_pivot, v, shift, scale, tol, iters)
     done &= ok  # a failed factorisation goes to the fallback
     pending = np.flatnonzero(~done & ok)
-    if len(pending):  # iterate on copies of theirs alone
-        Lp, dp, vp, shp, scp = M[..., pending], inv_pivot[:, pending], v[:, pending], shift[pending], scale[pending]
-        for k in range(more_iters):
-            vp, donep = _inverse_iteration(Lp, dp, vp, shp, scp, tol, 1)
-            v[:, pending] = vp
-            done[pending] = donep
-            if k + 1 == more_iters or donep.all():
-                break
-            keep = ~donep
-            pending, Lp, dp, vp, shp, scp = (pending[keep], Lp[..., keep], dp[:, keep], vp[:, keep],
-                                             shp[keep], scp[keep])
+    if len(pending):  # one more solve, on copies of theirs alone
+        v[:, pending], done[pending] = _inverse_iteration(M[..., pending], inv_pivot[:, pending], v[:, pending],
+                                                          shift[pending], scale[pending], tol, 1)
     return v, np.flatnonzero(~done)
 
 

@@ -92,10 +92,6 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
                          f"{tuple(pts2.shape)}")
     if x1.shape[-2] < 8:
         raise ValueError(f"the 8-point algorithm needs at least 8 matches, got {x1.shape[-2]}")
-    if weights is None and _use_batch_last(x1, x2, None):
-        return _eight_point_batch_last(x1, x2, None, normalize)  # checks finiteness on its way
-    _check_finite(x1, "pts1")
-    _check_finite(x2, "pts2")
     if weights is None:
         w = None
     else:
@@ -106,7 +102,9 @@ def _eight_point(pts1, pts2, weights, normalize: bool) -> Tensor:
         if (w < 0).any():
             raise ValueError("weights must be non-negative")
     if _use_batch_last(x1, x2, w):
-        return _eight_point_batch_last(x1, x2, w, normalize)
+        return _eight_point_batch_last(x1, x2, w, normalize)  # checks the points' finiteness on its way
+    _check_finite(x1, "pts1")
+    _check_finite(x2, "pts2")
     return _eight_point_lapack(x1, x2, w, normalize)
 
 
@@ -115,13 +113,8 @@ def _eight_point_lapack(x1: Tensor, x2: Tensor, w: Tensor | None, normalize: boo
     iteration, 3 x 3 SVD): differentiable, and the faster path for small batches."""
     if normalize:
         T1, T2 = _hartley_normalisation(x1, w), _hartley_normalisation(x2, w)
-        x1 = x1 * T1[..., 0:1, 0:1] + T1[..., :2, 2].unsqueeze(-2)  # T1 applied to (x, y, 1)
-        x2 = x2 * T2[..., 0:1, 0:1] + T2[..., :2, 2].unsqueeze(-2)
-    one = torch.ones_like(x1[..., :1])
-    x1, x2 = torch.cat([x1, one], -1), torch.cat([x2, one], -1)
-    # Row of A for f = F flattened row-major: x2^T F x1 = sum_ij x2_i x1_j F_ij (H&Z eq. 11.3),
-    # i.e. (u2 u1, u2 v1, u2, v2 u1, v2 v1, v2, u1, v1, 1).
-    A = (x2.unsqueeze(-1) * x1.unsqueeze(-2)).flatten(-2)
+        x1, x2 = _apply_similarity(T1, x1), _apply_similarity(T2, x2)
+    A = _epipolar_design(x1, x2)  # rows (u2 u1, u2 v1, u2, v2 u1, v2 v1, v2, u1, v1, 1)
     # f = eigenvector of the smallest eigenvalue of A^T W A (9 x 9; the right singular vector of
     # sqrt(W) A), computed in float64 whatever the input dtype, as OpenCV does: much faster than
     # batched SVDs of the (N, 9) matrices.
