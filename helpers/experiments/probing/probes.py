@@ -273,7 +273,8 @@ class StackedProbe(nn.Module):
         """The probes on inputs already passed through :meth:`standardize`: ``(G, B, D) -> (G, B, out)``."""
         last = len(self.weights) - 1
         for k, (W, b) in enumerate(zip(self.weights, self.biases)):
-            x = _StackedLinear.apply(x, W, b) if len(W) > 1 else torch.baddbmm(b, x, W)  # (one probe: as fast)
+            narrow = len(W) > 1 and W.shape[-1] <= _StackedLinear.NARROW   # (one probe: baddbmm is as fast)
+            x = _StackedLinear.apply(x, W, b) if narrow else torch.baddbmm(b, x, W)
             if k < last:
                 x = torch.relu(x)
         return x
@@ -281,8 +282,8 @@ class StackedProbe(nn.Module):
 
 class _StackedLinear(torch.autograd.Function):
     """``x (G, B, a) @ W (G, a, b) + bias (G, 1, b)``, with the matrix products laid out for a narrow
-    output: for ``b <= NARROW`` (the probes' 9 numbers) the CPU BLAS (MKL) is several times faster on
-    ``(W^T x^T)^T`` than on ``x W``, and on ``(g^T x)^T`` than on ``x^T g`` for the weight gradient
+    output (``b <= NARROW``, the probes' 9 numbers; wider layers use ``baddbmm``): the CPU BLAS (MKL)
+    is several times faster on ``(W^T x^T)^T`` than on ``x W``, and on ``(g^T x)^T`` than on ``x^T g`` for the weight gradient
     (measured ~5x and ~6x for 24 probes of ``(32, 512) x (512, 9)``, one thread). The same products,
     summed in another order: equal to float rounding (tested)."""
 
@@ -291,17 +292,13 @@ class _StackedLinear(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: Tensor, W: Tensor, bias: Tensor) -> Tensor:
         ctx.save_for_backward(x, W)
-        if W.shape[-1] > _StackedLinear.NARROW:
-            return torch.baddbmm(bias, x, W)
         return torch.bmm(W.transpose(1, 2), x.transpose(1, 2)).transpose(1, 2) + bias
 
     @staticmethod
     def backward(ctx, grad: Tensor):
         x, W = ctx.saved_tensors
-        narrow = W.shape[-1] <= _StackedLinear.NARROW
         g_x = torch.bmm(grad, W.transpose(1, 2)) if ctx.needs_input_grad[0] else None
-        g_W = torch.bmm(grad.transpose(1, 2), x).transpose(1, 2) if narrow else torch.bmm(x.transpose(1, 2), grad)
-        return g_x, g_W, grad.sum(1, keepdim=True)
+        return g_x, torch.bmm(grad.transpose(1, 2), x).transpose(1, 2), grad.sum(1, keepdim=True)
 
 
 @dataclass
