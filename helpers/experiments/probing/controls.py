@@ -11,7 +11,7 @@ import torch.nn.functional as Fnn
 from torch import Tensor, nn
 
 from helpers.models import random_weights_like
-from helpers.experiments.probing.probes import StackedProbe, Targets, decode_F, sampson_px
+from helpers.experiments.probing.probes import StackedProbe, Targets, _sampson_loss, decode_F
 
 __all__ = ["shuffled_inputs", "fit_constant_F", "constant_probe", "reinitialize"]
 
@@ -46,8 +46,7 @@ def fit_constant_F(targets: Targets, val_targets: Targets | None = None, *, head
     def loss_of(tg):
         Kn = tg.Kn[None].expand(restarts, *tg.Kn.shape) if head == "pose" else None
         Fn, _ = decode_F(F[:, None].expand(restarts, len(tg), 9), head, Kn)
-        d = sampson_px(Fn, tg.x1[None], tg.x2[None], tg.s[None])
-        return ((d * tg.w).sum(-1) / tg.w.sum(-1).clamp_min(1)).mean(1)
+        return _sampson_loss(Fn, tg, stacked=False).mean(1)   # the probes' loss, computed directly
 
     for _ in range(steps):
         opt.zero_grad(set_to_none=True)
