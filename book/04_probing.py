@@ -146,7 +146,7 @@ else:
             samples = synthetic_split(split, SCALE, root=DATA if DATA_KIND == "synthetic" else None,
                                       resolution=RES, seed=SEED)
         feats[split] = P.FeatureSet.from_samples(model, samples, num_points=256, seed=SEED, device=DEVICE)
-        rand[split] = P.FeatureSet.from_samples(twin, samples, num_points=256, seed=SEED, device=DEVICE)
+        rand[split] = feats[split].with_model(twin, samples, device=DEVICE)   # the same targets, the twin's features
 L = feats["train"].num_layers
 print({s: len(f) for s, f in feats.items()}, "pairs;", L, "layers;",
       tuple(feats["train"].feats.shape[2:]), "(views, channels) per layer")

@@ -187,8 +187,8 @@ for split in ("train", "val", "test"):
     samples = triplets(split)
     pts_, valid_, count_ = TF.triplet_points(samples, num_points=128, seed=SEED)
     keep = torch.nonzero(count_ >= 16).flatten()          # a triplet needs correspondences to score
-    fs = P.FeatureSet.from_samples(model, samples, num_points=128, seed=SEED, device=DEVICE).subset(keep)
-    fs_twin = P.FeatureSet.from_samples(twin, samples, num_points=128, seed=SEED, device=DEVICE).subset(keep)
+    fs_all = P.FeatureSet.from_samples(model, samples, num_points=128, seed=SEED, device=DEVICE)
+    fs, fs_twin = fs_all.subset(keep), fs_all.with_model(twin, samples, device=DEVICE).subset(keep)
     data[split] = dict(fs=fs, twin=fs_twin, tg=TF.make_triplet_targets(fs, pts_[keep], valid_[keep]),
                        dropped=len(samples) - len(keep), count=count_[keep])
     if split == "test":
@@ -387,8 +387,8 @@ claims.format_table([{"chapter": "12", **e.as_dict()} for e in ev])
 # %%
 v = {e.key: e for e in ev}
 med = lambda a: float(np.median(np.asarray(a)))        # the claims' medians (numpy: mean of the middle two)
-drop_tri = int(TF.drop_layer(np.median(tri["error"].numpy(), 1)[None])[0])
-drop_pair = int(TF.drop_layer(np.median(pair["mlp"]["error"].numpy(), 1)[None])[0])
+drop_tri = int(verdicts.drop_at(np.median(tri["error"].numpy(), 1)[None])[0])
+drop_pair = int(verdicts.drop_at(np.median(pair["mlp"]["error"].numpy(), 1)[None])[0])
 same = v["ch12.same_layers"]
 answer = {"reproduced": "yes: the three-view information appears in the same layers as the two-view one",
           "not reproduced": "no: the three-view information appears in other layers than the two-view one",

@@ -168,3 +168,18 @@ def test_features_come_with_the_prediction_of_the_same_pass(tiny_pairs):
     a, b = ev.score_prediction(pred, tiny_pairs), ev.score_run(model, tiny_pairs, batch_size=len(tiny_pairs))
     for k in ("errors", "valid", "rot_err", "trans_err"):
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+
+
+def test_feature_set_with_another_models_features_equals_building_it_anew(tiny_pairs):
+    # chapters 4 and 12 give the random-weights twin the model's targets instead of recomputing them
+    torch.manual_seed(0)
+    model = load_organism(pretrained=False, **vars(OrganismConfig.tiny()))
+    twin = load_organism(pretrained=False, **vars(OrganismConfig.tiny()))
+    fs = P.FeatureSet.from_samples(model, tiny_pairs, num_points=16, seed=3)
+    new, ref = fs.with_model(twin, tiny_pairs), P.FeatureSet.from_samples(twin, tiny_pairs, num_points=16, seed=3)
+    assert not torch.equal(new.feats, fs.feats)
+    for k in ("feats", "pts", "valid", "F", "K", "extrinsics", "image_hw"):
+        assert torch.equal(getattr(new, k), getattr(ref, k)), k
+    assert new.pairs == ref.pairs and new.hook == ref.hook and new.meta == ref.meta
+    with pytest.raises(ValueError, match="samples this set was made from"):
+        fs.with_model(twin, tiny_pairs[:2])

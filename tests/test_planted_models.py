@@ -40,7 +40,7 @@ def chapter4(model, twin, splits, seeds=(SEED,), num_points=128):
     """Chapter 4's probes (MLP, linear, 1 epoch; the twin's features as the random-weights control)
     for each probe seed, and its claims from the per-seed results."""
     feats = {s: P.FeatureSet.from_samples(model, splits[s], num_points=num_points, seed=SEED) for s in splits}
-    rand = {s: P.FeatureSet.from_samples(twin, splits[s], num_points=num_points, seed=SEED) for s in splits}
+    rand = {s: feats[s].with_model(twin, splits[s]) for s in splits}
     runs = P.run_probe_seeds(feats["train"], feats["val"], feats["test"], seeds, epochs=P.STUDY["epochs"],
                              batch_size=8, random_weights=(rand["train"], rand["val"], rand["test"]),
                              variants=("mlp", "linear", "mlp_1epoch"))

@@ -36,7 +36,7 @@ import hashlib
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -324,15 +324,30 @@ def cache_features(model: Any, samples: Sequence, names: str = "auto", path: str
     return root
 
 
+def _resized(views: Tensor, image_hw) -> Tensor:
+    """Views ``(S, 3, H, W)`` resized to ``image_hw`` when it is given and differs."""
+    if image_hw is not None and tuple(image_hw) != tuple(views.shape[-2:]):
+        views = Fnn.interpolate(views, size=tuple(image_hw), mode="bilinear", antialias=True,
+                                align_corners=False).clamp(0, 1)
+    return views
+
+
+def _features(model: Any, views: Sequence[Tensor], kind: str, batch_size: int, device, progress: bool) -> Tensor:
+    """:func:`extract_layer_features` of a list of ``(S, 3, H, W)`` views, in batches: ``(N, L, S, C)``."""
+    feats = []
+    for sl in tqdm(list(batch_slices(len(views), batch_size)), disable=not progress, desc="features"):
+        feats.append(extract_layer_features(model, torch.stack(views[sl]).to(device), kind))
+    return torch.cat(feats)
+
+
 def _sample_record(sample: Any, k: int, num_points: int, seed: int, image_hw) -> dict:
     views = sample_views(sample)
     src_hw = tuple(views.shape[-2:])
+    views = _resized(views, image_hw)
     K = _np(sample.K).astype(np.float64)
     T = _np(sample.extrinsics).astype(np.float64)
     pairs = sample_pairs(sample)
     if image_hw is not None and tuple(image_hw) != src_hw:
-        views = Fnn.interpolate(views, size=tuple(image_hw), mode="bilinear", antialias=True,
-                                align_corners=False).clamp(0, 1)
         Ks = []
         for v in range(len(K)):
             Kv, _ = resize_sample_geometry(K[v], np.zeros((0, 2), np.float32), src_hw, image_hw)
@@ -390,14 +405,22 @@ class FeatureSet:
         """The same content as a cache, computed in memory (for small splits)."""
         kind = hook_kind(model, hook)
         recs = [_sample_record(s, k, num_points, seed, image_hw) for k, s in enumerate(samples)]
-        feats = []
-        for sl in tqdm(list(batch_slices(len(recs), batch_size)), disable=not progress, desc="features"):
-            views = torch.stack([r.pop("views") for r in recs[sl]]).to(device)
-            feats.append(extract_layer_features(model, views, kind))
+        feats = _features(model, [r.pop("views") for r in recs], kind, batch_size, device, progress)
         st = {k: torch.as_tensor(np.stack([r[k] for r in recs]))
               for k in ("pts", "valid", "F", "K", "extrinsics", "image_hw")}
-        return cls(torch.cat(feats), st["pts"], st["valid"], st["F"], st["K"], st["extrinsics"],
+        return cls(feats, st["pts"], st["valid"], st["F"], st["K"], st["extrinsics"],
                    st["image_hw"], recs[0]["pairs"], kind, [r["meta"] for r in recs], {})
+
+    def with_model(self, model: Any, samples: Sequence, *, batch_size: int = 8, image_hw=None, device="cpu",
+                   progress: bool = False) -> "FeatureSet":
+        """This set with ``model``'s features (e.g. the random-weights twin's) of ``samples``, the samples
+        it was made from (in order, same ``image_hw``): the targets and correspondences are reused, not
+        recomputed. Equals ``FeatureSet.from_samples(model, samples, ...)`` with this set's arguments."""
+        if len(samples) != len(self):
+            raise ValueError(f"with_model needs the {len(self)} samples this set was made from; got {len(samples)}")
+        feats = _features(model, [_resized(sample_views(s), image_hw) for s in samples], hook_kind(model, self.hook),
+                          batch_size, device, progress)
+        return replace(self, feats=feats, meta=list(self.meta), info=dict(self.info))
 
 
 def load_features(path: str | Path, allow_partial: bool = False) -> FeatureSet:
