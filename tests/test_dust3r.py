@@ -4,8 +4,6 @@ the hook interface, pose recovery from pointmaps, and checkpoint loading errors.
 from __future__ import annotations
 
 import argparse
-import hashlib
-import json
 import zlib
 
 import cv2
@@ -14,6 +12,8 @@ import pytest
 import torch
 
 from helpers.models import Knockout, Patch, load
+from helpers.models import _fixture_weights as fw
+from helpers.models._fixture_weights import rule_tensor
 from helpers.models.dust3r import CONFIGS, DUSt3R, config_from_state_dict, load_dust3r
 from helpers.models.pointmap_cameras import pixel_grid, recover_pair, recover_pair_cameras
 
@@ -25,26 +25,10 @@ TINY_ARGS = ("AsymmetricCroCo3DStereo(enc_embed_dim=64, enc_depth=2, enc_num_hea
              "conf_mode=('exp', 1, inf), landscape_only=False)")
 
 
-# -- the fixtures' deterministic weight rule (README, "Deterministic weight rule") -------------------
-
-def rule_tensor(key: str, shape, rule: str) -> np.ndarray:
-    w = np.random.default_rng(zlib.crc32(key.encode("utf-8"))).standard_normal(shape).astype(np.float32)
-    w = w * np.float32(0.02)
-    return (np.float32(1.0) + w).astype(np.float32) if rule == "one_plus_normal" else w
-
-
-def rule_state_dict(entries: list[dict]) -> dict[str, torch.Tensor]:
-    """``{key, shape, rule}`` entries -> tensors; an ``alias_of:K`` key gets K's tensor."""
-    out = {e["key"]: torch.from_numpy(rule_tensor(e["key"], e["shape"], e["rule"]))
-           for e in entries if not e["rule"].startswith("alias_of:")}
-    for e in entries:
-        if e["rule"].startswith("alias_of:"):
-            out[e["key"]] = out[e["rule"].split(":", 1)[1]]
-    return {e["key"]: out[e["key"]] for e in entries}
-
+# -- the fixtures' deterministic weight rule (README, "Deterministic weight rule"): the package's --------
 
 def read_keys(shared_dir, name):
-    return json.loads((shared_dir / "fixtures" / f"{name}_keys.json").read_text())["keys"]
+    return fw.read_keys(shared_dir / "fixtures" / f"{name}_keys.json")
 
 
 _WEIGHTS: dict[str, dict[str, torch.Tensor]] = {}
@@ -53,7 +37,7 @@ _WEIGHTS: dict[str, dict[str, torch.Tensor]] = {}
 def fixture_weights(shared_dir, name):
     """The rule's state dict of fixture ``name`` (generated once per session: 46 M numbers for DPT)."""
     if name not in _WEIGHTS:
-        _WEIGHTS[name] = rule_state_dict(read_keys(shared_dir, name))
+        _WEIGHTS[name] = fw.state_dict_from_keys(read_keys(shared_dir, name))
     return _WEIGHTS[name]
 
 
@@ -103,11 +87,7 @@ def test_weight_rule_matches_readme(shared_dir):
                "dust3r_tiny_dpt": "a687d4be55c0a8a4c942fe0a03f9fa83254a3adfe833bde1c5e8fe5ace20db68"}
     for name, digest in digests.items():
         entries, sd = read_keys(shared_dir, name), fixture_weights(shared_dir, name)
-        h = hashlib.sha256()
-        for e in entries:
-            if e["rule"] in ("normal", "one_plus_normal"):
-                h.update(np.ascontiguousarray(sd[e["key"]].numpy(), np.float32).tobytes())
-        assert h.hexdigest() == digest, name
+        assert fw.sha256_of(entries, sd) == digest, name
 
 
 @pytest.mark.parametrize("config,name", [("tiny_linear", "dust3r_tiny"), ("tiny_dpt", "dust3r_tiny_dpt"),

@@ -19,7 +19,7 @@ import torch
 from safetensors import safe_open
 from torch import Tensor, nn
 
-__all__ = ["CheckpointError", "Checkpoint", "read_checkpoint", "load_state_dict_checked"]
+__all__ = ["CheckpointError", "Checkpoint", "read_checkpoint", "read_metadata", "load_state_dict_checked"]
 
 
 class CheckpointError(ValueError):
@@ -37,6 +37,13 @@ class Checkpoint(NamedTuple):
     state_dict: dict[str, Tensor]
     metadata: dict[str, str]
     extras: dict[str, Any]
+
+
+def _unreadable(path: Path, what: str, hint: str, err: Exception) -> CheckpointError:
+    return CheckpointError(f"could not read {what} checkpoint {path} ({path.stat().st_size:,} bytes): "
+                           f"{type(err).__name__}: {str(err)[:200]}. The file is probably truncated or "
+                           f"not a PyTorch/safetensors weights file (expected the {what} state dict, "
+                           f"read with torch.load(weights_only=True) or safetensors). {hint}")
 
 
 def read_checkpoint(path: str | Path, what: str, hint: str = "", *,
@@ -74,10 +81,7 @@ def read_checkpoint(path: str | Path, what: str, hint: str = "", *,
                         raise
                     sd = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # truncated, corrupt, or not a weights file (safetensors has its own error types)
-        raise CheckpointError(f"could not read {what} checkpoint {path} ({path.stat().st_size:,} bytes): "
-                              f"{type(err).__name__}: {str(err)[:200]}. The file is probably truncated or "
-                              f"not a PyTorch/safetensors weights file (expected the {what} state dict, "
-                              f"read with torch.load(weights_only=True) or safetensors). {hint}") from None
+        raise _unreadable(path, what, hint, err) from None
     extras: dict[str, Any] = {}
     for wrapper in ("model", "state_dict"):
         if isinstance(sd, dict) and wrapper in sd and isinstance(sd[wrapper], dict):
@@ -89,6 +93,21 @@ def read_checkpoint(path: str | Path, what: str, hint: str = "", *,
     if sd and all(k.startswith("module.") for k in sd):
         sd = {k[len("module."):]: v for k, v in sd.items()}
     return Checkpoint(sd, metadata, extras)
+
+
+def read_metadata(path: str | Path, what: str, hint: str = "") -> dict[str, str]:
+    """``read_checkpoint(path, what, hint).metadata`` without reading the tensors of a ``.safetensors``
+    file (only its header); a ``.pt`` file (no metadata: ``{}``) is read whole, for the same errors."""
+    path = Path(path).expanduser()
+    if path.suffix != ".safetensors":
+        return read_checkpoint(path, what, hint).metadata
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} checkpoint not found: {path} does not exist. {hint}")
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            return dict(f.metadata() or {})
+    except Exception as err:  # as read_checkpoint
+        raise _unreadable(path, what, hint, err) from None
 
 
 def load_state_dict_checked(model: nn.Module, sd: dict[str, Tensor], path: str | Path, what: str,

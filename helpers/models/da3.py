@@ -40,7 +40,7 @@ from torch import Tensor, nn
 from helpers.models._fixture_weights import rule_state_dict
 from helpers.models.checkpoints import CheckpointError, load_state_dict_checked, read_checkpoint
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, check_views
-from helpers.models.pose_encoding import relative_to_first
+from helpers.models.pose_encoding import corner_to_centre_intrinsics, relative_to_first
 
 __all__ = ["DA3", "load_da3", "build_da3_net", "infer_da3_preset", "DA3_PRESETS", "DOWNLOAD_HINT"]
 
@@ -173,9 +173,7 @@ class DA3(HookedModel):
                     out = self.net._process_camera_estimation(feats, H, W, Dict())
         finally:
             self._views_shape = None
-        E_raw, K = out.extrinsics[..., :3, :4], out.intrinsics.clone()
-        K[..., 0, 2] -= 0.5
-        K[..., 1, 2] -= 0.5
+        E_raw, K = out.extrinsics[..., :3, :4], corner_to_centre_intrinsics(out.intrinsics)
         E = relative_to_first(E_raw)
         valid = torch.isfinite(E).flatten(1).all(1) & torch.isfinite(K).flatten(1).all(1)
         extras = {"pose_enc": self._pose_enc, "extrinsics_da3": E_raw}

@@ -3,9 +3,10 @@
 DUSt3R takes a *pair* of images and predicts, for every pixel of both, a 3D point expressed in the
 camera frame of view 1 (a "pointmap") and a confidence. There are no cameras in its output: the book
 recovers them from the pointmaps (:func:`helpers.models.pointmap_cameras.recover_pair_cameras`), as
-DUSt3R's own pair viewer does. The network, its hooks and its loader are here; the 2D RoPE is
-:func:`helpers.models.rope.rope_2d` (the same maths as VGGT's), the file is read by
-:func:`helpers.models.checkpoints.read_checkpoint`.
+DUSt3R's own pair viewer does. The network, its hooks and its loader are here; the self-attention,
+MLP and encoder block are VGGT's (:mod:`helpers.models.vggt`, without LayerScale and q/k norm), the
+2D RoPE and token positions are :mod:`helpers.models.rope` (the same maths as VGGT's), the file is
+read by :func:`helpers.models.checkpoints.read_checkpoint`.
 
 Architecture (the official ``AsymmetricCroCo3DStereo``, naver/dust3r @ 4c24a6e, croco @ d7de070)
 ------------------------------------------------------------------------------------------------
@@ -64,7 +65,6 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from helpers.models._fixture_weights import rule_state_dict
@@ -72,7 +72,8 @@ from helpers.models.checkpoints import CheckpointError, read_checkpoint
 from helpers.models.dust3r_heads import DPT, LinearHead, postprocess
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, Prediction, attention, check_views
 from helpers.models.pointmap_cameras import recover_pair_cameras
-from helpers.models.rope import rope_2d
+from helpers.models.rope import patch_positions, rope_2d
+from helpers.models.vggt import Attention, Block, Mlp
 
 PATCH = 16
 DOWNLOAD_HINT = (
@@ -123,24 +124,6 @@ def _heads(t: Tensor, n: int) -> Tensor:  # (B, N, C) -> (B, n, N, C/n)
     return t.unflatten(-1, (n, -1)).transpose(1, 2)
 
 
-class Attention(nn.Module):
-    """Self-attention with RoPE on q and k; the pattern is ``attn.hook_pattern``."""
-
-    def __init__(self, dim: int, num_heads: int, rope_freq: float):
-        super().__init__()
-        self.num_heads, self.rope_freq = num_heads, rope_freq
-        self.qkv = nn.Linear(dim, 3 * dim)
-        self.proj = nn.Linear(dim, dim)
-        self.hook_pattern = HookPoint()
-        self.hook_scores = HookPoint()  # pre-softmax scores; no parameters
-
-    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
-        q, k, v = self.qkv(x).unflatten(-1, (3, self.num_heads, -1)).permute(2, 0, 3, 1, 4)
-        q, k = rope_2d(q, pos, self.rope_freq), rope_2d(k, pos, self.rope_freq)
-        out = attention(q, k, v, self.hook_pattern, self.hook_scores)  # (B, h, N, Dh)
-        return self.proj(out.transpose(1, 2).flatten(2))
-
-
 class CrossAttention(nn.Module):
     """Queries from this view (positions ``qpos``), keys/values from the other (``kpos``)."""
 
@@ -160,37 +143,13 @@ class CrossAttention(nn.Module):
         return self.proj(out.transpose(1, 2).flatten(2))
 
 
-class Mlp(nn.Module):
-    def __init__(self, dim: int, hidden: int):
-        super().__init__()
-        self.fc1, self.act, self.fc2 = nn.Linear(dim, hidden), nn.GELU(), nn.Linear(hidden, dim)
-
-    def forward(self, x: Tensor) -> Tensor:
-        return self.fc2(self.act(self.fc1(x)))
-
-
-class Block(nn.Module):
-    """Encoder block: x += attn(norm1 x); x += mlp(norm2 x)."""
-
-    def __init__(self, dim: int, num_heads: int, cfg: DUSt3RConfig):
-        super().__init__()
-        self.norm1 = nn.LayerNorm(dim, eps=cfg.norm_eps)
-        self.attn = Attention(dim, num_heads, cfg.rope_freq)
-        self.norm2 = nn.LayerNorm(dim, eps=cfg.norm_eps)
-        self.mlp = Mlp(dim, int(dim * cfg.mlp_ratio))
-
-    def forward(self, x: Tensor, pos: Tensor) -> Tensor:
-        x = x + self.attn(self.norm1(x), pos)
-        return x + self.mlp(self.norm2(x))
-
-
 class DecoderBlock(nn.Module):
     """Decoder block: self-attention, cross-attention to the other view (``norm_y`` on it), MLP."""
 
     def __init__(self, dim: int, num_heads: int, cfg: DUSt3RConfig):
         super().__init__()
         self.norm1 = nn.LayerNorm(dim, eps=cfg.norm_eps)
-        self.attn = Attention(dim, num_heads, cfg.rope_freq)
+        self.attn = Attention(dim, num_heads, rope_freq=cfg.rope_freq)
         self.cross_attn = CrossAttention(dim, num_heads, cfg.rope_freq)
         self.norm2 = nn.LayerNorm(dim, eps=cfg.norm_eps)
         self.norm3 = nn.LayerNorm(dim, eps=cfg.norm_eps)
@@ -213,10 +172,7 @@ class PatchEmbed(nn.Module):
     def forward(self, img: Tensor) -> tuple[Tensor, Tensor]:
         x = self.proj(img)  # (B, C, h, w)
         h, w = x.shape[-2:]
-        ys, xs = torch.meshgrid(torch.arange(h, device=img.device), torch.arange(w, device=img.device),
-                                indexing="ij")
-        pos = torch.stack((ys, xs), -1).reshape(1, h * w, 2).expand(img.shape[0], -1, -1)
-        return x.flatten(2).transpose(1, 2), pos
+        return x.flatten(2).transpose(1, 2), patch_positions(img.shape[0], h, w, 0, img.device)
 
 
 class DPTHead(nn.Module):
@@ -261,7 +217,9 @@ class DUSt3R(HookedModel):
         self.patch_size, self.image_size = cfg.patch_size, max(cfg.img_size)
         self.mask_token = nn.Parameter(torch.zeros(1, 1, cfg.dec_embed_dim))  # unused (CroCo pretraining)
         self.patch_embed = PatchEmbed(cfg.enc_embed_dim, cfg.patch_size)
-        self.enc_blocks = nn.ModuleList(Block(cfg.enc_embed_dim, cfg.enc_num_heads, cfg)
+        # VGGT's pre-norm block without LayerScale and q/k norm (Identity: no keys), RoPE on q and k
+        self.enc_blocks = nn.ModuleList(Block(cfg.enc_embed_dim, cfg.enc_num_heads, cfg.mlp_ratio, init_values=None,
+                                              rope_freq=cfg.rope_freq, norm_eps=cfg.norm_eps)
                                         for _ in range(cfg.enc_depth))
         self.enc_norm = nn.LayerNorm(cfg.enc_embed_dim, eps=cfg.norm_eps)
         self.decoder_embed = nn.Linear(cfg.enc_embed_dim, cfg.dec_embed_dim)
@@ -286,7 +244,7 @@ class DUSt3R(HookedModel):
 
         Returns ``pts3d_1``, ``pts3d_2`` ``(B, H, W, 3)`` in view 1's frame, ``conf_1``, ``conf_2``.
         """
-        B, hw = img1.shape[0], tuple(img1.shape[-2:])
+        hw = tuple(img1.shape[-2:])
         x, pos = self.patch_embed(torch.cat((img1, img2)))
         for blk in self.enc_blocks:
             x = blk(x, pos)

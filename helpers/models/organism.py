@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -47,8 +47,9 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch import Tensor, nn
 
-from helpers.models.checkpoints import CheckpointError, read_checkpoint
+from helpers.models.checkpoints import CheckpointError, read_checkpoint, read_metadata
 from helpers.models.hooks import AttentionSite, HookedModel, LayerHooks, Prediction, check_views
+from helpers.models.pose_encoding import corner_to_centre_intrinsics
 from helpers.models.pose_encoding import extri_intri_to_pose_encoding as _vggt_cams_to_enc
 from helpers.models.pose_encoding import pose_encoding_to_extri_intri as _vggt_enc_to_cams
 from helpers.models.rope import patch_positions
@@ -161,10 +162,7 @@ def pose_encoding_to_extri_intri(enc: Tensor, image_hw: tuple[int, int]) -> tupl
     point moved from VGGT's ``(W/2, H/2)`` (pixel-corner origin) to ``((W-1)/2, (H-1)/2)``.
     """
     ext, K = _vggt_enc_to_cams(enc, image_hw)
-    K = K.clone()
-    K[..., 0, 2] -= 0.5
-    K[..., 1, 2] -= 0.5
-    return ext, K
+    return ext, corner_to_centre_intrinsics(K)
 
 
 def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, int]) -> Tensor:
@@ -333,10 +331,24 @@ def read_organism_checkpoint(path: str | Path) -> tuple[dict[str, Tensor], dict[
     organism's metadata format is a :class:`~helpers.models.checkpoints.CheckpointError` too.
     """
     ckpt = read_checkpoint(path, "organism", REEXPORT_HINT)
-    if ckpt.metadata.get("format") != "organism-v1":
-        raise CheckpointError(f"{path} is not an organism checkpoint (metadata format "
-                              f"{ckpt.metadata.get('format')!r}). {REEXPORT_HINT}")
+    _check_organism_format(path, ckpt.metadata)
     return {k: v.float() for k, v in ckpt.state_dict.items()}, ckpt.metadata
+
+
+def read_organism_metadata(path: str | Path) -> dict[str, str]:
+    """``read_organism_checkpoint(path)[1]`` (config, training step, ...) without reading the tensors.
+
+    Only the safetensors header is read (:func:`helpers.models.checkpoints.read_metadata`); the same errors.
+    """
+    meta = read_metadata(path, "organism", REEXPORT_HINT)
+    _check_organism_format(path, meta)
+    return meta
+
+
+def _check_organism_format(path: str | Path, meta: dict[str, str]) -> None:
+    if meta.get("format") != "organism-v1":
+        raise CheckpointError(f"{path} is not an organism checkpoint (metadata format "
+                              f"{meta.get('format')!r}). {REEXPORT_HINT}")
 
 
 def load_organism(checkpoint: str | Path | None = None, *, pretrained: bool = True, **config) -> Organism:

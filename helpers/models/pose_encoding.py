@@ -5,7 +5,8 @@ A pose encoding is the 9-vector ``[T (3), quaternion x y z w (3..6), fov_h, fov_
 camera-from-world pose and a pinhole camera, in the official conventions: principal point at
 ``(W/2, H/2)``, pixel-corner origin. :func:`quat_to_mat` / :func:`mat_to_quat` are the official
 quaternion conversions (scalar last). :func:`relative_to_first` re-expresses predicted cameras in
-view 0's frame (what every model's ``Prediction`` reports).
+view 0's frame and :func:`corner_to_centre_intrinsics` moves the principal point to the book's
+pixel-centre origin (what every model's ``Prediction`` reports).
 """
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from helpers.geometry import relative_pose
+
 __all__ = ["quat_to_mat", "mat_to_quat", "pose_encoding_to_extri_intri", "extri_intri_to_pose_encoding",
-           "relative_to_first"]
+           "relative_to_first", "corner_to_centre_intrinsics"]
 
 
 def quat_to_mat(quat: Tensor) -> Tensor:
@@ -72,8 +75,15 @@ def extri_intri_to_pose_encoding(extrinsics: Tensor, intrinsics: Tensor, image_s
 
 def relative_to_first(E: Tensor) -> Tensor:
     """``(B, S, 3, 4)`` camera-from-world -> the same cameras with world = camera 0's frame."""
-    R, t = E[..., :3, :3], E[..., :3, 3:]
-    R0, t0 = R[:, :1], t[:, :1]
-    R_rel = R @ R0.transpose(-1, -2)
-    t_rel = t - R_rel @ t0
-    return torch.cat([R_rel, t_rel], dim=-1)
+    R, t = relative_pose(E[:, :1], E)
+    return torch.cat([R, t[..., None]], dim=-1)
+
+
+def corner_to_centre_intrinsics(K: Tensor) -> Tensor:
+    """``(*, 3, 3)`` intrinsics whose pixel origin is the corner of the top-left pixel (VGGT's and DA3's
+    principal point ``(W/2, H/2)``) -> the book's convention, origin at that pixel's centre: a copy
+    with the principal point moved by -0.5 px in x and y."""
+    K = K.clone()
+    K[..., 0, 2] -= 0.5
+    K[..., 1, 2] -= 0.5
+    return K

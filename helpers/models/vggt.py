@@ -63,7 +63,7 @@ from helpers.models._fixture_weights import rule_state_dict
 from helpers.models.checkpoints import load_state_dict_checked, read_checkpoint
 from helpers.models.dpt import DPTHead
 from helpers.models.hooks import AttentionSite, HookedModel, HookPoint, LayerHooks, Prediction, attention, check_views
-from helpers.models.pose_encoding import pose_encoding_to_extri_intri, relative_to_first
+from helpers.models.pose_encoding import corner_to_centre_intrinsics, pose_encoding_to_extri_intri, relative_to_first
 from helpers.models.rope import patch_positions, rope_2d
 
 __all__ = [
@@ -441,9 +441,7 @@ class VGGT(HookedModel):
                      "world_points_conf": points_conf}
         del outputs
         raw_E, K = pose_encoding_to_extri_intri(encs[-1], (H, W))
-        K = K.clone()
-        K[..., 0, 2] -= 0.5
-        K[..., 1, 2] -= 0.5
+        K = corner_to_centre_intrinsics(K)
         E = relative_to_first(raw_E)
         if "world_points" in dense:  # VGGT's world frame -> view 0's predicted camera frame, as E
             R0, t0 = raw_E[:, 0, :, :3], raw_E[:, 0, :, 3]
