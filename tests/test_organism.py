@@ -7,13 +7,15 @@ import json
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import save_file
 
 from helpers import geometry, scoring as ev
 from helpers.models import load
 from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, available_checkpoints,
                                      extri_intri_to_pose_encoding, load_organism,
-                                     pose_encoding_to_extri_intri, save_checkpoint)
+                                     pose_encoding_to_extri_intri, read_organism_checkpoint,
+                                     read_organism_metadata, save_checkpoint)
 
 torch.set_num_threads(1)
 OVERFIT_STEPS = 700   # the median rotation error passes 1 deg near step 400: margin for CPU-dependent numerics
@@ -289,3 +291,18 @@ def test_identity_rows_and_median_interval():
     assert np.isnan(ev.median_interval([np.nan])[0])
     summ = ev.summarize(rows)
     assert summ[0]["rot_err_med_lo"] <= summ[0]["rot_err_med"] <= summ[0]["rot_err_med_hi"]
+
+
+def test_metadata_alone_is_the_checkpoints_metadata(tmp_path):
+    # the emergence chapter reads each snapshot's step without loading its tensors
+    torch.manual_seed(0)
+    path = save_checkpoint(Organism(OrganismConfig.tiny()), tmp_path / "organism_step-5.safetensors",
+                           meta={"step": 5}, half=False)
+    assert read_organism_metadata(path) == read_organism_checkpoint(path)[1]
+    assert json.loads(read_organism_metadata(path)["step"]) == 5
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        read_organism_metadata(tmp_path / "missing.safetensors")
+    foreign = tmp_path / "foreign.safetensors"
+    save_file({"w": torch.zeros(2)}, str(foreign), metadata={"format": "other"})
+    with pytest.raises(Exception, match="not an organism checkpoint"):
+        read_organism_metadata(foreign)
