@@ -22,7 +22,7 @@ from helpers import stats
 from helpers.claims import (N_BOOT, AboveChance, Claim, Evidence, Exceeds, LocatedIn, Near, Rate, Replicated,
                             decide)
 
-__all__ = ["probing_claims", "attention_claims", "knockout_claims", "priors_claims", "scene_groups"]
+__all__ = ["drop_at", "probing_claims", "attention_claims", "knockout_claims", "priors_claims", "scene_groups"]
 
 
 def scene_groups(metas: Sequence[dict]) -> list[str] | None:
@@ -32,9 +32,11 @@ def scene_groups(metas: Sequence[dict]) -> list[str] | None:
     return [f"{m.get('category')}-{m.get('instance')}" for m in metas]
 
 
-def _drop_at(curves: np.ndarray) -> np.ndarray:
-    """``(B, L)`` median-error curves -> ``(B,)`` layer of the largest drop from the previous layer."""
-    return np.argmax(curves[:, :-1] - curves[:, 1:], axis=1) + 1
+def drop_at(curves: np.ndarray) -> np.ndarray:
+    """``(B, L)`` median-error curves -> ``(B,)`` layer of the largest drop from the previous layer
+    (chapter 4's transition rule, :func:`helpers.experiments.probing.transition_layer`; chapter 12's too)."""
+    c = np.asarray(curves, float)
+    return np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1
 
 
 # ------------------------------------------------------------------------------------------ chapter 4
@@ -110,7 +112,7 @@ def probing_claims(mlp, constant, linear, one_epoch, sv_ratio, best: Mapping[str
                                for k, v in enumerate(values)])
         return full, reps
 
-    t_full, t_reps = located(mlp, _drop_at)
+    t_full, t_reps = located(mlp, drop_at)
     s_full, s_reps = located(sv, lambda cv: cv.argmin(1))
 
     def paired(claim, a, b, **labels):
@@ -199,8 +201,9 @@ def attention_claims(acc, acc_rnd, groups: Sequence[str], num_layers: int, model
     members = [np.flatnonzero(np.asarray(groups) == g) for g in order]
     boot = [np.concatenate([members[j] for j in rng.integers(0, len(order), len(order))]) for _ in range(n_boot)]
     best_layer = acc.top(1, "12", "displaced")[0][0]
-    layer_reps = [acc.subset_pairs(i).top(1, "12", "displaced")[0][0] for i in boot]
-    sym_reps = np.array([acc.subset_pairs(i).symmetry() - acc_rnd.subset_pairs(i).symmetry() for i in boot])
+    resampled = [(acc.subset_pairs(i), acc_rnd.subset_pairs(i)) for i in boot]
+    layer_reps = [a.top(1, "12", "displaced")[0][0] for a, _ in resampled]
+    sym_reps = np.array([a.symmetry() - r.symmetry() for a, r in resampled])
     c = ATTENTION
     ev = [
         c["exist"].test(d_hits, d_trials, float(held_acc.disp_chance[0]), groups=held_groups, seed=seed,

@@ -14,7 +14,7 @@ import torch
 
 from helpers.data.pairs import views_from_samples
 from helpers.experiments import knockout as ko
-from helpers.experiments import ladder, ladder_paths
+from helpers.experiments import ladder, ladder_paths, patching
 from helpers.experiments.patching import HeadPatch
 from helpers.scoring import PairScores
 from helpers.models.organism import Organism, OrganismConfig
@@ -228,8 +228,8 @@ def test_path_patching_freezes_later_camera_rows_only(model, samples, base):
     cam = ladder_paths.camera_rows(sites[0])
     sources, edits_fn = ladder_paths.path_patching_plan(model, sub, [(0, 0)], sender_rows="tokens",
                                                   freeze_camera_rows=True)
-    clean_v = ladder.batch_views(samples, slice(0, 2), "clean", base.partners, "cpu")
-    bad_v = ladder.batch_views(samples, slice(0, 2), "corrupted", base.partners, "cpu")
+    clean_v = patching.batch_views(samples, slice(0, 2), "clean", base.partners, "cpu")
+    bad_v = patching.batch_views(samples, slice(0, 2), "corrupted", base.partners, "cpu")
     traces = {"clean": model.run_with_trace(clean_v, list(sources["clean"]), reduce=sources["clean"])[1],
               "corrupted": model.run_with_trace(bad_v, list(sources["corrupted"]), reduce=sources["corrupted"])[1]}
     names = [s.name for s in sites] + ["aggregator.frame_blocks.1.attn.hook_pattern"]

@@ -263,13 +263,15 @@ def feature_reducer(patch_maps: Mapping[str, Tensor], grid: tuple[int, int], rad
 # data -> model inputs and patch maps
 # ----------------------------------------------------------------------------------------------
 
-def patch_maps_for(sample, patch_size: int, grid: tuple[int, int]) -> dict[str, Tensor]:
-    """``{"12": (P, P), "21": (P, P)}`` bool for a PairSample (dense GT) or a SemanticPair."""
+def patch_maps_for(sample, patch_size: int, grid: tuple[int, int],
+                   directions: Sequence[str] = DIRECTIONS) -> dict[str, Tensor]:
+    """``{"12": (P, P), "21": (P, P)}`` bool for a PairSample (dense GT) or a SemanticPair (only the
+    ``directions`` asked for)."""
     if isinstance(sample, SemanticPair) or hasattr(sample, "kps1"):
-        m = keypoint_patch_map(sample.kps1, sample.kps2, patch_size, grid)
-        return {"12": m, "21": keypoint_patch_map(sample.kps2, sample.kps1, patch_size, grid)}
+        kps = {"12": (sample.kps1, sample.kps2), "21": (sample.kps2, sample.kps1)}
+        return {d: keypoint_patch_map(*kps[d], patch_size, grid) for d in directions}
     return {d: torch.as_tensor(np.asarray(patch_correspondences(sample, patch_size, direction=d)),
-                               dtype=torch.bool) for d in DIRECTIONS}
+                               dtype=torch.bool) for d in directions}
 
 
 def sample_batches(samples: Sequence, batch_size: int) -> Iterator[list]:
@@ -304,13 +306,6 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
     if not samples:
         raise ValueError("attention_accuracy needs at least one pair")
     device = model_device(model)
-    acc_hits: dict[tuple[int, str], Tensor] = {}
-    acc_disp: dict[tuple[int, str], Tensor] = {}
-    counts = torch.zeros(2, dtype=torch.long)
-    dcounts = torch.zeros(2, dtype=torch.long)
-    exp = torch.zeros(2, dtype=torch.float64)
-    dexp = torch.zeros(2, dtype=torch.float64)
-    same = torch.zeros(2, dtype=torch.long)
     per_pair: dict[str, list] = {k: [] for k in ("counts", "disp_counts", "same", "expected", "disp_expected")}
     pair_hits: dict[tuple[int, str], list] = {}
     pair_disp: dict[tuple[int, str], list] = {}
@@ -326,18 +321,13 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
         maps = [patch_maps_for(s, ps, grid) for s in batch]
         pm = {d: torch.stack([m[d] for m in maps]) for d in DIRECTIONS}
         tally = {k: [] for k in per_pair}
-        for k, d in enumerate(DIRECTIONS):
+        for d in DIRECTIONS:
             disp = displaced_sources(pm[d], grid, displaced_min)
             tally["counts"].append(num_sources(pm[d]).long())
             tally["disp_counts"].append(num_sources(pm[d], disp).long())
             tally["expected"].append(expected_random_hits(pm[d]).double())
             tally["disp_expected"].append(expected_random_hits(pm[d], disp).double())
             tally["same"].append(same_position_hits(pm[d]).long())
-            counts[k] += tally["counts"][-1].sum()
-            dcounts[k] += tally["disp_counts"][-1].sum()
-            exp[k] += tally["expected"][-1].sum()
-            dexp[k] += tally["disp_expected"][-1].sum()
-            same[k] += tally["same"][-1].sum()
         for key, v in tally.items():
             per_pair[key].append(torch.stack([x.reshape(len(batch)) for x in v], -1))  # (B, 2)
         reduce = correspondence_reducer(sites, {d: m.to(device) for d, m in pm.items()}, displaced_min)
@@ -349,37 +339,20 @@ def attention_accuracy(model, samples: Sequence, patch_size: int | None = None, 
                 if owner.setdefault(key, site.name) != site.name:
                     raise ValueError(f"two attention sites of layer {site.layer} cover direction {d}: "
                                      f"{owner[key]} and {site.name}; score them separately")
-                acc_hits[key] = acc_hits.get(key, 0) + r["hits"].sum(0)
-                acc_disp[key] = acc_disp.get(key, 0) + r["disp_hits"].sum(0)
                 pair_hits.setdefault(key, []).append(r["hits"].reshape(len(batch), -1).cpu())
                 pair_disp.setdefault(key, []).append(r["disp_hits"].reshape(len(batch), -1).cpu())
-    layers = tuple(sorted({layer for layer, _ in acc_hits}))
-    num_heads = max(v.numel() for v in acc_hits.values())
-    hits = torch.zeros(len(layers), num_heads, 2, dtype=torch.long)
-    disp_hits = torch.zeros_like(hits)
+    layers = tuple(sorted({layer for layer, _ in pair_hits}))
+    num_heads = max(v[0].shape[1] for v in pair_hits.values())
     covered = torch.zeros(len(layers), 1, 2, dtype=torch.bool)
-    for (layer, d), v in acc_hits.items():
-        i, k = layers.index(layer), DIRECTIONS.index(d)
-        hits[i, : v.numel(), k] = v
-        disp_hits[i, : v.numel(), k] = acc_disp[(layer, d)]
-        covered[i, 0, k] = True
-    nan = torch.tensor(math.nan)
-    acc = torch.where(covered, hits / counts.clamp(min=1), nan)
-    disp_acc = torch.where(covered, disp_hits / dcounts.clamp(min=1), nan)
     pp = {k: torch.cat(v) for k, v in per_pair.items()}
     for name, src in (("hits", pair_hits), ("disp_hits", pair_disp)):
         t = torch.zeros(len(samples), len(layers), num_heads, 2, dtype=torch.long)
         for (layer, d), v in src.items():
             v = torch.cat(v)
             t[:, layers.index(layer), : v.shape[1], DIRECTIONS.index(d)] = v
+            covered[layers.index(layer), 0, DIRECTIONS.index(d)] = True
         pp[name] = t
-    return HeadAccuracy(acc=acc.float(), disp_acc=disp_acc.float(), hits=hits, disp_hits=disp_hits,
-                        counts=counts, disp_counts=dcounts,
-                        chance=(exp / counts.clamp(min=1)).float(),
-                        disp_chance=(dexp / dcounts.clamp(min=1)).float(),
-                        same_position=(same / counts.clamp(min=1)).float(),
-                        layers=layers, heads=tuple(range(num_heads)), label=label,
-                        num_pairs=len(samples), per_pair=pp)
+    return HeadAccuracy.from_per_pair(pp, covered, layers, tuple(range(num_heads)), label=label)
 
 
 def feature_accuracy(model, samples: Sequence, radius: float = 3, metric: str = "chebyshev",
@@ -465,7 +438,7 @@ def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: M
     (``sample.ids >= 2`` on most of its pixels, when the pair has ids), where ``head`` of ``attn``
     hits; ties go to the patch most covered by the object, then the lowest index.
     """
-    m = patch_maps_for(sample, patch_size, grid)[direction]
+    m = patch_maps_for(sample, patch_size, grid, (direction,))[direction]
     valid = m.any(-1)
     score = valid.float() * 8 + displaced_sources(m, grid).float() * 4
     ids = getattr(sample, "ids", None)
@@ -493,10 +466,12 @@ def score_accuracy(scores: Mapping[str, Tensor], samples: Sequence, patch_size: 
     Returns ``{"acc": (2,), "disp_acc": (2,), "chance": (2,), "disp_chance": (2,)}`` (F, R).
     """
     out = {k: torch.full((2,), math.nan) for k in ("acc", "disp_acc", "chance", "disp_chance")}
+    wanted = [d for d in DIRECTIONS if d in scores]
+    maps = [patch_maps_for(s, patch_size, grid, wanted) for s in samples]  # each sample's maps built once
     for k, d in enumerate(DIRECTIONS):
         if d not in scores:
             continue
-        pm = torch.stack([patch_maps_for(s, patch_size, grid)[d] for s in samples])
+        pm = torch.stack([m[d] for m in maps])
         disp = displaced_sources(pm, grid, displaced_min)
         sc = scores[d].detach().float().cpu().unsqueeze(1)
         out["acc"][k] = qk_hits(sc, pm).sum() / num_sources(pm).sum().clamp(min=1)

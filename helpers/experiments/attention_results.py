@@ -9,7 +9,6 @@ and summarise themselves as text; their figures are in :mod:`helpers.viz.attenti
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -50,24 +49,31 @@ class HeadAccuracy:
     num_pairs: int = 0
     per_pair: dict | None = None  # the same tallies per pair (see :meth:`subset_pairs`); None if not kept
 
+    @classmethod
+    def from_per_pair(cls, per_pair: dict, covered: Tensor, layers: tuple[int, ...], heads: tuple[int, ...],
+                      **fields) -> "HeadAccuracy":
+        """The table pooled over per-pair tallies (``hits``/``disp_hits`` ``(N, layers, heads, 2)``,
+        ``counts``/``disp_counts``/``same``/``expected``/``disp_expected`` ``(N, 2)``); ``covered``: bool,
+        broadcast to ``(layers, heads, 2)``, the cells some site scores (NaN elsewhere); ``fields``: the
+        other fields (``label``, ``directions``)."""
+        pp = {k: v.sum(0) for k, v in per_pair.items()}
+        nan = torch.tensor(math.nan)
+        c, dc = pp["counts"].clamp(min=1), pp["disp_counts"].clamp(min=1)
+        return cls(acc=torch.where(covered, pp["hits"] / c, nan).float(),
+                   disp_acc=torch.where(covered, pp["disp_hits"] / dc, nan).float(), hits=pp["hits"],
+                   disp_hits=pp["disp_hits"], counts=pp["counts"], disp_counts=pp["disp_counts"],
+                   chance=(pp["expected"] / c).float(), disp_chance=(pp["disp_expected"] / dc).float(),
+                   same_position=(pp["same"] / c).float(), layers=layers, heads=heads,
+                   num_pairs=len(per_pair["counts"]), per_pair=per_pair, **fields)
+
     def subset_pairs(self, idx) -> "HeadAccuracy":
         """The table over a subset of the pairs (indices, repeats allowed: a bootstrap resample), from
-        the per-pair tallies ``per_pair`` (``hits``/``disp_hits`` ``(N, layers, heads, 2)``,
-        ``counts``/``disp_counts``/``same``/``expected``/``disp_expected`` ``(N, 2)``)."""
+        the per-pair tallies ``per_pair`` (:meth:`from_per_pair`)."""
         if self.per_pair is None:
             raise ValueError("this HeadAccuracy has no per-pair tallies: recompute it with attention_accuracy")
         idx = torch.as_tensor(idx, dtype=torch.long)
-        pp = {k: v[idx].sum(0) for k, v in self.per_pair.items()}
-        covered = torch.isfinite(self.acc)
-        nan = torch.tensor(math.nan)
-        c, dc = pp["counts"].clamp(min=1), pp["disp_counts"].clamp(min=1)
-        return dataclasses.replace(
-            self, acc=torch.where(covered, pp["hits"] / c, nan).float(),
-            disp_acc=torch.where(covered, pp["disp_hits"] / dc, nan).float(), hits=pp["hits"],
-            disp_hits=pp["disp_hits"], counts=pp["counts"], disp_counts=pp["disp_counts"],
-            chance=(pp["expected"] / c).float(), disp_chance=(pp["disp_expected"] / dc).float(),
-            same_position=(pp["same"] / c).float(), num_pairs=len(idx),
-            per_pair={k: v[idx] for k, v in self.per_pair.items()})
+        return self.from_per_pair({k: v[idx] for k, v in self.per_pair.items()}, torch.isfinite(self.acc),
+                                  self.layers, self.heads, directions=self.directions, label=self.label)
 
     def pair_hits(self, layer: int, head: int, direction: str = "12", subset: str = "all") -> tuple[Tensor, Tensor]:
         """Per-pair hits and scored sources ``(N,)``, ``(N,)`` of one head (for intervals over pairs)."""

@@ -1,7 +1,8 @@
 """Chapter 3's whole evaluation in one call: a model's cameras beside every baseline, and its heads.
 
-* :func:`evaluate`: :mod:`helpers.scoring`'s per-pair rows of the model, its point map by PnP, the
-  image-blind baselines and SIFT, summarized; and the correspondence accuracy of its cross-view heads
+* :func:`evaluate`: :mod:`helpers.scoring`'s per-pair rows of the model, its point map by PnP (both from
+  one forward pass per batch), the image-blind baselines and SIFT, summarized; and the correspondence
+  accuracy of its cross-view heads
   (:func:`helpers.experiments.attention.attention_accuracy`, the study's QK-argmax test).
 * :func:`head_summary`, :func:`format_heads`: the headline numbers of that accuracy (best head overall
   and on the displaced subset, as multiples of chance; the same-position guess).
@@ -12,21 +13,22 @@ from __future__ import annotations
 import torch
 
 from helpers import scoring
+from helpers.data.pairs import batch_slices, views_from_samples
 from helpers.experiments.attention import attention_accuracy
+from helpers.scoring.baselines import pnp_prediction_rows
 
 
 def head_summary(acc, direction: str = "12") -> dict:
     """The headline numbers of a :class:`helpers.experiments.attention.HeadAccuracy`: best head overall and
-    on the displaced subset, as multiples of chance, and the same-position guess."""
+    on the displaced subset (:meth:`~helpers.experiments.attention_results.HeadAccuracy.best`), as multiples
+    of chance, and the same-position guess."""
     k = acc.directions.index(direction)
-    a, d = acc.acc[..., k], acc.disp_acc[..., k]
-    ia, id_ = int(torch.nan_to_num(a, -1).argmax()), int(torch.nan_to_num(d, -1).argmax())
-    nh = a.shape[1]
-    return {"best_head": (acc.layers[ia // nh], ia % nh), "best_acc": float(a.flatten()[ia]),
-            "chance": float(acc.chance[k]), "best_over_chance": float(a.flatten()[ia] / acc.chance[k]),
-            "best_disp_head": (acc.layers[id_ // nh], id_ % nh), "best_disp_acc": float(d.flatten()[id_]),
-            "disp_chance": float(acc.disp_chance[k]),
-            "best_disp_over_chance": float(d.flatten()[id_] / acc.disp_chance[k]),
+    (al, ah, _), (dl, dh, _) = acc.best("all", direction), acc.best("displaced", direction)
+    a = acc.acc[acc.layers.index(al), acc.heads.index(ah), k]
+    d = acc.disp_acc[acc.layers.index(dl), acc.heads.index(dh), k]
+    return {"best_head": (al, ah), "best_acc": float(a), "chance": float(acc.chance[k]),
+            "best_over_chance": float(a / acc.chance[k]), "best_disp_head": (dl, dh), "best_disp_acc": float(d),
+            "disp_chance": float(acc.disp_chance[k]), "best_disp_over_chance": float(d / acc.disp_chance[k]),
             "same_position": float(acc.same_position[k]), "n": int(acc.counts[k]),
             "n_displaced": int(acc.disp_counts[k])}
 
@@ -43,9 +45,14 @@ def evaluate(model, test, train, control=None, sift: bool = True, batch_size: in
     "heads": HeadAccuracy | None, "heads_summary": dict, "control_heads": ..., "control_summary": ...}``.
     """
     test, train = list(test), list(train)
-    rows = scoring.camera_rows(model, test, batch_size, device, label="organism")
-    if pnp:
-        rows += scoring.pnp_rows(model, test, batch_size, device)
+    rows, pnp_rows = [], []
+    for sl in batch_slices(len(test), batch_size):  # one forward pass per batch: its cameras and its point map
+        with torch.no_grad():
+            pred = model(views_from_samples(test[sl], device))
+        rows += scoring.score_prediction(pred, test[sl]).rows("organism")
+        if pnp:
+            pnp_rows += pnp_prediction_rows(pred, test[sl])
+    rows += pnp_rows
     rows += scoring.identity_rows(test)
     base = scoring.FixedPoseBaseline.fit(train)
     rows += scoring.fixed_pose_rows(base, test)

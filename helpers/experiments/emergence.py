@@ -45,7 +45,7 @@ from helpers import stats
 from helpers.claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, decide
 from helpers.experiments.attention import attention_accuracy
 from helpers.data.pairs import batch_slices, views_from_samples
-from helpers.models import load
+from helpers.models import load, model_device
 from helpers.models.organism import available_checkpoints, read_organism_checkpoint, resolve_checkpoint
 from helpers.verdicts import ATTENTION, scene_groups
 
@@ -247,7 +247,7 @@ def measure_snapshot(model, snap: Snapshot, data: EmergenceData, *, knockout: bo
     (chapter 4's :func:`helpers.experiments.probing.extract_layer_features`, read once per snapshot; the
     test split's cameras are scored, :func:`helpers.scoring.score_prediction`, on the same forward pass).
     """
-    device = next(model.parameters()).device
+    device = model_device(model)
     feats, cams = {}, []
     for k, v in data.views.items():
         parts = []
@@ -395,10 +395,6 @@ THRESHOLDS = {
 }
 
 
-def _boot(stat: Callable[[np.ndarray], np.ndarray], n: int, groups, n_boot: int, seed: int) -> np.ndarray:
-    return stats.bootstrap(stat, n, n_boot, seed, groups)
-
-
 def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: Sequence[tuple[int, int]] | None = None,
            n_boot: int = N_BOOT, seed: int = 0) -> dict[str, Series]:
     """The quantities of the chapter over snapshots, each with bootstrap replicates over scenes:
@@ -422,7 +418,7 @@ def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: 
         return lambda i: 1 - np.median(err[i], 1) / np.median(const[i], 1)
     errs = [r.probe_err[r.best_layer()] for r in records]
     out["F"] = Series("F", steps, np.array([f_gain(e)(np.arange(nt)[None])[0] for e in errs]),
-                      np.stack([_boot(f_gain(e), nt, tg, n_boot, seed) for e in errs]), THRESHOLDS["F"], True,
+                      np.stack([stats.bootstrap(f_gain(e), nt, n_boot, seed, tg) for e in errs]), THRESHOLDS["F"], True,
                       len(set(tg)), "F probe: share of the constant F's error removed", "best constant F")
 
     def best_ratio(r, heads=None):
@@ -442,8 +438,8 @@ def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: 
         fns = [best_ratio(r, heads) for r in records]
         value = np.array([f(np.arange(npairs)[None])[0] for f in fns])
         thr = max(THRESHOLDS["matching"], *(value[k] for k in untrained))
-        out[key] = Series(key, steps, value, np.stack([_boot(f, npairs, pg, n_boot, seed + 1) for f in fns]), thr, True,
-                          len(set(pg)), label, f"{THRESHOLDS['matching']:g}x chance and the untrained snapshot")
+        out[key] = Series(key, steps, value, np.stack([stats.bootstrap(f, npairs, n_boot, seed + 1, pg) for f in fns]),
+                          thr, True, len(set(pg)), label, f"{THRESHOLDS['matching']:g}x chance and the untrained snapshot")
 
     moving = np.array([ev.pair_config(s) != "stereo" for s in data.test])
     blind = data.blind_rot
@@ -451,8 +447,8 @@ def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: 
         return lambda i: 1 - _med(rot, i, moving) / _med(blind, i, moving)
     fns = [cam_gain(r.rot_err) for r in records]
     out["cameras"] = Series("cameras", steps, np.array([f(np.arange(nt)[None])[0] for f in fns]),
-                            np.stack([_boot(f, nt, tg, n_boot, seed) for f in fns]), THRESHOLDS["cameras"], True,
-                            len(set(tg)), "cameras: share of the blind pose's rotation error removed",
+                            np.stack([stats.bootstrap(f, nt, n_boot, seed, tg) for f in fns]), THRESHOLDS["cameras"],
+                            True, len(set(tg)), "cameras: share of the blind pose's rotation error removed",
                             "best fixed pose per configuration")
 
     kos = [r for r in records if r.knockout is not None]
@@ -464,7 +460,7 @@ def series(records: Sequence[SnapshotRecord], data: EmergenceData, *, eventual: 
         fns = [ko_gain(r.knockout) for r in kos]
         out["knockout"] = Series("knockout", np.array([r.step for r in kos]),
                                  np.array([f(np.arange(npairs)[None])[0] for f in fns]),
-                                 np.stack([_boot(f, npairs, pg, n_boot, seed + 1) for f in fns]),
+                                 np.stack([stats.bootstrap(f, npairs, n_boot, seed + 1, pg) for f in fns]),
                                  THRESHOLDS["knockout"], True, len(set(pg)),
                                  "knockout: matching minus random heads (x clean error)", "random early / late heads")
     return out

@@ -391,9 +391,9 @@ def volume_rows(samples: Sequence, c12: Tensor, c21: Tensor, grid: tuple[int, in
     rows = []
     for k, s in enumerate(samples):
         p1, p2, pairs = match_points(c12[k], c21[k], grid, patch_size)
-        m = patch_maps_for(s, patch_size, grid)["12"]
+        m = patch_maps_for(s, patch_size, grid, ("12",))["12"]
         correct = float(m[pairs[:, 0], pairs[:, 1]].float().mean()) if len(pairs) else math.nan
-        rows.append({"method": label, "config": str(s.meta.get("config", "all")), "correct": correct,
+        rows.append({"method": label, "config": scoring.pair_config(s), "correct": correct,
                      **scoring.match_scores(s, p1, p2, "ransac", thr, seed, pose=True)})
     return rows
 
@@ -427,7 +427,7 @@ def oracle_rows(samples: Sequence, patch_size: int, grid: tuple[int, int] | None
         g = grid or (h // patch_size, w // patch_size)
         pairs = oracle_patch_matches(s.pts1, s.pts2, g, patch_size)
         p1, p2 = patch_centres(pairs[:, 0], g, patch_size), patch_centres(pairs[:, 1], g, patch_size)
-        rows.append({"method": f"true patch matches ({patch_size} px cells)", "config": str(s.meta.get("config", "all")),
+        rows.append({"method": f"true patch matches ({patch_size} px cells)", "config": scoring.pair_config(s),
                      "correct": 1.0, **scoring.match_scores(s, p1, p2, "ransac", thr, seed, pose=True)})
     return rows
 

@@ -60,6 +60,7 @@ from torch import Tensor
 
 from helpers import stats
 from helpers.data.pairs import DIRECTIONS, direction_views, patch_correspondences, views_from_samples
+from helpers.models import patch_geometry
 from helpers.models.hooks import AttentionSite, HookedModel, Knockout
 from helpers.scoring import PairScores, score_run
 from helpers.tables import Table
@@ -273,13 +274,6 @@ def random_head_set(acc_or_shape, size: int, seed: int) -> list[tuple[int, int]]
 # ----------------------------------------------------------------------------------------------
 
 
-def _patch_size(site: AttentionSite, image_hw: tuple[int, int]) -> int:
-    ph, pw = image_hw[0] // site.grid[0], image_hw[1] // site.grid[1]
-    if ph != pw or ph * site.grid[0] != image_hw[0] or pw * site.grid[1] != image_hw[1]:
-        raise ValueError(f"site {site.name}: grid {site.grid} does not tile image {image_hw} with square patches")
-    return ph
-
-
 def correspondence_maps(samples: Sequence, patch_size: int, direction: str) -> Tensor:
     """bool ``(B, P_src, P_dst)``: :func:`helpers.data.patch_correspondences` of each sample."""
     return torch.stack([torch.as_tensor(np.asarray(patch_correspondences(s, patch_size, direction=direction)))
@@ -402,7 +396,6 @@ def knockout_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, lo
     clean = clean_run(model, samples, batch_size) if clean is None else clean
     if len(clean.errors) != len(samples):
         raise ValueError(f"clean run has {len(clean.errors)} pairs, samples {len(samples)}")
-    src, dst = direction_views(direction)
     head_set = [(int(a), int(b)) for a, b in head_set]
 
     def edits_fn(sl, views):
@@ -412,8 +405,7 @@ def knockout_effect(model: HookedModel, samples: Sequence, head_set: HeadSet, lo
         sites = model.attention_sites(views.shape[1], hw)
         corr = None
         if locality != "whole_head":
-            site = next(s for s in sites if s.covers(src, dst))
-            corr = clean.correspondence_maps(samples, _patch_size(site, hw), direction)[sl]
+            corr = clean.correspondence_maps(samples, patch_geometry(model, hw)[0], direction)[sl]
         return knockout_edits(sites, head_set, locality, direction, corr, block_size)
 
     run = score_run(model, samples, edits_fn, batch_size=batch_size)

@@ -2,7 +2,7 @@
 
 Every rung edits post-softmax attention patterns through the hook interface
 (:mod:`helpers.models.hooks`) and scores the predicted cameras of each pair with chapter 6's metric
-(:func:`helpers.scoring.score_runs`: mean root Sampson distance, px, and the relative rotation error, deg,
+(:func:`helpers.experiments.patching.scored_runs`: mean root Sampson distance, px, and the relative rotation error, deg,
 in a :class:`helpers.scoring.PairScores`). Each pair is run three ways that every rung shares (:class:`Baseline`):
 
 * **clean**: (view 1, view 2);
@@ -39,15 +39,15 @@ Public API
 ``ablation(model, samples, heads, method, base)`` (``method`` in :data:`ABLATIONS`)
 ``patching(model, samples, heads, direction, base)``, ``layer_patching(model, samples, base)``
 ``run_ladder(model, samples, head_sets, base)``, ``matching_vs_random_claims``, ``format_ladder``
-``scored_runs``, ``batch_views``, ``global_sites``, ``site_heads``, ``keep_heads``, ``num_heads``: the
-pieces :mod:`helpers.experiments.ladder_paths` (path patching, frame conversion) builds on. Figures:
-:mod:`helpers.viz.ladder`.
+``global_sites``, ``site_heads``, ``num_heads``: the pieces :mod:`helpers.experiments.ladder_paths` (path
+patching, frame conversion) builds on, with :func:`helpers.experiments.patching.scored_runs` (the traced
+source runs and the scored variants every rung shares). Figures: :mod:`helpers.viz.ladder`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Mapping, Sequence
 
 import numpy as np
 from torch import Tensor
@@ -55,10 +55,10 @@ from torch import Tensor
 from helpers import claims, stats
 from helpers.data.pairs import batch_slices, views_from_samples
 from helpers.experiments.knockout import HeadSet, format_value, group_heads, knockout_edits
-from helpers.experiments.patching import HeadPatch, corrupt_partners, corrupted_views
+from helpers.experiments.patching import HeadPatch, batch_views, corrupt_partners, keep_heads, scored_run, scored_runs
 from helpers.models import model_device
 from helpers.models.hooks import AttentionSite, HookedModel
-from helpers.scoring import PairScores, score_runs
+from helpers.scoring import PairScores
 from helpers.tables import Table
 
 ABLATIONS = ("zero", "mean", "resample")
@@ -72,52 +72,6 @@ LADDER_RUNGS = ("zero", "mean", "resample", "corrupted->clean", "clean->corrupte
 # The shared clean / corrupted runs
 # ----------------------------------------------------------------------------------------------
 
-def batch_views(samples: Sequence, sl: slice, kind: str, partners: Sequence[int], device) -> Tensor:
-    """Views of one batch: ``"clean"`` (the pair), ``"corrupted"`` (view 2 of the partner pair,
-    :func:`helpers.experiments.patching.corrupted_views`) or ``"partner"`` (the whole partner pair)."""
-    idx = range(len(samples))[sl]
-    if kind == "clean":
-        return views_from_samples([samples[i] for i in idx], device)
-    if kind == "partner":
-        return views_from_samples([samples[partners[i]] for i in idx], device)
-    if kind == "corrupted":
-        return corrupted_views(samples, partners, device, sl)
-    raise ValueError(f"view kind must be 'clean', 'corrupted' or 'partner'; got {kind!r}")
-
-
-EditsFn = Callable[[slice, Mapping[str, dict], Tensor], list]
-VariantsFn = Callable[[slice, Mapping[str, dict], Tensor], Mapping[str, list]]
-
-
-def scored_runs(model: HookedModel, samples: Sequence, partners: Sequence[int], target: str,
-                sources: Mapping[str, Mapping[str, Callable]] | None, variants_fn: VariantsFn,
-                batch_size: int = 8) -> dict[str, PairScores]:
-    """:func:`helpers.scoring.score_runs` of the ``target`` views of every batch, once per variant of
-    ``variants_fn(batch slice, traces, views) -> {variant: edits}``, where ``traces[kind][hook name]``
-    holds what ``sources[kind][hook name]`` (a reducer) kept from an unedited run of the ``kind`` views
-    of the same batch; the traces are computed once per batch and shared by the variants."""
-    device = model_device(model)
-
-    def variants(sl, views):
-        traces = {}
-        for kind, reducers in (sources or {}).items():
-            if reducers:
-                _, traces[kind] = model.run_with_trace(batch_views(samples, sl, kind, partners, device),
-                                                       list(reducers), reduce=dict(reducers))
-        return variants_fn(sl, traces, views)
-
-    return score_runs(model, samples, variants, views=lambda sl: batch_views(samples, sl, target, partners, device),
-                      batch_size=batch_size)
-
-
-def scored_run(model: HookedModel, samples: Sequence, partners: Sequence[int], target: str,
-               sources: Mapping[str, Mapping[str, Callable]] | None = None, edits_fn: EditsFn | None = None,
-               batch_size: int = 8) -> PairScores:
-    """:func:`scored_runs` with one variant, ``edits_fn(batch slice, traces, views) -> edits``."""
-    fn = (lambda sl, tr, v: {"": edits_fn(sl, tr, v) if edits_fn is not None else []})
-    return scored_runs(model, samples, partners, target, sources, fn, batch_size)[""]
-
-
 @dataclass
 class Baseline:
     """The clean and corrupted runs every rung is measured against, and the partner of each pair."""
@@ -125,12 +79,6 @@ class Baseline:
     clean: PairScores
     corrupted: PairScores
     partners: list[int]
-    configs: list[str] = field(default_factory=list)
-
-    def gap(self, metric: str = "sampson") -> float:
-        """Mean corrupted - mean clean error over the pairs valid in both runs."""
-        ok = self.clean.valid & self.corrupted.valid
-        return float(self.corrupted.metric(metric)[ok].mean() - self.clean.metric(metric)[ok].mean())
 
 
 def baseline(model: HookedModel, samples: Sequence, partners: Sequence[int] | None = None,
@@ -143,7 +91,7 @@ def baseline(model: HookedModel, samples: Sequence, partners: Sequence[int] | No
         raise ValueError(f"{len(partners)} partners for {len(samples)} pairs: give one partner index per pair")
     clean = scored_run(model, samples, partners, "clean", batch_size=batch_size)
     corrupted = scored_run(model, samples, partners, "corrupted", batch_size=batch_size)
-    return Baseline(clean, corrupted, partners, list(clean.configs))
+    return Baseline(clean, corrupted, partners)
 
 
 
@@ -235,11 +183,6 @@ def site_heads(sites: Sequence[AttentionSite], heads: HeadSet) -> list[tuple[Att
                              "global attention per layer (the organism, VGGT, DA3)")
         out.append((layer_sites[0], hs))
     return out
-
-
-def keep_heads(hs: Sequence[int]) -> Callable[[Tensor, str], Tensor]:
-    """A reducer keeping the patterns of heads ``hs`` (a copy) of a traced run."""
-    return lambda x, name: x[:, list(hs)].detach().clone()
 
 
 def _head_patches(pairs: Sequence[tuple[AttentionSite, list[int]]], trace: Mapping[str, Tensor]) -> list[HeadPatch]:
@@ -408,7 +351,6 @@ def format_ladder(results: Sequence[RungResult], metric: str = "sampson", groups
     return Table(rows, header, max_rows=max_rows, text=text)
 
 
-__all__ = ["ABLATIONS", "PATCH_DIRECTIONS", "METRICS", "METRIC_UNITS", "LADDER_RUNGS", "batch_views", "scored_runs",
-           "scored_run", "Baseline", "baseline", "RungResult", "global_sites", "site_heads", "keep_heads", "num_heads",
-           "mean_patterns", "rung_runs", "ablation", "patching", "layer_patching", "run_ladder",
+__all__ = ["ABLATIONS", "PATCH_DIRECTIONS", "METRICS", "METRIC_UNITS", "LADDER_RUNGS", "Baseline", "baseline",
+           "RungResult", "global_sites", "site_heads", "num_heads", "mean_patterns", "rung_runs", "ablation", "patching", "layer_patching", "run_ladder",
            "matching_vs_random_claims", "format_ladder"]

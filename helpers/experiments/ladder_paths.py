@@ -8,7 +8,7 @@ sender heads to the camera token, and global attention turned into frame attenti
 * :class:`FrameConversion`, :func:`conversion_edits`, :func:`conversion_sweep` -> :class:`ConversionSweep`:
   a global layer converted to frame attention, one at a time and cumulatively.
 
-Scored, as every rung, by :func:`helpers.experiments.ladder.scored_runs` against a
+Scored, as every rung, by :func:`helpers.experiments.patching.scored_runs` against a
 :class:`helpers.experiments.ladder.Baseline` (:class:`helpers.experiments.ladder.RungResult`).
 """
 
@@ -22,9 +22,8 @@ import torch
 from torch import Tensor
 
 from helpers.experiments.knockout import HeadSet, group_heads
-from helpers.experiments.ladder import (Baseline, EditsFn, RungResult, global_sites, keep_heads, num_heads,
-                                        scored_run, scored_runs, site_heads)
-from helpers.experiments.patching import HeadPatch
+from helpers.experiments.ladder import Baseline, RungResult, global_sites, num_heads, site_heads
+from helpers.experiments.patching import EditsFn, HeadPatch, keep_heads, scored_run, scored_runs
 from helpers.models.hooks import AttentionSite, HookedModel
 
 SENDER_ROWS = ("all", "camera", "tokens")

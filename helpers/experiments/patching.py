@@ -4,6 +4,9 @@ unrelated view, and the clean patterns of chosen heads pasted back into them.
 * :func:`corrupt_partners`, :func:`corrupted_views`: the "corrupted" input of each pair (view 2 of the
   nearest pair from another scene); :func:`corrupted_run` scores it against the clean pair's truth
   (:mod:`helpers.scoring`): how much the cameras depend on view 2 at all.
+* :func:`scored_runs` (one variant: :func:`scored_run`; views: :func:`batch_views`; a reducer:
+  :func:`keep_heads`): trace the unedited clean / corrupted / partner run of each batch, then score
+  edited runs of it; every patching here and in chapter 10's ladder runs on it.
 * :class:`HeadPatch`: the edit, whole heads or some query rows of them (chapter 10's path patching).
 * :func:`patching_effects` (one set: :func:`patching_effect`) -> :class:`PatchingResult`, and
   :func:`format_patching`: how much of the clean geometry each head set restores.
@@ -12,7 +15,7 @@ unrelated view, and the clean patterns of chosen heads pasted back into them.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -20,8 +23,9 @@ from torch import Tensor
 
 from helpers.data.pairs import views_from_samples
 from helpers.experiments.knockout import HeadSet, format_value, group_heads
+from helpers.models import model_device
 from helpers.models.hooks import HookedModel
-from helpers.scoring import PairScores, score_prediction, score_run, score_runs
+from helpers.scoring import PairScores, score_prediction, score_runs
 
 
 def _scene_key(s, i: int):
@@ -52,14 +56,73 @@ def corrupted_views(samples: Sequence, partners: Sequence[int], device="cpu", sl
     return out
 
 
+def batch_views(samples: Sequence, sl: slice, kind: str, partners: Sequence[int], device) -> Tensor:
+    """Views of one batch: ``"clean"`` (the pair), ``"corrupted"`` (view 2 of the partner pair,
+    :func:`corrupted_views`) or ``"partner"`` (the whole partner pair)."""
+    idx = range(len(samples))[sl]
+    if kind == "clean":
+        return views_from_samples([samples[i] for i in idx], device)
+    if kind == "partner":
+        return views_from_samples([samples[partners[i]] for i in idx], device)
+    if kind == "corrupted":
+        return corrupted_views(samples, partners, device, sl)
+    raise ValueError(f"view kind must be 'clean', 'corrupted' or 'partner'; got {kind!r}")
+
+
+EditsFn = Callable[[slice, Mapping[str, dict], Tensor], list]
+VariantsFn = Callable[[slice, Mapping[str, dict], Tensor], Mapping[object, list]]
+
+
+def scored_runs(model: HookedModel, samples: Sequence, partners: Sequence[int], target: str,
+                sources: Mapping[str, Mapping[str, Callable]] | None, variants_fn: VariantsFn,
+                batch_size: int = 8, *, scored: Sequence[str] = ()) -> dict[object, PairScores]:
+    """:func:`helpers.scoring.score_runs` of the ``target`` views of every batch, once per variant of
+    ``variants_fn(batch slice, traces, views) -> {variant: edits}``, where ``traces[kind][hook name]``
+    holds what ``sources[kind][hook name]`` (a reducer) kept from an unedited run of the ``kind`` views
+    (:func:`batch_views`) of the same batch; the traces are computed once per batch and shared by the
+    variants. The source runs of the kinds in ``scored`` are scored too, under the key ``("traced", kind)``
+    (untraced where that kind has no reducer)."""
+    samples = list(samples)
+    device = model_device(model)
+    traced: dict[str, list[PairScores]] = {kind: [] for kind in scored}
+
+    def variants(sl, views):
+        traces = {}
+        for kind, reducers in (sources or {}).items():
+            if reducers:
+                pred, traces[kind] = model.run_with_trace(batch_views(samples, sl, kind, partners, device),
+                                                          list(reducers), reduce=dict(reducers))
+            elif kind in traced:
+                pred, traces[kind] = model(batch_views(samples, sl, kind, partners, device)), {}
+            if kind in traced:
+                traced[kind].append(score_prediction(pred, samples[sl]))
+        return variants_fn(sl, traces, views)
+
+    runs = score_runs(model, samples, variants, views=lambda sl: batch_views(samples, sl, target, partners, device),
+                      batch_size=batch_size)
+    return {**runs, **{("traced", kind): PairScores.concat(parts) for kind, parts in traced.items()}}
+
+
+def scored_run(model: HookedModel, samples: Sequence, partners: Sequence[int], target: str,
+               sources: Mapping[str, Mapping[str, Callable]] | None = None, edits_fn: EditsFn | None = None,
+               batch_size: int = 8) -> PairScores:
+    """:func:`scored_runs` with one variant, ``edits_fn(batch slice, traces, views) -> edits``."""
+    fn = (lambda sl, tr, v: {"": edits_fn(sl, tr, v) if edits_fn is not None else []})
+    return scored_runs(model, samples, partners, target, sources, fn, batch_size)[""]
+
+
+def keep_heads(hs: Sequence[int]) -> Callable[[Tensor, str], Tensor]:
+    """A reducer keeping the patterns of heads ``hs`` (a copy) of a traced run."""
+    return lambda x, name: x[:, list(hs)].detach().clone()
+
+
 def corrupted_run(model: HookedModel, samples: Sequence, partners: Sequence[int] | None = None,
                   batch_size: int = 8) -> PairScores:
     """The unedited model on each pair with view 2 replaced by an unrelated view (:func:`corrupt_partners`),
     scored against the *original* pair's ground truth: how much the cameras depend on view 2 at all."""
     samples = list(samples)
     partners = corrupt_partners(samples) if partners is None else list(partners)
-    views = corrupted_views(samples, partners)
-    return score_run(model, samples, views=lambda sl: views[sl], batch_size=batch_size)
+    return scored_run(model, samples, partners, "corrupted", batch_size=batch_size)
 
 
 @dataclass
@@ -141,7 +204,8 @@ class PatchingResult:
 
 @torch.no_grad()
 def patching_effects(model: HookedModel, samples: Sequence, head_sets: Mapping[str, HeadSet], *,
-                     partners: Sequence[int] | None = None, batch_size: int = 8) -> list[PatchingResult]:
+                     partners: Sequence[int] | None = None, corrupted: PairScores | None = None,
+                     batch_size: int = 8) -> list[PatchingResult]:
     """Patch the clean attention patterns of each head set into the corrupted run of each pair.
 
     For pair i: the clean run sees (view 1, view 2); the corrupted run (view 1, view 2 of pair
@@ -150,39 +214,35 @@ def patching_effects(model: HookedModel, samples: Sequence, head_sets: Mapping[s
     layer) replaced by the clean run's. The patterns carry *where* each token looks (the
     correspondences); the values still come from the unrelated view. All three are scored against
     pair i's ground truth. The clean and corrupted runs are shared by all sets (one traced clean run
-    records every needed head), so each set costs one forward pass.
+    records every needed head, and is the clean score), so each set costs one forward pass.
+    ``corrupted``: a :func:`corrupted_run` of the same samples, partners and ``batch_size``, reused
+    instead of running it again.
 
     Returns:
         one :class:`PatchingResult` per head set, in order.
     """
     samples = list(samples)
     partners = corrupt_partners(samples) if partners is None else list(partners)
+    if corrupted is not None and len(corrupted.errors) != len(samples):
+        raise ValueError(f"corrupted run has {len(corrupted.errors)} pairs, samples {len(samples)}")
     sets = {n: [(int(a), int(b)) for a, b in hs] for n, hs in head_sets.items()}
     union = group_heads([lh for hs in sets.values() for lh in hs])
-    clean: list[PairScores] = []
+    hw = tuple(np.asarray(samples[0].images).shape[1:3])
+    sites = [st for st in model.attention_sites(2, hw) if st.layer in union]
+    # keep only the needed heads' clean patterns (a full VGGT pattern is ~0.5 GB per layer)
+    sources = {"clean": {st.name: keep_heads(union[st.layer]) for st in sites}}
+    cols = {n: [(st.name, groups[st.layer], [union[st.layer].index(h) for h in groups[st.layer]])
+                for st in sites if st.layer in groups] for n, groups in ((n, group_heads(hs)) for n, hs in sets.items())}
 
-    def variants(sl, bad_views):
-        clean_views = views_from_samples(samples[sl], bad_views.device)
-        sites = [st for st in model.attention_sites(clean_views.shape[1], tuple(clean_views.shape[-2:]))
-                 if st.layer in union]
-        # keep only the needed heads' clean patterns (a full VGGT pattern is ~0.5 GB per layer)
-        reduce = {st.name: (lambda x, n, h=union[st.layer]: x[:, h].detach().clone()) for st in sites}
-        if sites:
-            pred, trace = model.run_with_trace(clean_views, list(reduce), reduce=reduce)
-        else:
-            pred, trace = model(clean_views), {}
-        clean.append(score_prediction(pred, samples[sl]))
-        out: dict = {("corrupted",): []}
-        for n, hs in sets.items():
-            groups = group_heads(hs)
-            out[("patched", n)] = [HeadPatch(st.name, groups[st.layer],
-                                             trace[st.name][:, [union[st.layer].index(h) for h in groups[st.layer]]])
-                                   for st in sites if st.layer in groups]
+    def variants(sl, traces, views):
+        out: dict = {} if corrupted is not None else {("corrupted",): []}
+        for n in sets:
+            out[("patched", n)] = [HeadPatch(name, hs, traces["clean"][name][:, c]) for name, hs, c in cols[n]]
         return out
 
-    runs = score_runs(model, samples, variants, views=lambda sl: corrupted_views(samples, partners, sl=sl),
-                      batch_size=batch_size)
-    c, x = PairScores.concat(clean), runs[("corrupted",)]
+    runs = scored_runs(model, samples, partners, "corrupted", sources, variants, batch_size, scored=("clean",))
+    c = runs[("traced", "clean")]
+    x = runs[("corrupted",)] if corrupted is None else corrupted
     return [PatchingResult(n, sets[n], c.errors, x.errors, runs[("patched", n)].errors,
                            c.valid & x.valid & runs[("patched", n)].valid) for n in sets]
 
@@ -204,5 +264,5 @@ def format_patching(results: Sequence[PatchingResult], digits: int = 3) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["corrupt_partners", "corrupted_views", "corrupted_run", "HeadPatch", "PatchingResult", "patching_effects",
-           "patching_effect", "format_patching"]
+__all__ = ["corrupt_partners", "corrupted_views", "batch_views", "scored_runs", "scored_run", "keep_heads",
+           "corrupted_run", "HeadPatch", "PatchingResult", "patching_effects", "patching_effect", "format_patching"]

@@ -33,11 +33,12 @@ from helpers.geometry.trifocal import (
 from helpers.experiments import probing as P
 from helpers import stats
 from helpers.claims import Claim, Evidence, Exceeds, Near, decide
+from helpers.verdicts import drop_at
 
 ROBUST = 0.05          # pseudo-Huber scale of the training loss, as a fraction of max(H, W) (4.8 px at 96 px)
 PAIRS = TRIFOCAL_PAIRS  # the three view pairs (i, j) of a triplet
 
-__all__ = ["ROBUST", "PAIRS", "triplet_correspondences", "triplet_points", "TripletTargets", "make_triplet_targets", "train_trifocal_probes", "evaluate_trifocal_probes", "fit_constant_T", "constant_tensor_probe", "drop_layer", "layer_bands", "trifocal_claims"]
+__all__ = ["ROBUST", "PAIRS", "triplet_correspondences", "triplet_points", "TripletTargets", "make_triplet_targets", "train_trifocal_probes", "evaluate_trifocal_probes", "fit_constant_T", "constant_tensor_probe", "layer_bands", "trifocal_claims"]
 
 
 # ============================================================================ triplet correspondences
@@ -255,13 +256,6 @@ def evaluate_trifocal_probes(trained: P.TrainedProbes | P.StackedProbe, X: Tenso
 
 
 # ============================================================================ summaries and the claim
-def drop_layer(curves: np.ndarray) -> np.ndarray:
-    """``(B, L)`` median-error curves -> ``(B,)`` the layer of the largest drop from the previous layer
-    (chapter 4's transition rule, :func:`helpers.experiments.probing.transition_layer`)."""
-    c = np.asarray(curves, float)
-    return np.argmax(c[:, :-1] - c[:, 1:], axis=1) + 1
-
-
 def layer_bands(per_unit, groups=None, n_boot: int = 2000, seed: int = 0, level: float = 0.95) -> np.ndarray:
     """Per layer, the percentile interval of the median over units (bootstrap over ``groups``, e.g. scenes):
     ``(L, N)`` -> ``(L, 2)``."""
@@ -305,8 +299,8 @@ def trifocal_claims(tri, tri_constant, tri_twin, pair, pair_constant, pair_twin,
         raise ValueError(f"the two curves must be on the same triplets and layers: {tri.shape} vs {pair.shape}")
     L, n = tri.shape
     bt, bp = best["tri"], best["pair"]
-    ta, reps_a = stats.location_replicates(tri, drop_layer, seed=seed, groups=groups)
-    tb, reps_b = stats.location_replicates(pair, drop_layer, seed=seed, groups=groups)
+    ta, reps_a = stats.location_replicates(tri, drop_at, seed=seed, groups=groups)
+    tb, reps_b = stats.location_replicates(pair, drop_at, seed=seed, groups=groups)
     kw = dict(groups=groups, seed=seed)
     c = TRIFOCAL
     ev = [c["readable"].test(tri[bt], tri_constant, label_a=f"layer {bt}", label_b="constant T", **kw),

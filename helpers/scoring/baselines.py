@@ -106,39 +106,48 @@ def identity_rows(samples) -> list[dict]:
 @torch.no_grad()
 def pnp_rows(model, samples, batch_size: int = 8, device="cpu", threshold_px: float = 2.0,
              label: str = "organism, PnP from points") -> list[dict]:
-    """Relative pose recovered from the model's point map, DUSt3R's way: view 2's predicted points
-    (in view 1's frame) against their pixels, by OpenCV's PnP + RANSAC with the predicted K of view 2.
+    """Relative pose recovered from the model's point map, DUSt3R's way (:func:`pnp_prediction_rows` of
+    each batch's prediction)."""
+    rows = []
+    for sl in batch_slices(len(samples), batch_size):
+        chunk = samples[sl]
+        rows += pnp_prediction_rows(model(views_from_samples(chunk, device)), chunk, threshold_px, label)
+    return rows
 
-    Needs a model whose ``Prediction.extras["world_points"]`` is ``(B, S, h, w, 3)`` on a regular grid
-    of the image (the organism's: pixel ``(s*j + s//2, s*i + s//2)`` for stride ``s = H / h``).
+
+def pnp_prediction_rows(pred, samples, threshold_px: float = 2.0,
+                        label: str = "organism, PnP from points") -> list[dict]:
+    """Relative pose recovered from a prediction's point map on ``samples``, DUSt3R's way: view 2's
+    predicted points (in view 1's frame) against their pixels, by OpenCV's PnP + RANSAC with the
+    predicted K of view 2.
+
+    Needs a ``Prediction.extras["world_points"]`` ``(B, S, h, w, 3)`` on a regular grid of the image
+    (the organism's: pixel ``(s*j + s//2, s*i + s//2)`` for stride ``s = H / h``).
     """
     import cv2
 
     rows = []
-    for sl in batch_slices(len(samples), batch_size):
-        chunk = samples[sl]
-        pred = model(views_from_samples(chunk, device))
-        pts = _f64(pred.extras["world_points"])[:, 1]                      # (B, h, w, 3)
-        K = _f64(pred.intrinsics)[:, 1]
-        h, w = pts.shape[1:3]
-        st = pred.image_hw[0] // h
-        ys, xs = np.mgrid[0:h, 0:w]
-        pix = np.stack([st * xs + st // 2, st * ys + st // 2], -1).reshape(-1, 2).astype(np.float64)
-        for k, s in enumerate(chunk):
-            obj = pts[k].reshape(-1, 3).astype(np.float64)
-            keep = np.linalg.norm(obj, axis=1) > 1e-6          # a point at the origin is a non-answer
-            ok, rvec, tvec, inl = cv2.solvePnPRansac(obj[keep], pix[keep], K[k].astype(np.float64), None,
-                                                     reprojectionError=threshold_px, iterationsCount=200)
-            row = {"method": label, "config": pair_config(s), "valid": bool(ok), "rot_err": float("nan"),
-                   "trans_err": float("nan"), "sampson": float("nan")}
-            if ok:
-                R = cv2.Rodrigues(rvec)[0]
-                T2 = np.concatenate([R, tvec.reshape(3, 1)], 1)
-                e = pose_errors(np.stack([np.eye(4)[:3], T2])[None], np.asarray(s.extrinsics)[None])
-                F = fundamental_or_nan(_f64(pred.intrinsics)[k, 0], np.eye(4)[:3], K[k], T2)
-                row.update(rot_err=float(e["rot_err"][0]), trans_err=float(e["trans_err"][0]),
-                           sampson=sampson_rms(s.pts1, s.pts2, F) if np.isfinite(F).all() else float("nan"))
-            rows.append(row)
+    pts = _f64(pred.extras["world_points"])[:, 1]                      # (B, h, w, 3)
+    K = _f64(pred.intrinsics)[:, 1]
+    h, w = pts.shape[1:3]
+    st = pred.image_hw[0] // h
+    ys, xs = np.mgrid[0:h, 0:w]
+    pix = np.stack([st * xs + st // 2, st * ys + st // 2], -1).reshape(-1, 2).astype(np.float64)
+    for k, s in enumerate(samples):
+        obj = pts[k].reshape(-1, 3).astype(np.float64)
+        keep = np.linalg.norm(obj, axis=1) > 1e-6          # a point at the origin is a non-answer
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(obj[keep], pix[keep], K[k].astype(np.float64), None,
+                                                 reprojectionError=threshold_px, iterationsCount=200)
+        row = {"method": label, "config": pair_config(s), "valid": bool(ok), "rot_err": float("nan"),
+               "trans_err": float("nan"), "sampson": float("nan")}
+        if ok:
+            R = cv2.Rodrigues(rvec)[0]
+            T2 = np.concatenate([R, tvec.reshape(3, 1)], 1)
+            e = pose_errors(np.stack([np.eye(4)[:3], T2])[None], np.asarray(s.extrinsics)[None])
+            F = fundamental_or_nan(_f64(pred.intrinsics)[k, 0], np.eye(4)[:3], K[k], T2)
+            row.update(rot_err=float(e["rot_err"][0]), trans_err=float(e["trans_err"][0]),
+                       sampson=sampson_rms(s.pts1, s.pts2, F) if np.isfinite(F).all() else float("nan"))
+        rows.append(row)
     return rows
 
 

@@ -33,10 +33,11 @@ from torch import Tensor
 
 from helpers import geometry, stats
 from helpers.data.pairs import batch_slices, views_from_samples
+from helpers.data.synthetic.scenes import CONFIGS as SYNTHETIC_CONFIGS
 from helpers.models import model_device
 from helpers.tables import Table
 
-CONFIGS = ("stereo", "small", "medium", "large")
+CONFIGS = tuple(SYNTHETIC_CONFIGS)  # the camera configurations of the synthetic pairs, in their order
 FAILURE_PX = 10.0  # the study's failure threshold on the Sampson error, at its 518 px images
 STUDY_WIDTH_PX = 518
 
