@@ -46,7 +46,7 @@ from helpers.claims import INCONCLUSIVE, LEVEL, Claim, Evidence, Replicated, dec
 from helpers.experiments.attention import attention_accuracy
 from helpers.data.pairs import batch_slices, views_from_samples
 from helpers.models import load, model_device
-from helpers.models.organism import available_checkpoints, read_organism_checkpoint, resolve_checkpoint
+from helpers.models.organism import available_checkpoints, read_organism_metadata, resolve_checkpoint
 from helpers.verdicts import ATTENTION, scene_groups
 
 N_BOOT = 1000
@@ -98,7 +98,7 @@ def snapshot_list(model_name: str, checkpoints: Sequence[str | Path] | None = No
         path = resolve_checkpoint(c) if model_name == "organism" else Path(c)
         if not path.is_file():
             raise FileNotFoundError(f"snapshot {c} does not exist: give local checkpoint files")
-        meta_step = (json.loads(read_organism_checkpoint(path)[1].get("step", "null")) if model_name == "organism"
+        meta_step = (json.loads(read_organism_metadata(path).get("step", "null")) if model_name == "organism"
                      else None)
         name = str(c) if model_name == "organism" and not Path(str(c)).suffix else path.stem
         out.append(Snapshot(name, _step_of(path, meta_step), str(path)))
