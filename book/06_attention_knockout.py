@@ -365,7 +365,7 @@ patch_sets["all matching heads"] = sorted({h for n, hs in head_sets.items() if n
 for k in range(3):
     patch_sets[f"random ({len(patch_sets['all matching heads'])} heads, seed {SEED + k})"] = \
         ko.random_head_set(acc, len(patch_sets["all matching heads"]), seed=SEED + k)
-results = patching.patching_effects(model, pairs, patch_sets, batch_size=BATCH)
+results = patching.patching_effects(model, pairs, patch_sets, corrupted=corrupt, batch_size=BATCH)
 print(patching.format_patching(results))
 gap = results[0].median_corrupted - results[0].median_clean
 if not gap > 0.05 * results[0].median_clean:
