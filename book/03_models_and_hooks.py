@@ -154,7 +154,7 @@ if MODEL == "organism" and log_path.exists():
     bars = next((r for r in rows if "baseline_constant_small" in r), {})
     print(f"{rows[-1]['step']} steps of batch {meta.get('batch')}, {rows[-1].get('time', 0) / 60:.0f} min; "
           f"track-head hit rate {last['val_track_acc']:.2f}; last validation, median rotation error (deg):")
-    for c in ("stereo", "small", "medium", "large"):
+    for c in ev.CONFIGS:
         print(f"  {c:>6}: organism {last.get(f'val_rot_med_{c}', float('nan')):6.1f}   identity "
               f"{bars.get(f'baseline_identity_{c}', float('nan')):6.1f}   best constant "
               f"{bars.get(f'baseline_constant_{c}', float('nan')):6.1f}")
@@ -190,7 +190,7 @@ print(f"{len(test)} test pairs and {len(train)} train pairs at {RES} px; configu
 
 # %%
 cams = ev.predict_cameras(model, test, device=DEVICE)
-picks = [next(i for i, s in enumerate(test) if s.meta["config"] == c) for c in ("stereo", "small", "medium", "large")]
+picks = [next(i for i, s in enumerate(test) if s.meta["config"] == c) for c in ev.CONFIGS]
 fig, axes = plt.subplots(2, 2, figsize=(10, 8.4))
 for ax, i in zip(axes.flat, picks):
     e = ev.pose_errors(cams["extrinsics"][i:i + 1], test[i].extrinsics[None])
@@ -391,7 +391,7 @@ plt.show()
 if MODEL == "organism":
     gt = np.stack([s.extrinsics for s in test])
     cfg_of = np.array([s.meta["config"] for s in test])
-    steps, rot_by_cfg, disp = [], {c: [] for c in ("stereo", "small", "medium", "large")}, []
+    steps, rot_by_cfg, disp = [], {c: [] for c in ev.CONFIGS}, []
     for name in available_checkpoints():
         m = load("organism", name).to(DEVICE)
         rot = ev.pose_errors(ev.predict_cameras(m, test, device=DEVICE)["extrinsics"], gt)["rot_err"]
@@ -423,11 +423,8 @@ if MODEL == "organism":
 # whatever checkpoint and test split the chapter ran on):
 
 # %% tags=["nbval-check-output"]
-CONFIG_NAMES = ("stereo", "small", "medium", "large")
-
-
 def medians(method, key):
-    return [S[(method, c)][f"{key}_med"] if (method, c) in S else float("nan") for c in CONFIG_NAMES]
+    return [S[(method, c)][f"{key}_med"] if (method, c) in S else float("nan") for c in ev.CONFIGS]
 
 
 rot, rot_blind = medians("organism", "rot_err"), medians("fixed pose per configuration", "rot_err")

@@ -66,6 +66,7 @@ from helpers.data.synthetic.semantic import synthetic_semantic_pairs
 from helpers.data.synthetic.study import study_pairs
 from helpers.data.real.folders import angle_bin_label, angle_bin_order, correspondence_kinds, data_kind, load_pairs
 from helpers.models import load, load_or_untrained, model_resolution, untrained_twin
+from helpers.scoring import CONFIGS
 
 torch.manual_seed(SEED)
 np.random.seed(SEED)
@@ -206,7 +207,7 @@ plt.show()
 
 # %% tags=["nbval-check-output"]
 if DATA_KIND == "synthetic":
-    stratum, strata = "config", {c: [p for p in pairs if p.meta.get("config") == c] for c in ("stereo", "small", "medium", "large")}
+    stratum, strata = "config", {c: [p for p in pairs if p.meta.get("config") == c] for c in CONFIGS}
 else:  # real pairs: the study's angle bins (deg between the optical axes)
     labels = sorted({angle_bin_label(p.meta["angle_deg"]) for p in pairs}, key=angle_bin_order)
     stratum, strata = "angle", {b: [p for p in pairs if angle_bin_label(p.meta["angle_deg"]) == b] for b in labels}
@@ -297,8 +298,9 @@ layer = best_layer
 heads_here = [h for (l, h) in acc.top(len(acc.heads) * len(acc.layers)) if l == layer][:4]
 sample = next((p for p in pairs if p.meta.get("config") == "medium"), pairs[0])
 attn = C.patch_attention(model, sample, layer)
+sample_maps = C.patch_maps_for(sample, model.patch_size, grid)
 src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0])
-VA.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer)
+VA.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer, targets=sample_maps)
 plt.show()
 
 # %% [markdown]
@@ -315,7 +317,7 @@ P = grid[0] * grid[1]
 if len(acc.layers) * len(acc.heads) * P * P <= 2_000_000:  # what a page can carry (~1.3 bytes each)
     attn_all = np.stack([C.patch_attention(model, sample, l)["12"].numpy() for l in acc.layers])
     display(attention_explorer(sample.images[0], sample.images[1], attn_all, grid, model.patch_size,
-                               acc.layers, acc.heads, C.patch_maps_for(sample, model.patch_size, grid)["12"].numpy(),
+                               acc.layers, acc.heads, sample_maps["12"].numpy(),
                                F=sample.F, scores=acc.acc[..., 0].numpy(), score_label="forward QK accuracy",
                                selected=(layer, heads_here[0]), widget_id="attention-explorer-05"))
 else:

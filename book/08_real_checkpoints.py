@@ -263,6 +263,7 @@ import time
 
 from helpers.experiments import attention as corr
 from helpers.scoring import score_prediction
+from helpers.data import views_from_samples
 from helpers.data.synthetic import scenes
 from helpers.tables import Table
 
@@ -274,7 +275,7 @@ def whole_path(name: str, checkpoint=None, configs=("small", "medium", "large"))
     patch = net.patch_size
     size = patch * (8 if SCALE == "ci" and checkpoint is None else 37 if patch == 14 else 32)
     pairs = [scenes.render_pair("chair", 0, c, 50, size, seed=SEED) for c in configs]
-    views = torch.stack([torch.from_numpy(s.images).permute(0, 3, 1, 2).float() / 255 for s in pairs]).to(DEVICE)
+    views = views_from_samples(pairs, DEVICE)
     with torch.no_grad():
         pred = net(views)
     scored = score_prediction(pred, pairs)

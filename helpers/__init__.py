@@ -6,9 +6,9 @@ below it (checked by import-linter: ``[tool.importlinter]`` in pyproject.toml, t
                      emergence, scoring (cameras, epipolar lines, training logs), explorers + widgets
                      (click-to-explore HTML that works without a kernel)
     experiments/     the study's experiments, results as data:
-                       cameras (ch3), probing/ (cache, probes, study; ch4), attention + attention_results
-                       (ch5), knockout + patching (ch6), priors (ch7), emergence (ch9), ladder +
-                       ladder_paths (ch10), head_matching (ch11), trifocal (ch12)
+                       cameras (ch3), probing/ (cache, probes, controls, study; ch4), attention +
+                       attention_results (ch5), knockout + patching (ch6), priors (ch7), emergence
+                       (ch9), ladder + ladder_paths (ch10), head_matching (ch11), trifocal (ch12)
     verdicts         the study's claims, chapter by chapter (rules written once)
     claims           a claim = statistic + comparison + rule fixed in advance; results files
     scoring/         the one scorer: a model on pairs (with or without edits) -> per-pair table;

@@ -11,6 +11,7 @@ import numpy as np
 from helpers import geometry as G
 from helpers.experiments import attention as C
 from helpers.experiments.knockout import locality_mask
+from helpers.scoring import failure_threshold_px
 from helpers.stats import binomial_interval
 
 __all__ = ["check", "essential_solution_index", "triangulation_test", "multiple_choice",
@@ -254,9 +255,10 @@ def paired_and_unpaired_medians(clean: Any, intervened: Any, valid: Any) -> tupl
 # ---------------------------------------------------------------------------------------------
 # chapter 7: learned priors
 # ---------------------------------------------------------------------------------------------
-def scaled_threshold_px(width: float, threshold_px: float = 10.0, at_width: float = 518.0) -> float:
-    """A pixel threshold set at ``at_width`` px, scaled to an image ``width`` px wide."""
-    return float(threshold_px * width / at_width)
+def scaled_threshold_px(width: float) -> float:
+    """The study's 10 px failure threshold (set at 518 px) scaled to an image ``width`` px wide:
+    :func:`helpers.scoring.failure_threshold_px`, the rule the scorer applies."""
+    return float(failure_threshold_px(width))
 
 
 def chance_head_hits(heads: int, targets: int, patches: int) -> tuple[float, float]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import re
 import shutil
@@ -473,18 +474,13 @@ def _claims(results: Path) -> dict[str, dict]:
     return found
 
 
-def _same_claim(a: dict | None, b: dict | None, rtol: float = 1e-9) -> bool:
-    """Equal verdicts and texts; floats equal to ``rtol`` (the last bits of an F normalisation may move)."""
+def _same_claim(a: dict | None, b: dict | None) -> bool:
+    """Equal verdicts and texts; floats equal to a relative 1e-9 (``math.isclose``: the last bits of an
+    F normalisation may move). Claims files hold no NaN or inf (``Evidence.as_dict`` writes null)."""
     if a is None or b is None or set(a) != set(b):
         return a == b
-    for k in a:
-        x, y = a[k], b[k]
-        if isinstance(x, float) and isinstance(y, float):
-            if not (x == y or (x != x and y != y) or abs(x - y) <= rtol * max(abs(x), abs(y))):
-                return False
-        elif x != y:
-            return False
-    return True
+    return all(math.isclose(a[k], b[k]) if isinstance(a[k], float) and isinstance(b[k], float) else a[k] == b[k]
+               for k in a)
 
 
 def compare(before: Path, after: Path, results: tuple[Path, Path] | None) -> int:

@@ -18,8 +18,8 @@ def _modules():
     return sorted(p for p in HELPERS.rglob("*.py"))
 
 
-def _function_local_helpers_imports(path: Path) -> list[str]:
-    """``file:line`` of every import of a helpers module inside a function or class body."""
+def _function_local_helpers_imports(path: Path, root: Path = ROOT) -> list[str]:
+    """``file:line`` (relative to ``root``) of every import of a helpers module inside a function or class body."""
     tree = ast.parse(path.read_text())
     found = []
 
@@ -28,10 +28,10 @@ def _function_local_helpers_imports(path: Path) -> list[str]:
             inner = nested or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
             if nested and isinstance(child, ast.ImportFrom):
                 if child.level > 0 or (child.module or "").split(".")[0] == "helpers":
-                    found.append(f"{path.relative_to(ROOT)}:{child.lineno}")
+                    found.append(f"{path.relative_to(root)}:{child.lineno}")
             elif nested and isinstance(child, ast.Import):
                 if any(a.name.split(".")[0] == "helpers" for a in child.names):
-                    found.append(f"{path.relative_to(ROOT)}:{child.lineno}")
+                    found.append(f"{path.relative_to(root)}:{child.lineno}")
             visit(child, inner)
 
     visit(tree, False)
@@ -56,12 +56,7 @@ def test_no_function_local_helpers_imports():
 
 def test_the_checker_sees_a_hidden_import(tmp_path):
     (tmp_path / "m.py").write_text("import os\n\ndef f():\n    from helpers import stats\n    return stats\n")
-    global ROOT
-    saved, ROOT = ROOT, tmp_path
-    try:
-        assert _function_local_helpers_imports(tmp_path / "m.py") == ["m.py:4"]
-    finally:
-        ROOT = saved
+    assert _function_local_helpers_imports(tmp_path / "m.py", root=tmp_path) == ["m.py:4"]
 
 
 def test_modules_read_in_one_go():

@@ -7,6 +7,6 @@ experiments they draw live in :mod:`helpers.experiments`.
     emergence      onsets and series over training                       (chapter 9)
     ladder         the causal ladder's bars and sweeps                   (chapter 10)
     head_matching  pre/post-softmax, mutual matches, matches on images   (chapter 11)
-    explorers      epipolar and attention explorers that work in the static HTML, on
+    explorers      epipolar and attention explorers that work in the static HTML, without a kernel
     widgets        their shared HTML / SVG / JavaScript
 """

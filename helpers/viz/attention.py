@@ -109,19 +109,24 @@ def plot_feature_curves(ax, results: Mapping[str, FeatureAccuracy], title: str =
 
 def plot_patch_attention(sample, attn: Mapping[str, Tensor], source: tuple[int, int], heads: Sequence[int],
                          patch_size: int, direction: str = "12", layer: int | None = None,
-                         axes=None, fig_width: float = 11.0):
+                         axes=None, fig_width: float = 11.0, targets: Mapping[str, Tensor] | None = None):
     """Static figure: the source patch in its view, then each head's attention over the other view.
 
     attn: :func:`helpers.experiments.attention.patch_attention` output; source: ``(row, col)`` of the source patch; heads: which
     heads to draw. Ground-truth target patches are outlined in white, each head's argmax in red.
+    targets: the pair's ``{direction: (P, P)}`` bool patch maps
+    (:func:`helpers.experiments.attention.patch_maps_for`); default: computed here (pass them when
+    drawing the same pair many times).
     """
     src, dst = direction_views(direction)
     img_src, img_dst = np.asarray(sample.images[src]), np.asarray(sample.images[dst])
     h, w = img_dst.shape[:2]
     grid = (h // patch_size, w // patch_size)
     i = source[0] * grid[1] + source[1]
-    grid_hw = (img_src.shape[0] // patch_size, img_src.shape[1] // patch_size)
-    targets = patch_maps_for(sample, patch_size, grid_hw)[direction][i]
+    if targets is None:
+        grid_hw = (img_src.shape[0] // patch_size, img_src.shape[1] // patch_size)
+        targets = patch_maps_for(sample, patch_size, grid_hw)
+    targets = targets[direction][i]
     if axes is None:
         fig, axes = plt.subplots(1, 1 + len(heads), figsize=(fig_width, fig_width / (1 + len(heads)) + 0.6))
     axes = np.atleast_1d(axes)
@@ -184,12 +189,11 @@ def attention_explorer(model, sample, layers: Sequence[int] | None = None, patch
     hw = tuple(np.shape(sample.images)[1:3])
     ps, grid = patch_geometry(model, hw, patch_size)
     layers = list(layers) if layers is not None else sorted({s.layer for s in model.attention_sites(2, hw)})
-    cache: dict[int, dict] = {}
-    heads = None
-    first = patch_attention(model, sample, layers[0], ps)
-    cache[layers[0]] = first
-    heads = next(iter(first.values())).shape[0]
-    layer_w = W.SelectionSlider(options=layers, value=layers[len(layers) // 2], description="layer")
+    maps = patch_maps_for(sample, ps, grid)  # ground truth of this pair: computed once, not per slider move
+    initial = layers[len(layers) // 2]
+    cache = {initial: patch_attention(model, sample, initial, ps)}
+    heads = next(iter(cache[initial].values())).shape[0]
+    layer_w = W.SelectionSlider(options=layers, value=initial, description="layer")
     head_w = W.IntSlider(0, 0, heads - 1, description="head")
     row_w = W.IntSlider(grid[0] // 2, 0, grid[0] - 1, description="patch row")
     col_w = W.IntSlider(grid[1] // 2, 0, grid[1] - 1, description="patch col")
@@ -205,7 +209,7 @@ def attention_explorer(model, sample, layers: Sequence[int] | None = None, patch
             out.clear_output(wait=True)
             fig, axes = plt.subplots(1, 2, figsize=(8, 4.2))
             plot_patch_attention(sample, cache[layer], (row_w.value, col_w.value), [head_w.value], ps,
-                                 dir_w.value, layer, axes=axes)
+                                 dir_w.value, layer, axes=axes, targets=maps)
             plt.show()
 
     for w in (layer_w, head_w, row_w, col_w, dir_w):

@@ -40,7 +40,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from helpers.viz.widgets import (ARGMAX_COLOUR, CSS, EST_COLOUR, GT_COLOUR, POINT_COLOUR, TARGET_COLOUR, Explorer,
+from helpers.viz.widgets import (ARGMAX_COLOUR, EST_COLOUR, GT_COLOUR, POINT_COLOUR, TARGET_COLOUR, Explorer,
                                  b64_array, fundamental_for_script, hex_lut, image_uint8, make_widget_id,
                                  png_base64, swatch, view_div, view_svg, widget_html, widget_js)
 
@@ -130,12 +130,10 @@ def epipolar_explorer(image1: Any, image2: Any, F_true: Any, F_est: Any | None =
     if F["est"] is not None:
         legend += f'<span>{swatch(EST_COLOUR, "7 5")} {_html.escape(labels[1])} F</span>'
     data = {"W1": w1, "H1": h1, "W2": w2, "H2": h2, "F": F, "labels": {"gt": labels[0], "est": labels[1]}}
-    css = CSS.format(id=wid, basis=300, maxw=max(w1, w2) * 2 if pix else 10_000, argmax=ARGMAX_COLOUR,
-                      target=TARGET_COLOUR)
     views = (view_div(wid, 1, view1, f"view 1 ({w1}x{h1} px): click a point")
              + view_div(wid, 2, view2, f"view 2 ({w2}x{h2} px): its epipolar line"))
-    out = widget_html(wid, "epipolar", ((w1, h1), (w2, h2)), css=css, title=title, views=views, legend=legend,
-                      prompt="Click a point in view 1.", data=data, kind_js=_EPIPOLAR_JS)
+    out = widget_html(wid, "epipolar", basis=300, maxw=max(w1, w2) * 2 if pix else 10_000, title=title, views=views,
+                      legend=legend, prompt="Click a point in view 1.", data=data, kind_js=_EPIPOLAR_JS)
     return Explorer(out, wid, "epipolar")
 
 
@@ -312,14 +310,14 @@ def attention_explorer(image1: Any, image2: Any, attention: Any, grid: Sequence[
         li, hi = layers.index(int(selected[0])), heads.index(int(selected[1]))
     wid = make_widget_id(widget_id, "attention-explorer", im1, im2, q, t, layers, heads)
     lut = hex_lut("inferno")
-    data = {"W1": int(im1.shape[1]), "H1": int(im1.shape[0]), "W2": int(im2.shape[1]), "H2": int(im2.shape[0]),
+    (h1, w1), (h2, w2) = im1.shape[:2], im2.shape[:2]
+    data = {"W1": w1, "H1": h1, "W2": w2, "H2": h2,
             "grid": [rows, cols], "patch_size": ps, "layers": layers, "heads": heads,
             "attention": b64_array(q), "row_max": b64_array(row_max.astype("<f4")), "argmax": b64_array(argmax),
             "targets": [np.flatnonzero(row).tolist() for row in t], "F": Fl,
             "scores": None if s is None else [[None if not np.isfinite(v) else round(float(v), 4) for v in r] for r in s],
             "score_label": score_label, "selected": [int(li), int(hi)], "lut": lut, "alpha": alpha}
 
-    (h1, w1), (h2, w2) = im1.shape[:2], im2.shape[:2]
     pix = max(h1, w1, h2, w2) <= 256
     view1 = view_svg(wid, 1, png_base64(im1), w1, h1,
                       f'<rect id="{wid}-source" class="bx-source" width="{ps}" height="{ps}" fill="none" '
@@ -364,12 +362,11 @@ def attention_explorer(image1: Any, image2: Any, attention: Any, grid: Sequence[
               + (f'<span>{swatch(GT_COLOUR, "6 4")} epipolar line of the patch centre</span>' if Fl else "")
               + f'<span><span style="display:inline-block;width:70px;height:10px;vertical-align:middle;'
               f'background:linear-gradient(to right, {gradient})"></span> attention, 0 to the row maximum</span>')
-    css = CSS.format(id=wid, basis=220, maxw=340, argmax=ARGMAX_COLOUR, target=TARGET_COLOUR)
     views = (view_div(wid, 1, view1, "view 1: click a source patch")
              + view_div(wid, 2, view2, "view 2: the selected head's attention")
              + f'<div class="bx-side">{heatmap}</div>')
     root_attrs = (f' data-grid="{rows},{cols}" data-patch-size="{ps}" data-layers="{",".join(map(str, layers))}" '
                   f'data-heads="{",".join(map(str, heads))}" data-selected="{layers[li]},{heads[hi]}"')
-    out = widget_html(wid, "attention", ((w1, h1), (w2, h2)), css=css, title=title, views=views, legend=legend,
+    out = widget_html(wid, "attention", basis=220, maxw=340, title=title, views=views, legend=legend,
                       prompt="Click a patch in view 1.", data=data, kind_js=_ATTENTION_JS, root_attrs=root_attrs)
     return Explorer(out, wid, "attention")

@@ -17,7 +17,7 @@ import torch
 
 from helpers.geometry import to_numpy
 from helpers.models import da3, dust3r, vggt
-from helpers.scoring import fundamental_or_nan, relative_pose
+from helpers.scoring import CONFIGS, relative_pose
 from helpers.tables import Table
 
 
@@ -117,7 +117,7 @@ def plot_training(rows: list[dict], axes=None):
     val = [r for r in rows if "val_rot_med" in r]
     vs = [r["step"] for r in val]
     bars = next((r for r in rows if any(k.startswith("baseline_") for k in r)), {})
-    for k, c in enumerate(("stereo", "small", "medium", "large")):
+    for k, c in enumerate(CONFIGS):
         key = f"val_rot_med_{c}"
         if val and key in val[0]:
             line, = axes[1].plot(vs, [r.get(key, np.nan) for r in val], "o-", ms=3, label=f"{c}")
@@ -179,7 +179,7 @@ def plot_epipolar(axes, sample, F_pred, n: int = 8, seed: int = 0):
     rng = np.random.default_rng(seed)
     pts1, pts2 = np.asarray(sample.pts1), np.asarray(sample.pts2)
     idx = rng.choice(len(pts1), size=min(n, len(pts1)), replace=False)
-    F_gt = fundamental_or_nan(sample.K[0], sample.extrinsics[0], sample.K[1], sample.extrinsics[1])
+    F_gt = np.asarray(sample.F, np.float64)  # the pair's ground-truth F (x2^T F x1 = 0)
     h, w = sample.images.shape[1:3]
     axes[0].imshow(sample.images[0])
     axes[1].imshow(sample.images[1])

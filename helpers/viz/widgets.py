@@ -388,14 +388,16 @@ def view_div(wid: str, n: int, svg: str, caption: str) -> str:
             f"</div>")
 
 
-def widget_html(wid: str, kind: str, sizes: tuple[tuple[int, int], tuple[int, int]], *, css: str, title: str,
-                views: str, legend: str, prompt: str, data: dict, kind_js: str, root_attrs: str = "") -> str:
+def widget_html(wid: str, kind: str, *, basis: int, maxw: int, title: str, views: str, legend: str, prompt: str,
+                data: dict, kind_js: str, root_attrs: str = "") -> str:
     """A widget's whole fragment: the root ``<div>`` (classes, ``data-state="idle"``, the views' sizes
-    ``((W1, H1), (W2, H2))`` and ``root_attrs``), its style, title, views, legend, readout (showing
-    ``prompt`` until the first click), embedded ``data`` and script."""
-    (w1, h1), (w2, h2) = sizes
+    ``data["W1"], data["H1"]`` / ``data["W2"], data["H2"]`` and ``root_attrs``), its style (:data:`CSS`:
+    a view's flex ``basis`` and ``maxw``, px), title, views, legend, readout (showing ``prompt`` until the
+    first click), embedded ``data`` and script."""
+    css = CSS.format(id=wid, basis=basis, maxw=maxw, argmax=ARGMAX_COLOUR, target=TARGET_COLOUR)
     return (f'<div id="{wid}" class="{EXPLORER_CLASS} {kind}-explorer" data-explorer="{kind}" '
-            f'data-state="idle" data-view1-size="{w1},{h1}" data-view2-size="{w2},{h2}"{root_attrs}>'
+            f'data-state="idle" data-view1-size="{data["W1"]},{data["H1"]}" '
+            f'data-view2-size="{data["W2"]},{data["H2"]}"{root_attrs}>'
             f"<style>{css}</style>"
             f'<div class="bx-title">{_html.escape(title)}</div>'
             f'<div class="bx-views">{views}</div>'
