@@ -299,7 +299,7 @@ heads_here = [h for (l, h) in acc.top(len(acc.heads) * len(acc.layers)) if l == 
 sample = next((p for p in pairs if p.meta.get("config") == "medium"), pairs[0])
 attn = C.patch_attention(model, sample, layer)
 sample_maps = C.patch_maps_for(sample, model.patch_size, grid)
-src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0])
+src = C.example_source_patch(sample, model.patch_size, grid, attn, heads_here[0], maps=sample_maps)
 VA.plot_patch_attention(sample, attn, src, heads_here, model.patch_size, "12", layer, targets=sample_maps)
 plt.show()
 

@@ -431,14 +431,16 @@ def patch_attention(model, sample, layer: int, patch_size: int | None = None) ->
 
 
 def example_source_patch(sample, patch_size: int, grid: tuple[int, int], attn: Mapping[str, Tensor] | None = None,
-                         head: int | None = None, direction: str = "12") -> tuple[int, int]:
-    """A telling source patch ``(row, col)`` for :func:`helpers.viz.attention.plot_patch_attention`.
+                         head: int | None = None, direction: str = "12",
+                         maps: Mapping[str, Tensor] | None = None) -> tuple[int, int]:
+    """A telling source patch ``(row, col)`` for :func:`helpers.viz.attention.plot_patch_attention`
+    (``maps``: the sample's :func:`patch_maps_for`, if the caller has them).
 
     Preference, in order: a valid source, displaced (matches >= 2 patches away), on the object
     (``sample.ids >= 2`` on most of its pixels, when the pair has ids), where ``head`` of ``attn``
     hits; ties go to the patch most covered by the object, then the lowest index.
     """
-    m = patch_maps_for(sample, patch_size, grid, (direction,))[direction]
+    m = (maps if maps is not None else patch_maps_for(sample, patch_size, grid, (direction,)))[direction]
     valid = m.any(-1)
     score = valid.float() * 8 + displaced_sources(m, grid).float() * 4
     ids = getattr(sample, "ids", None)
