@@ -1,5 +1,6 @@
 """What convert_dtu.py, convert_eth3d.py and convert_mipnerf360.py share: the output options (square
-pairs at a model's input size by default, as the chapters take them) and writing one scene's pairs."""
+pairs at a model's input size by default, as the chapters take them) and writing one scene's pairs.
+convert_middlebury.py shares the size options (--size, --patch-size) and their check."""
 
 from __future__ import annotations
 
@@ -20,11 +21,21 @@ centres at integers, CONTRIBUTING.md); correspondences outside either square are
 """
 
 
-def add_output_options(ap: argparse.ArgumentParser, max_side: int | None, min_matches: int) -> None:
+def add_size_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--size", type=int, default=96, help="square size in px (organism 96, VGGT 518; a multiple "
                                                           "of the model's patch size)")
     ap.add_argument("--patch-size", type=int, default=8, help="the model's patch size, to check --size "
                                                               "(organism 8, VGGT 14)")
+
+
+def check_size(ap: argparse.ArgumentParser, a: argparse.Namespace) -> None:
+    if a.size % a.patch_size:
+        ap.error(f"--size {a.size} is not a multiple of the patch size {a.patch_size}: the models' size check "
+                 f"would refuse it (try {a.size // a.patch_size * a.patch_size})")
+
+
+def add_output_options(ap: argparse.ArgumentParser, max_side: int | None, min_matches: int) -> None:
+    add_size_options(ap)
     ap.add_argument("--full-frame", action="store_true", help="keep the whole frame (not square: the chapters "
                                                               "refuse such pairs)")
     ap.add_argument("--max-side", type=int, default=max_side, help="with --full-frame: longest side in px")
@@ -35,9 +46,8 @@ def add_output_options(ap: argparse.ArgumentParser, max_side: int | None, min_ma
 
 
 def check_output_options(ap: argparse.ArgumentParser, a: argparse.Namespace) -> None:
-    if not a.full_frame and a.size % a.patch_size:
-        ap.error(f"--size {a.size} is not a multiple of the patch size {a.patch_size}: the models' size check "
-                 f"would refuse it (try {a.size // a.patch_size * a.patch_size})")
+    if not a.full_frame:
+        check_size(ap, a)
 
 
 def write_scene(views, pairs, out_dir, a: argparse.Namespace, **header) -> dict | None:

@@ -91,11 +91,12 @@ def main(argv=None) -> int:
         if args.random_weights:
             model, label = probing.reinitialize(model, args.seed), f"random-init-seed{args.seed}"
     t0 = time.time()
-    if args.triplets and data_kind(args.data_root) == "pairs":
+    kind = data_kind(args.data_root)
+    if args.triplets and kind == "pairs":
         raise SystemExit(f"{args.data_root} holds real pairs: triplets come from the synthetic scenes only")
     if args.triplets:
         samples = synthetic_triplets(args.split, args.scale, resolution=args.resolution, seed=args.seed)
-    elif data_kind(args.data_root) == "pairs":
+    elif kind == "pairs":
         samples = load_pairs(args.data_root, per_bin=args.per_bin, seed=args.seed, size=args.resolution)
         args.split = "real"
         print(f"real pairs from {args.data_root}; correspondences: {'; '.join(correspondence_kinds(samples))}")

@@ -24,8 +24,10 @@ import argparse
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _convert import add_size_options, check_size  # noqa: E402
 from helpers.data.real.folders import motorcycle_pairs, temple_ring_pairs, write_pairs  # noqa: E402
 
 
@@ -34,15 +36,12 @@ def main(argv=None):
     ap.add_argument("--out", required=True, help="output folder (one subfolder per scene)")
     ap.add_argument("--temple", help="the unzipped templeSparseRing folder (see above)")
     ap.add_argument("--motorcycle", action="store_true", help="convert scikit-image's motorcycle pair")
-    ap.add_argument("--size", type=int, default=96, help="square size in px (a multiple of the model's patch size)")
-    ap.add_argument("--patch-size", type=int, default=8, help="the model's patch size, to check --size (organism 8, VGGT 14)")
+    add_size_options(ap)
     ap.add_argument("--per-bin", type=int, default=None, help="ring pairs per angle bin (default: all)")
     ap.add_argument("--windows", type=int, default=3, help="square windows of the motorcycle pair")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
-    if a.size % a.patch_size:
-        ap.error(f"--size {a.size} is not a multiple of the patch size {a.patch_size}: the models' size check "
-                 f"would refuse it (try {a.size // a.patch_size * a.patch_size})")
+    check_size(ap, a)
     if not a.temple and not a.motorcycle:
         ap.error("nothing to convert: give --temple FOLDER and/or --motorcycle")
     out = Path(a.out)

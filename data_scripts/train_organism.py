@@ -38,9 +38,10 @@ sys.path.insert(0, str(ROOT))
 
 from helpers import scoring as ev
 from helpers.viz.scoring import read_log  # noqa: E402
+from helpers.data import synthetic_split  # noqa: E402
 from helpers.data.synthetic import stream as od
 from helpers.models.organism import (Organism, OrganismConfig, extri_intri_to_pose_encoding,  # noqa: E402
-                                     save_checkpoint)
+                                     read_organism_checkpoint, save_checkpoint)
 
 TARGET_KEYS = od.TARGET_KEYS
 
@@ -85,9 +86,7 @@ def load_train_set(folder: Path, patch: int, stride: int = 4) -> dict:
         part = {k: np.stack([t[k] for t in tg]) for k in TARGET_KEYS}
         part["points"] = part["points"].astype(np.float16)
         part.update(views=z["images"], angle=z["angle_deg"], config=z["config"])
-        tmp = cache.with_suffix(".tmp")
-        torch.save(part, tmp)
-        os.replace(tmp, cache)
+        atomic_save(part, cache)
         parts.append(part)
     out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     out["bin"] = angle_config(out["angle"], out["config"] == "stereo")
@@ -162,14 +161,11 @@ def load_val(size: int, patch: int, cache: Path, n_per_config: int = 10, tiny: b
     pairs = [od.pair(od.SPLIT_SEEDS["val"] + 1000 * k + i, config=c, size=size, focal_mm=50.0)
              for k, c in enumerate(od.CONFIGS) for i in range(n_per_config)]
     if not tiny:
-        from helpers.data import synthetic_split
         pairs += [od.from_sample(s) for s in synthetic_split("val", "ci", resolution=size)]
     b = od.collate(pairs, patch=patch)
     b["configs"] = [p.meta["config"] for p in pairs]
     b["source"] = [p.meta.get("source", "helpers.data.synthetic.scenes") for p in pairs]
-    tmp = cache.with_suffix(".tmp")
-    torch.save(b, tmp)
-    os.replace(tmp, cache)
+    atomic_save(b, cache)
     return b
 
 
@@ -270,8 +266,6 @@ def _copy_checkpoint(src: Path, dst: Path, drop: tuple[str, ...]) -> None:
         shutil.copy(src, dst)
         return
     from safetensors.torch import save_file
-
-    from helpers.models.organism import read_organism_checkpoint
 
     state, meta = read_organism_checkpoint(src)
     kept = {k: v.half().contiguous() for k, v in state.items() if not k.startswith(drop)}
@@ -424,7 +418,6 @@ def main(argv=None) -> None:
         if a.init_from.suffix == ".pt":
             src = torch.load(a.init_from, weights_only=False, map_location=a.device)["model"]
         else:
-            from helpers.models.organism import read_organism_checkpoint
             src = read_organism_checkpoint(a.init_from)[0]
         missing, unexpected = model.load_state_dict(src, strict=False)
         if unexpected:

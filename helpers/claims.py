@@ -20,17 +20,17 @@ The rules are tested on null samples (must not pass) and planted ones (must pass
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from helpers import stats
+from helpers.data.pairs import sha256
 from helpers.tables import Table
 
 REPRODUCED, NOT_REPRODUCED, INCONCLUSIVE, NOT_TESTABLE = ("reproduced", "not reproduced", "inconclusive",
@@ -296,16 +296,10 @@ def decide(evidence: Sequence[Evidence], alpha: float = ALPHA) -> list[Evidence]
 
 
 # ----------------------------------------------------------------------------------------------- records
-def checkpoint_tag(path: str | Path | None, model: str = "organism") -> str:
+def checkpoint_tag(path: str | Path | None) -> str:
     """A short name for the weights a result was computed on: the first 12 hex digits of the file's
     SHA-256 (``"random"`` when no file: the reproducible random weights of a tiny model)."""
-    if path is None:
-        return "random"
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:12]
+    return "random" if path is None else sha256(path)[:12]
 
 
 def results_folder(results_dir: str | Path, model: str, checkpoint: str, dataset: str) -> Path:

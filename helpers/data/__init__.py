@@ -5,9 +5,9 @@
     DIRECTIONS, direction_views, pixel_to_patch, depth_visible,  the conventions every pair consumer shares
     subsample_matches, batch_slices
     synthetic_split, synthetic_triplets                         the study's synthetic splits
-    real: load_colmap, load_middlebury, load_dtu, sample_pairs_by_angle, ANGLE_BINS
-    realpairs: data_kind, load_pairs, angle_bin_label (any pair folder for the chapters' DATA);
-               motorcycle_pairs, temple_ring_pairs, write_pairs (data_scripts/convert_middlebury.py)
+    real.views: load_colmap, load_middlebury, load_dtu, sample_pairs_by_angle, ANGLE_BINS
+    real.folders: data_kind, load_pairs, angle_bin_label (any pair folder for the chapters' DATA);
+                  motorcycle_pairs, temple_ring_pairs, write_pairs (data_scripts/convert_middlebury.py)
 """
 
 from helpers.data.pairs import (DIRECTION_LABELS, DIRECTIONS, PairSample, batch_slices,  # noqa: F401

@@ -265,20 +265,9 @@ class PairSample:
         return self.extrinsics[:, :3, 3]
 
     @property
-    def F21(self) -> np.ndarray:
-        """F of the reverse direction: ``x1^T F21 x2 = 0``."""
-        return self.F.T
-
-    @property
     def E(self) -> np.ndarray:
         """Essential matrix ``E = K2^T F K1`` (``x2n^T E x1n = 0`` in normalised coordinates)."""
         return self.K[1].T @ self.F @ self.K[0]
-
-    def relative_pose(self):
-        """``(R, t)`` of camera 2 w.r.t. camera 1: ``x_cam2 = R x_cam1 + t``."""
-        T1, T2 = self.extrinsics.astype(np.float64)
-        R = T2[:, :3] @ T1[:, :3].T
-        return R, T2[:, 3] - R @ T1[:, 3]
 
     def image_size(self, view: int):
         """``(H, W)`` of view ``view``."""

@@ -23,14 +23,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from helpers import geometry
-from helpers.data.pairs import PairSample, sha256, write_json_atomic
+from helpers.data.pairs import PairSample, meta_from_bytes, sha256, write_json_atomic
 from helpers.data.real.middlebury import read_rgb
 from helpers.data.real.motorcycle import load_motorcycle
-from helpers.data.real.views import (ANGLE_BINS, _inside, load_middlebury, sample_pairs_by_angle, to_window,
+from helpers.data.real.views import (ANGLE_BINS, centre_square, inside, load_middlebury, resample, to_window,
                                      window_intrinsics)
 from helpers.geometry import matching
 
@@ -54,11 +53,6 @@ def square_window(K, x0: int, y0: int, side: int, size: int):
     coordinates into the window's (pixel centres at integers)."""
     window, out_hw = (x0, y0, side, side), (size, size)
     return window_intrinsics(K, window, out_hw), lambda pts: to_window(pts, window, out_hw)
-
-
-def _cut(img, x0, y0, side, size):
-    return cv2.resize(np.ascontiguousarray(img[y0:y0 + side, x0:x0 + side]), (size, size),
-                      interpolation=cv2.INTER_AREA)
 
 
 # --------------------------------------------------------------------------------------------
@@ -107,7 +101,7 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
         p1 = src[ok]
         p2 = p1 - np.stack([disp[yi[ok], xi[ok]], np.zeros(int(ok.sum()))], 1)
         w1, w2 = to_w(p1), to_w(p2)
-        keep = _inside(w1, (size, size)) & _inside(w2, (size, size))
+        keep = inside(w1, (size, size)) & inside(w2, (size, size))
         T = np.asarray(d["extrinsics"], np.float64)
         K = np.stack([K1, K2])
         F = geometry.fundamental_from_cameras(K[0], T[0], K[1], T[1])
@@ -115,7 +109,7 @@ def motorcycle_pairs(size: int = 96, windows: int = 3) -> list[PairSample]:
                 "pair_id": f"motorcycle_w{k}", "window": [int(x0), 0, int(side)], "angle_deg": 0.0,
                 "rectified": True, "correspondences": DISPARITY, "image_size": [[size, size], [size, size]],
                 "n_corr": int(keep.sum()), "direction": "12", "source": "skimage.data.stereo_motorcycle"}
-        images = np.stack([_cut(d["images"][0], int(x0), 0, side, size), _cut(d["images"][1], int(x0), 0, side, size)])
+        images = np.stack([resample(im, im.shape[:2], (int(x0), 0, side, side), (size, size)) for im in d["images"]])
         out.append(PairSample(images, K.astype(np.float32), T.astype(np.float32), None, F.astype(np.float32),
                               w1[keep].astype(np.float32), w2[keep].astype(np.float32), meta))
     return out
@@ -138,16 +132,17 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
     """
     views = load_middlebury(root)
     C = np.stack([-T[:, :3].T @ T[:, 3] for T in views.extrinsics])
-    pairs = (sample_pairs_by_angle(views.extrinsics, per_bin, bins, seed) if per_bin is not None
-             else [p for p in sample_pairs_by_angle(views.extrinsics, 10 ** 9, bins, seed)])
     scene = views.meta.get("scene", "middlebury")
-    for i, j in pairs:
+    rgb: dict[int, np.ndarray] = {}  # a view recurs in many pairs: read its image once
+    for i, j in views.sample_pairs(per_bin, bins, seed):
         if np.linalg.norm(C[i] - C[j]) < 1e-6 * max(1.0, np.linalg.norm(C[i])):
             continue  # one camera centre: no epipolar geometry
-        ims = [read_rgb(views.image_paths[k]) for k in (i, j)]
+        for k in (i, j):
+            if k not in rgb:
+                rgb[k] = read_rgb(views.image_paths[k])
+        ims = [rgb[i], rgb[j]]
         H, W = ims[0].shape[:2]
-        side = min(H, W)
-        x0, y0 = (W - side) // 2, (H - side) // 2
+        x0, y0, side, _ = window = centre_square((H, W))
         T = np.stack([views.extrinsics[i], views.extrinsics[j]]).astype(np.float64)
         F_full = geometry.fundamental_from_cameras(views.K[i], T[0], views.K[j], T[1])
         p1, p2 = matching.sift_matches(ims[0], ims[1])
@@ -155,7 +150,7 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
         K1, to_w = square_window(views.K[i], x0, y0, side, size)
         K2, _ = square_window(views.K[j], x0, y0, side, size)
         w1, w2 = to_w(p1[good]), to_w(p2[good])
-        keep = _inside(w1, (size, size)) & _inside(w2, (size, size))
+        keep = inside(w1, (size, size)) & inside(w2, (size, size))
         if keep.sum() < min_matches:
             continue
         K = np.stack([K1, K2])
@@ -167,7 +162,7 @@ def temple_ring_pairs(root, size: int = 96, per_bin: int | None = None, seed: in
                 "correspondences": SIFT_GT_F, "max_sampson_px": max_sampson_px,
                 "image_size": [[size, size], [size, size]], "n_corr": int(keep.sum()), "direction": "12",
                 "window": [int(x0), int(y0), int(side)]}
-        images = np.stack([_cut(im, x0, y0, side, size) for im in ims])
+        images = np.stack([resample(im, im.shape[:2], window, (size, size)) for im in ims])
         yield PairSample(images, K.astype(np.float32), T.astype(np.float32), None, F.astype(np.float32),
                          w1[keep].astype(np.float32), w2[keep].astype(np.float32), meta)
 
@@ -250,34 +245,54 @@ def load_pairs(path, per_bin: int | None = None, seed: int = 0, size: int | None
                bins=ANGLE_BINS) -> list[PairSample]:
     """Every pair ``.npz`` under ``path`` (recursively, sorted), optionally at most ``per_bin`` per
     scene and angle bin (seeded). ``size``: the square input size the model takes; pairs of another
-    size raise with the command that converts them at the right one."""
+    size raise with the command that converts them at the right one.
+
+    The size check and the binning read each file's meta only (its images where the meta has no
+    ``image_size``, its cameras where it has no ``angle_deg``); only the kept pairs are read whole."""
     root = Path(path)
     files = sorted(f for f in root.rglob("*.npz") if "_triplets" not in f.parent.name)
     if not files:
         raise FileNotFoundError(f"no pair .npz files under {root}")
-    samples = [PairSample.from_npz(f) for f in files]
-    for s in samples:
-        s.meta.setdefault("pair_id", Path(s.meta.get("pair_id", "")).stem or "pair")
-        s.meta.setdefault("category", s.meta.get("scene", root.name))
-        s.meta.setdefault("instance", 0)
-    if size is not None:
-        bad = sorted({tuple(np.asarray(s.images).shape[1:3]) for s in samples if s.images is None
-                      or tuple(np.asarray(s.images).shape[1:3]) != (size, size)})
-        if bad:
-            raise ValueError(f"pairs under {root} are {bad} px, the model takes {size}x{size}: convert them at "
-                             f"its size, e.g. data_scripts/convert_middlebury.py --size {size}")
+    bad, angles, scenes = set(), [], []
+    for f in files:
+        with np.load(f, allow_pickle=False) as z:
+            meta = meta_from_bytes(z["meta"]) if "meta" in z.files else {}
+            if size is not None:
+                bad.add(_image_hw(z, meta))
+            if per_bin is not None:
+                scenes.append(str(meta.get("scene")))
+                angles.append(meta["angle_deg"] if "angle_deg" in meta
+                              else float(geometry.camera_angle_deg(z["extrinsics"][0], z["extrinsics"][1])))
+    bad.discard((size, size))
+    if bad:
+        raise ValueError(f"pairs under {root} are {sorted(bad)} px, the model takes {size}x{size}: convert them at "
+                         f"its size, e.g. data_scripts/convert_middlebury.py --size {size}")
+    keep = range(len(files))
     if per_bin is not None:
         rng = np.random.default_rng(seed)
         groups: dict = {}
-        for k, s in enumerate(samples):
-            groups.setdefault((str(s.meta.get("scene")), angle_bin_label(s.meta.get("angle_deg", s.angle_deg), bins)),
-                              []).append(k)
+        for k, (scene, angle) in enumerate(zip(scenes, angles)):
+            groups.setdefault((scene, angle_bin_label(angle, bins)), []).append(k)
         keep = []
         for key in sorted(groups, key=lambda g: (g[0], angle_bin_order(g[1]))):
             idx = groups[key]
             keep += idx if len(idx) <= per_bin else sorted(rng.choice(idx, per_bin, replace=False).tolist())
-        samples = [samples[k] for k in sorted(keep)]
+        keep = sorted(keep)
+    samples = [PairSample.from_npz(files[k]) for k in keep]
+    for k, s in zip(keep, samples):
+        s.meta.setdefault("pair_id", "pair")
+        s.meta.setdefault("category", s.meta.get("scene", root.name))
+        s.meta.setdefault("instance", 0)
     return samples
+
+
+def _image_hw(z, meta: dict) -> tuple:
+    """``(H, W)`` of an open pair ``.npz``'s images (``()`` without images): its meta's
+    ``image_size`` where that names one size for both views, else the images' own shape."""
+    if "images" not in z.files:
+        return ()
+    sizes = {tuple(int(v) for v in hw) for hw in meta.get("image_size", ())}
+    return sizes.pop() if len(sizes) == 1 else tuple(z["images"].shape[1:3])
 
 
 def correspondence_kinds(samples) -> list[str]:

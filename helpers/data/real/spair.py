@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from helpers.data.real.views import inside, to_window
 from helpers.data.semantic import SemanticPair
 
 DOWNLOAD_HINT = ("download SPair-71k.tar.gz from https://cvlab.postech.ac.kr/research/SPair-71k/ , "
@@ -74,9 +75,7 @@ def _load_view(path: Path, kps: np.ndarray, box, size_hw, crop: bool, margin: fl
     w, h = x1 - x0, y1 - y0
     H, W = size_hw
     img = img.resize((W, H), Image.BILINEAR)
-    k = np.asarray(kps, np.float64).reshape(-1, 2)
-    out = np.stack([(k[:, 0] - x0 + 0.5) * W / w - 0.5, (k[:, 1] - y0 + 0.5) * H / h - 0.5], 1)
-    return np.asarray(img, np.uint8), out.astype(np.float32)
+    return np.asarray(img, np.uint8), to_window(kps, (x0, y0, w, h), (H, W)).astype(np.float32)
 
 
 def load_spair(root: str | Path, split: str = "test", size: int | tuple[int, int] = 128,
@@ -113,9 +112,7 @@ def load_spair(root: str | Path, split: str = "test", size: int | tuple[int, int
                              a.get("src_bndbox"), size_hw, crop, margin)
         im2, k2 = _load_view(root / "JPEGImages" / cat / a["trg_imname"], trg_kps,
                              a.get("trg_bndbox"), size_hw, crop, margin)
-        H, W = size_hw
-        inside = lambda k: (k[:, 0] > -0.5) & (k[:, 0] < W - 0.5) & (k[:, 1] > -0.5) & (k[:, 1] < H - 0.5)
-        ok = inside(k1) & inside(k2)
+        ok = inside(k1, size_hw) & inside(k2, size_hw)
         meta = {"dataset": "spair71k", "split": split, "category": cat, "annotation": f.name,
                 "src_imname": a["src_imname"], "trg_imname": a["trg_imname"]}
         for key in ("kps_ids", "viewpoint_variation", "scale_variation", "truncation", "occlusion"):

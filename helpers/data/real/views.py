@@ -28,7 +28,7 @@ from helpers.data.real.middlebury import _par_file, read_middlebury_par, read_rg
 __all__ = ["ANGLE_BINS", "PAIRS_PER_BIN", "Views", "pair_angles", "bin_pairs_by_angle",
            "sample_pairs_by_angle", "load_colmap", "load_middlebury", "read_dtu_cam", "write_dtu_cam",
            "read_pfm", "write_pfm", "load_dtu", "pair_angle_histogram", "centre_square",
-           "window_intrinsics", "to_window", "resample", "dtu_cam_image_size", "DTU_VAL", "DTU_TEST",
+           "window_intrinsics", "to_window", "inside", "resample", "dtu_cam_image_size", "DTU_VAL", "DTU_TEST",
            "DENSE_DEPTH", "SPARSE_TRACKS"]
 
 ANGLE_BINS = (15, 30, 45, 60, 75, 90, 105, 120)
@@ -123,7 +123,9 @@ def to_window(pts, window, out_hw) -> np.ndarray:
     return np.stack([(p[:, 0] - x0 + 0.5) * out_hw[1] / w - 0.5, (p[:, 1] - y0 + 0.5) * out_hw[0] / h - 0.5], 1)
 
 
-def _inside(p, hw) -> np.ndarray:
+def inside(p, hw) -> np.ndarray:
+    """bool ``(N,)``: which points ``(N, 2)`` lie in an ``hw = (H, W)`` image (pixel centres at integers,
+    so its area is ``(-0.5, W - 0.5) x (-0.5, H - 0.5)``)."""
     return (p[:, 0] > -0.5) & (p[:, 0] < hw[1] - 0.5) & (p[:, 1] > -0.5) & (p[:, 1] < hw[0] - 0.5)
 
 
@@ -249,7 +251,7 @@ class Views:
             p1 = to_window(np.array([o1[c] for c in common]).reshape(-1, 2), *geo[0])
             p2 = to_window(np.array([o2[c] for c in common]).reshape(-1, 2), *geo[1])
             full = all(g[0] == (0, 0, int(self.sizes[k][1]), int(self.sizes[k][0])) for k, g in zip(ks, geo))
-            keep = np.ones(len(p1), bool) if full else _inside(p1, sizes[0]) & _inside(p2, sizes[1])
+            keep = np.ones(len(p1), bool) if full else inside(p1, sizes[0]) & inside(p2, sizes[1])
             pts1, pts2 = p1[keep].astype(np.float32), p2[keep].astype(np.float32)
         else:
             pts1 = pts2 = np.zeros((0, 2), np.float32)

@@ -24,7 +24,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from helpers import geometry
-from helpers.data.pairs import PairSample, depth_visible, direction_views
+from helpers.data.pairs import PairSample, depth_visible, direction_views, views_from_samples
 from helpers.data.synthetic import assets, scenes
 from helpers.data.synthetic.render import LIGHTINGS
 from helpers.data.synthetic.scenes import CONFIGS, FOCALS_MM
@@ -288,8 +288,7 @@ def pair(seed: int, config: str | None = None, size: int = 128, max_angle: float
             cfg = str(rng.choice(list(probs), p=np.array(list(probs.values())) / sum(probs.values())))
         scene = random_scene(rng)
         T1, T2, focal = _camera_pair(rng, cfg, max_angle, focal_mm)
-        K = np.stack([np.array([[f / 36.0 * size, 0, (size - 1) / 2], [0, f / 36.0 * size, (size - 1) / 2],
-                                [0, 0, 1.0]]) for f in focal])
+        K = geometry.intrinsics_from_focal(np.asarray(focal, np.float64), size, size)
         im1, d1 = render(scene, K[0], T1, (size, size))
         im2, d2 = render(scene, K[1], T2, (size, size))
         p1, _ = correspond(d1, K[0], T1, d2, K[1], T2, stride=4)
@@ -381,7 +380,7 @@ def collate(pairs: list[Pair], patch: int = 16, stride: int = 4) -> dict:
     tg = [targets(p, patch, stride) for p in pairs]
     out = {k: torch.as_tensor(np.stack([t[k] for t in tg])) for k in TARGET_KEYS}
     out["scale"] = torch.tensor([t["scale"] for t in tg])
-    out["views"] = torch.as_tensor(np.stack([p.images for p in pairs])).permute(0, 1, 4, 2, 3).float() / 255
+    out["views"] = views_from_samples(pairs)
     return out
 
 
