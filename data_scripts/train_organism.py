@@ -40,8 +40,8 @@ from helpers import scoring as ev
 from helpers.viz.scoring import read_log  # noqa: E402
 from helpers.data import synthetic_split  # noqa: E402
 from helpers.data.synthetic import stream as od
-from helpers.models.organism import (Organism, OrganismConfig, extri_intri_to_pose_encoding,  # noqa: E402
-                                     read_organism_checkpoint, save_checkpoint)
+from helpers.models.organism import Organism, OrganismConfig, read_organism_checkpoint, save_checkpoint  # noqa: E402
+from helpers.models.pose_encoding import extri_intri_to_pose_encoding  # noqa: E402
 
 TARGET_KEYS = od.TARGET_KEYS
 

@@ -12,8 +12,8 @@ from safetensors.torch import save_file
 from helpers import geometry, scoring as ev
 from helpers.models import load
 from helpers.data.synthetic import stream as od
-from helpers.models.organism import (Organism, OrganismConfig, available_checkpoints,
-                                     extri_intri_to_pose_encoding, load_organism,
+from helpers.models.pose_encoding import extri_intri_to_pose_encoding
+from helpers.models.organism import (Organism, OrganismConfig, available_checkpoints, load_organism,
                                      pose_encoding_to_extri_intri, read_organism_checkpoint,
                                      read_organism_metadata, save_checkpoint)
 

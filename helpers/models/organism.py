@@ -50,7 +50,6 @@ from torch import Tensor, nn
 from helpers.models.checkpoints import CheckpointError, read_checkpoint, read_metadata
 from helpers.models.hooks import AttentionSite, HookedModel, LayerHooks, Prediction, check_views
 from helpers.models.pose_encoding import corner_to_centre_intrinsics
-from helpers.models.pose_encoding import extri_intri_to_pose_encoding as _vggt_cams_to_enc
 from helpers.models.pose_encoding import pose_encoding_to_extri_intri as _vggt_enc_to_cams
 from helpers.models.rope import patch_positions
 from helpers.models.vggt import Block
@@ -163,11 +162,6 @@ def pose_encoding_to_extri_intri(enc: Tensor, image_hw: tuple[int, int]) -> tupl
     """
     ext, K = _vggt_enc_to_cams(enc, image_hw)
     return ext, corner_to_centre_intrinsics(K)
-
-
-def extri_intri_to_pose_encoding(ext: Tensor, K: Tensor, image_hw: tuple[int, int]) -> Tensor:
-    """Inverse of :func:`pose_encoding_to_extri_intri` (quaternion made unit, w >= 0)."""
-    return _vggt_cams_to_enc(ext, K, image_hw)
 
 
 # ----------------------------------------------------------------------------------------------
